@@ -1,0 +1,1 @@
+"""Experiments: scenario generation, the online simulator behind ``tpmp plan``, paper reproduction."""

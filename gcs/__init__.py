@@ -1,0 +1,1 @@
+"""gcs: not built yet (see issues)."""
