@@ -1,1 +1,1 @@
-"""Experiments: scenario generation, the online simulator behind ``tpmp plan``, paper reproduction."""
+"""Experiments: scenario generation, the online simulator behind ``tpmp plan``, reproduction."""

@@ -1,0 +1,295 @@
+"""The online TPMTC simulator behind ``tpmp plan`` (paper §3.2 and §4).
+
+Targets appear at their times. When the swarm is idle, the first waiting target
+becomes the current one (τ_now): KMA (or a random root for RAND-fixed) and TP3
+plan destinations from where the UAVs stand, and ULMC flies them there at
+``v_max``. A target that appears while the swarm flies is tried as a midway
+target (Alg. 4) against the running plan's destinations; if it fits, the plan
+is re-issued from the current positions to the new destinations, else the
+target waits. When a plan is started, the targets already waiting are tried
+as midway targets too, in order of appearance (our reading: they are exactly
+the targets Alg. 4 would have seen, had they arrived a moment later).
+
+Planning is instantaneous in simulated time; its wall time is measured and
+reported. Phases and metrics follow Definition 3.1:
+
+* a target's phase ends when the swarm, having covered it, stops (or when it is
+  given up, with the reason);
+* ``n_i`` counts the targets that appeared *before* target i and are covered at
+  the end of its phase; average coverage is ``Σ n_i / |T|``;
+* coverage time is the phase end minus the appearance time (waiting included);
+* final coverage is the most targets (appeared or not) covered at any phase end.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from experiments.scenario import Scenario, TargetSpec
+from planner import (
+    MotionPlan,
+    PlannerError,
+    Point,
+    fold_midway,
+    plan_target,
+    ulmc,
+)
+
+__all__ = ["SimulationResult", "simulate"]
+
+ALGORITHMS = ("tpmp", "rand")
+"""Root selection: KMA (TPMP) or uniformly random (the paper's RAND-fixed)."""
+
+
+@dataclass(slots=True)
+class _Record:
+    spec: TargetSpec
+    phase_end: float | None = None
+    covered_by: int | None = None
+    root: int | None = None
+    reason: str | None = None
+    plan_wall_s: float = 0.0
+    tpub_steps: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class SimulationResult:
+    """What ``tpmp plan`` writes: trajectories, per-target outcomes, phases and metrics."""
+
+    trajectories: dict[int, list[list[float]]]
+    targets: list[dict[str, Any]]
+    phases: list[dict[str, Any]]
+    metrics: dict[str, float]
+    plans: list[MotionPlan] = field(repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form of the result."""
+        return {
+            "trajectories": {str(u): tr for u, tr in self.trajectories.items()},
+            "targets": self.targets,
+            "phases": self.phases,
+            "metrics": self.metrics,
+        }
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    algorithm: str = "tpmp",
+    parallel: bool = True,
+    seed: int = 0,
+    margin: float = 0.0,
+    clock: Callable[[], float] = time.perf_counter,
+) -> SimulationResult:
+    """Run the online problem on ``scenario`` and return the result.
+
+    ``seed`` drives the random roots of ``algorithm="rand"``; ``clock`` times
+    the planning (injected so that tests can pin it).
+    """
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; choose from {ALGORITHMS}")
+    rng = np.random.default_rng(seed)
+    topo = scenario.topology
+    ids = topo.ids
+    kw: dict[str, Any] = {
+        "r_c": scenario.r_c,
+        "r_s": scenario.r_s,
+        "obstacles": scenario.obstacles,
+        "margin": margin,
+    }
+    specs = sorted(scenario.targets, key=lambda t: (t.t, t.id))
+    records = {t.id: _Record(t) for t in specs}
+    pos: dict[int, Point] = scenario.positions
+    traj: dict[int, list[list[float]]] = {u: [[0.0, p[0], p[1]]] for u, p in pos.items()}
+    appeared: dict[int, Point] = {}
+    waiting: list[TargetSpec] = []
+    plan: MotionPlan | None = None
+    plan_targets: dict[int, Point] = {}
+    plans: list[MotionPlan] = []
+    now = 0.0
+
+    def mark(t: float, positions: dict[int, Point]) -> None:
+        for u, p in positions.items():
+            last = traj[u][-1]
+            if last[0] == t:
+                last[1], last[2] = p[0], p[1]
+            else:
+                traj[u].append([t, p[0], p[1]])
+
+    def random_root() -> int | None:
+        return int(ids[rng.integers(len(ids))]) if algorithm == "rand" else None
+
+    def start(spec: TargetSpec, t: float) -> None:
+        """Make ``spec`` the current target at time ``t`` (the swarm is idle at ``pos``)."""
+        nonlocal plan, plan_targets
+        rec = records[spec.id]
+        existing = {k: v for k, v in appeared.items() if k != spec.id}
+        t0 = clock()
+        try:
+            tp = plan_target(topo, pos, (spec.x, spec.y), existing, root=random_root(), **kw)
+        except PlannerError as e:
+            rec.plan_wall_s = clock() - t0
+            rec.phase_end, rec.reason = t, f"given up: {e}"
+            return
+        rec.plan_wall_s = clock() - t0
+        rec.root, rec.tpub_steps = tp.root, tp.result.steps
+        mark(t, pos)
+        plan = ulmc(pos, tp.result.destinations, v_max=scenario.v_max, t_dep=t)
+        plans.append(plan)
+        plan_targets = {spec.id: (spec.x, spec.y)}
+
+    def try_midway(spec: TargetSpec, t: float) -> bool:
+        """Fold ``spec`` into the running plan at time ``t`` if Alg. 4 allows."""
+        nonlocal plan
+        assert plan is not None
+        rec = records[spec.id]
+        existing = {k: v for k, v in appeared.items() if k != spec.id}
+        t0 = clock()
+        fold = fold_midway(
+            topo, plan.dest, plan_targets, (spec.x, spec.y), existing, root=random_root(), **kw
+        )
+        rec.plan_wall_s += clock() - t0
+        if not fold.accepted or fold.plan is None:
+            return False
+        here = plan.positions(t)
+        mark(t, here)
+        rec.root, rec.tpub_steps = fold.plan.root, fold.plan.result.steps
+        plan = ulmc(here, fold.plan.result.destinations, v_max=scenario.v_max, t_dep=t)
+        plans.append(plan)
+        plan_targets[spec.id] = (spec.x, spec.y)
+        return True
+
+    def begin_next(t: float) -> None:
+        """The swarm is idle at time ``t``: start the first waiting target, fold in the rest."""
+        while waiting and plan is None:
+            start(waiting.pop(0), t)
+        if plan is not None and parallel:
+            for spec in list(waiting):
+                if try_midway(spec, t):
+                    waiting.remove(spec)
+
+    def finish(t: float) -> None:
+        """The running plan arrives at time ``t``: its targets' phases end."""
+        nonlocal plan, pos
+        assert plan is not None
+        pos = dict(plan.dest)
+        mark(t, pos)
+        for tid, tp in plan_targets.items():
+            rec = records[tid]
+            rec.phase_end = t
+            rec.covered_by = min(
+                ids, key=lambda u: (math.hypot(tp[0] - pos[u][0], tp[1] - pos[u][1]), u)
+            )
+        plan = None
+
+    i = 0
+    while i < len(specs) or plan is not None or waiting:
+        next_t = specs[i].t if i < len(specs) else math.inf
+        if plan is not None and plan.t_end <= next_t:
+            now = plan.t_end
+            finish(now)
+            begin_next(now)
+            continue
+        if plan is None and waiting:
+            begin_next(now)
+            continue
+        spec = specs[i]
+        i += 1
+        now = max(now, spec.t)
+        appeared[spec.id] = (spec.x, spec.y)
+        if plan is None:
+            start(spec, now)
+        elif not (parallel and try_midway(spec, now)):
+            waiting.append(spec)
+
+    return _result(scenario, specs, records, traj, pos, plans)
+
+
+def _covered_count(positions: dict[int, Point], targets: list[TargetSpec], r_s: float) -> int:
+    return sum(
+        1
+        for t in targets
+        if any(math.hypot(t.x - p[0], t.y - p[1]) <= r_s for p in positions.values())
+    )
+
+
+def _positions_at(traj: dict[int, list[list[float]]], t: float) -> dict[int, Point]:
+    out: dict[int, Point] = {}
+    for u, tr in traj.items():
+        p = (tr[-1][1], tr[-1][2])
+        for a, b in itertools.pairwise(tr):
+            if a[0] <= t <= b[0]:
+                s = 0.0 if b[0] == a[0] else (t - a[0]) / (b[0] - a[0])
+                p = (a[1] + s * (b[1] - a[1]), a[2] + s * (b[2] - a[2]))
+                break
+        if t < tr[0][0]:
+            p = (tr[0][1], tr[0][2])
+        out[u] = p
+    return out
+
+
+def _result(
+    scenario: Scenario,
+    specs: list[TargetSpec],
+    records: dict[int, _Record],
+    traj: dict[int, list[list[float]]],
+    final: dict[int, Point],
+    plans: list[MotionPlan],
+) -> SimulationResult:
+    r_s = scenario.r_s
+    phases = []
+    targets_out = []
+    n_sum = 0
+    final_cov = _covered_count(scenario.positions, specs, r_s)
+    cover_times = []
+    for k, spec in enumerate(specs):
+        rec = records[spec.id]
+        end = rec.phase_end if rec.phase_end is not None else spec.t
+        at_end = _positions_at(traj, end)
+        n_i = _covered_count(at_end, specs[:k], r_s)
+        n_sum += n_i
+        final_cov = max(final_cov, _covered_count(at_end, specs, r_s))
+        phases.append({"target": spec.id, "phase_end": end, "n_i": n_i})
+        if rec.reason is None:
+            cover_times.append(end - spec.t)
+        targets_out.append(
+            {
+                "id": spec.id,
+                "x": spec.x,
+                "y": spec.y,
+                "appeared": spec.t,
+                "phase_end": end,
+                "covered_by": rec.covered_by,
+                "root": rec.root,
+                "reason": rec.reason,
+                "tpub_steps": rec.tpub_steps,
+                "plan_wall_ms": rec.plan_wall_s * 1e3,
+            }
+        )
+    t_final = max((tr[-1][0] for tr in traj.values()), default=0.0)
+    for u, tr in traj.items():
+        if tr[-1][0] < t_final:
+            tr.append([t_final, final[u][0], final[u][1]])
+    walls = [r.plan_wall_s * 1e3 for r in records.values()]
+    n = len(specs)
+    metrics = {
+        "targets": float(n),
+        "covered": float(sum(1 for r in records.values() if r.reason is None)),
+        "given_up": float(sum(1 for r in records.values() if r.reason is not None)),
+        "average_coverage": n_sum / n if n else 0.0,
+        "mean_coverage_time": float(np.mean(cover_times)) if cover_times else 0.0,
+        "final_coverage": float(final_cov),
+        "plan_wall_ms_median": float(np.median(walls)) if walls else 0.0,
+        "plan_wall_ms_p95": float(np.percentile(walls, 95)) if walls else 0.0,
+        "plan_wall_ms_mean": float(np.mean(walls)) if walls else 0.0,
+        "motion_plans": float(len(plans)),
+        "end_time": t_final,
+    }
+    return SimulationResult(traj, targets_out, phases, metrics, plans)

@@ -1,0 +1,51 @@
+"""The TPMP algorithms as a pure library (no I/O, no clocks, no sockets, no global state).
+
+Local ENU coordinates in metres, points as ``(x, y)`` tuples. One module per
+concept: :mod:`~planner.geometry` (movable areas, NPTN, bottleneck),
+:mod:`~planner.topology` (Ẽ as a validated tree, hops, routes),
+:mod:`~planner.kma`, :mod:`~planner.tp3`, :mod:`~planner.ulmc` and
+:mod:`~planner.parallel` (per-target planning and Alg. 4).
+"""
+
+from planner.errors import InfeasibleError, PlannerError, TerminationError, TopologyError
+from planner.geometry import Disk, NearestPoint, Point, bottleneck, nearest_point
+from planner.kma import KmaBid, anchors, coverage, elect_root, kma_bid, kma_bids
+from planner.parallel import Fold, TargetPlan, fold_midway, plan_target
+from planner.topology import Topology
+from planner.tp3 import AskHelp, DropTarget, Move, Obstacle, Stuck, TP3Result, tp3, tpub_step
+from planner.ulmc import MotionPlan, UlmcBid, ulmc, ulmc_bid
+
+__all__ = [
+    "AskHelp",
+    "Disk",
+    "DropTarget",
+    "Fold",
+    "InfeasibleError",
+    "KmaBid",
+    "MotionPlan",
+    "Move",
+    "NearestPoint",
+    "Obstacle",
+    "PlannerError",
+    "Point",
+    "Stuck",
+    "TP3Result",
+    "TargetPlan",
+    "TerminationError",
+    "Topology",
+    "TopologyError",
+    "UlmcBid",
+    "anchors",
+    "bottleneck",
+    "coverage",
+    "elect_root",
+    "fold_midway",
+    "kma_bid",
+    "kma_bids",
+    "nearest_point",
+    "plan_target",
+    "tp3",
+    "tpub_step",
+    "ulmc",
+    "ulmc_bid",
+]

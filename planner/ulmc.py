@@ -1,0 +1,120 @@
+"""ULMC, Uniform Linear Motion Control: all UAVs leave together and arrive together (Alg. 3).
+
+Every UAV flies a straight line from its start to its destination at its own
+constant speed ``d_u / t_move``, where ``t_move`` is the longest minimum flight
+time in the swarm and ``t_dep`` the latest earliest departure; both are the
+maxima of the UAVs' bids. Then any two UAVs are at the same fraction
+``s(t) = (t - t_dep) / t_move`` of their paths at every instant, so the distance
+between them is a convex function of ``s`` and never exceeds the larger of its
+values at the two ends (Theorem 4): a topology feasible at the start and at the
+destinations is feasible throughout.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from planner.errors import InfeasibleError
+from planner.geometry import Point
+
+__all__ = ["MotionPlan", "UlmcBid", "ulmc", "ulmc_bid"]
+
+
+@dataclass(frozen=True, slots=True, order=True)
+class UlmcBid:
+    """One UAV's ULMC bid: its minimum flight time and earliest departure, in seconds."""
+
+    t_move: float
+    t_dep: float
+
+
+def ulmc_bid(start: Point, dest: Point, v_max: float, earliest_departure: float) -> UlmcBid:
+    """The bid of one UAV (Alg. 3 line 2).
+
+    Examples
+    --------
+    >>> ulmc_bid((0.0, 0.0), (30.0, 40.0), 20.0, 1.5)
+    UlmcBid(t_move=2.5, t_dep=1.5)
+    """
+    if not (v_max > 0 and math.isfinite(v_max)):
+        raise InfeasibleError(f"maximum speed must be positive and finite, got {v_max}")
+    return UlmcBid(math.hypot(dest[0] - start[0], dest[1] - start[1]) / v_max, earliest_departure)
+
+
+@dataclass(frozen=True, slots=True)
+class MotionPlan:
+    """A ULMC plan: common departure ``t_dep``, common duration ``t_move``, starts and ends."""
+
+    t_dep: float
+    t_move: float
+    start: Mapping[int, Point]
+    dest: Mapping[int, Point]
+
+    @property
+    def t_end(self) -> float:
+        """Arrival time of every UAV."""
+        return self.t_dep + self.t_move
+
+    def progress(self, t: float) -> float:
+        """The common path fraction ``s(t)`` in [0, 1]."""
+        if self.t_move <= 0 or t >= self.t_end:
+            return 1.0
+        return max(0.0, (t - self.t_dep) / self.t_move)
+
+    def speed(self, uav: int) -> float:
+        """The constant ground speed of ``uav`` in m/s."""
+        if self.t_move <= 0:
+            return 0.0
+        a, b = self.start[uav], self.dest[uav]
+        return math.hypot(b[0] - a[0], b[1] - a[1]) / self.t_move
+
+    def position(self, uav: int, t: float) -> Point:
+        """Where ``uav`` is at time ``t``.
+
+        Examples
+        --------
+        >>> m = ulmc({0: (0.0, 0.0), 1: (0.0, 10.0)}, {0: (40.0, 0.0), 1: (10.0, 10.0)}, v_max=20.0)
+        >>> m.t_move, m.position(0, 1.0), m.position(1, 1.0), m.speed(1)
+        (2.0, (20.0, 0.0), (5.0, 10.0), 5.0)
+        """
+        s = self.progress(t)
+        a, b = self.start[uav], self.dest[uav]
+        return (a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]))
+
+    def positions(self, t: float) -> dict[int, Point]:
+        """Every UAV's position at time ``t``."""
+        return {u: self.position(u, t) for u in self.start}
+
+
+def ulmc(
+    start: Mapping[int, Point],
+    dest: Mapping[int, Point],
+    *,
+    v_max: float | Mapping[int, float],
+    t_dep: float | Mapping[int, float] = 0.0,
+) -> MotionPlan:
+    """ULMC (Alg. 3): the winning bids give the common departure and duration.
+
+    ``v_max`` and ``t_dep`` are one value for all or one per UAV (the UAVs'
+    own maximum speeds and earliest departures).
+
+    Examples
+    --------
+    >>> ulmc({0: (0.0, 0.0)}, {0: (0.0, 0.0)}, v_max=20.0).t_move
+    0.0
+    >>> ulmc({}, {}, v_max=20.0, t_dep=3.0).t_end
+    3.0
+    """
+    if set(start) != set(dest):
+        raise InfeasibleError("start and destination name different UAVs")
+    bids = []
+    for u in start:
+        v = v_max[u] if isinstance(v_max, Mapping) else v_max
+        dep = t_dep[u] if isinstance(t_dep, Mapping) else t_dep
+        bids.append(ulmc_bid(start[u], dest[u], v, dep))
+    default_dep = 0.0 if isinstance(t_dep, Mapping) else float(t_dep)
+    t_move = max((b.t_move for b in bids), default=0.0)
+    departure = max((b.t_dep for b in bids), default=default_dep)
+    return MotionPlan(departure, t_move, dict(start), dict(dest))
