@@ -1,0 +1,142 @@
+"""``tpmp sitl``: serve N mock vehicles; ``tpmp sitl fault|clear|status``: talk to them.
+
+Serving::
+
+    tpmp sitl --count 10 --flavour ardupilot --speedup 2 --control-port 14500
+
+Fault injection into a running fleet (through its ``--control-port``)::
+
+    tpmp sitl fault --control-port 14500 --vehicle 3 kill
+    tpmp sitl fault --control-port 14500 --vehicle 3 link-loss --duration 5
+    tpmp sitl clear --control-port 14500 --vehicle 3
+    tpmp sitl status --control-port 14500
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import signal
+import sys
+from dataclasses import replace
+from typing import Any
+
+from sitl_mock.config import FleetConfig, load_toml
+from sitl_mock.endpoint import SigningConfig
+from sitl_mock.geo import GeoPoint
+from sitl_mock.states import Fault
+
+__all__ = ["add_arguments", "run"]
+
+
+def _home(text: str) -> GeoPoint:
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+        return GeoPoint(lat, lon, alt)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--home wants LAT,LON,ALT: {exc}") from exc
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``sitl`` options and its ``fault``/``clear``/``status`` actions."""
+    parser.add_argument("--count", type=int, help="number of vehicles (default 1)")
+    parser.add_argument("--flavour", choices=["ardupilot", "px4"], help="default px4")
+    parser.add_argument("--home", type=_home, help="LAT,LON,ALT of the fleet home")
+    parser.add_argument("--base-port", type=int, help="vehicle i streams to this + i (14540)")
+    parser.add_argument("--observer-base-port", type=int, help="read-only telemetry copies")
+    parser.add_argument("--control-port", type=int, help="UDP port of the control endpoint")
+    parser.add_argument("--signing-key", help="64 hex digits: enforce MAVLink 2 signing")
+    parser.add_argument("--speedup", type=float, help="sim seconds per wall second (1)")
+    parser.add_argument("--ekf-delay", type=float, help="seconds before arming is possible (3)")
+    parser.add_argument("--telemetry-hz", type=float, help="position/attitude rate (10)")
+    parser.add_argument("--config", help="TOML file (positions, params, environment)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log every refusal")
+    actions = parser.add_subparsers(dest="action", metavar="ACTION")
+    fault = actions.add_parser("fault", help="inject a fault into a running fleet")
+    fault.add_argument("fault", choices=[f.value for f in Fault])
+    fault.add_argument("--vehicle", type=int, required=True, help="0-based vehicle index")
+    fault.add_argument("--duration", type=float, default=0.0, help="link-loss seconds")
+    clear = actions.add_parser("clear", help="clear GPS/link faults of a vehicle")
+    clear.add_argument("--vehicle", type=int, required=True)
+    actions.add_parser("status", help="print the fleet's state as JSON")
+
+
+def _config(args: argparse.Namespace) -> FleetConfig:
+    kwargs: dict[str, Any] = load_toml(args.config) if args.config else {}
+    flags = {
+        "count": args.count,
+        "flavour": args.flavour,
+        "home": args.home,
+        "base_port": args.base_port,
+        "observer_base_port": args.observer_base_port,
+        "control_port": args.control_port,
+        "speedup": args.speedup,
+        "ekf_delay_s": args.ekf_delay,
+        "telemetry_hz": args.telemetry_hz,
+    }
+    kwargs.update({k: v for k, v in flags.items() if v is not None})
+    if args.signing_key:
+        kwargs["signing"] = SigningConfig.from_hex(args.signing_key)
+    config = FleetConfig(**{k: v for k, v in kwargs.items() if k != "positions"})
+    if "positions" in kwargs:
+        config = replace(config, positions=tuple(kwargs["positions"])[: config.count])
+    return config
+
+
+def _remote(args: argparse.Namespace) -> int:
+    from sitl_mock.control import request
+
+    if args.control_port is None:
+        print("--control-port is required", file=sys.stderr)
+        return 2
+    if args.action == "fault":
+        payload = {
+            "op": "fault",
+            "vehicle": args.vehicle,
+            "fault": args.fault,
+            "duration_s": args.duration,
+        }
+    elif args.action == "clear":
+        payload = {"op": "clear", "vehicle": args.vehicle}
+    else:
+        payload = {"op": "status"}
+    try:
+        answer = request(args.control_port, payload)
+    except OSError as exc:
+        print(f"no answer from control port {args.control_port}: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(answer, indent=None if args.action != "status" else 1))
+    return 0 if answer.get("ok") else 1
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve the fleet until SIGINT/SIGTERM, or run a control action."""
+    if args.action is not None:
+        return _remote(args)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    try:
+        config = _config(args)
+    except ValueError as exc:
+        print(f"tpmp sitl: {exc}", file=sys.stderr)
+        return 2
+    from sitl_mock.fleet import Fleet
+
+    fleet = Fleet(config)
+    signal.signal(signal.SIGTERM, lambda *_: fleet.stop())
+    with fleet:
+        for i in range(fleet.count):
+            print(
+                f"vehicle {i} sysid {i + 1} {config.flavour}: streams to udp "
+                f"{config.host}:{fleet.port(i)} from :{fleet.vehicle_port(i)}",
+                flush=True,
+            )
+        if config.control_port is not None:
+            print(f"control endpoint on udp {config.host}:{config.control_port}", flush=True)
+        with contextlib.suppress(KeyboardInterrupt):
+            fleet.wait()
+    return 0

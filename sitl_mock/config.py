@@ -1,0 +1,145 @@
+"""Fleet configuration: one frozen dataclass, defaults in one place, TOML at the edge.
+
+:func:`load_toml` is the only function that reads a file; it turns a
+``config/sitl_*.toml`` document into keyword arguments for :class:`FleetConfig`
+and names the offending key when one is unknown or malformed.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sitl_mock.autopilots import AUTOPILOTS
+from sitl_mock.endpoint import SigningConfig
+from sitl_mock.geo import GeoPoint, ned_from_geo
+from sitl_mock.vehicle import Environment
+
+__all__ = ["DEFAULT_HOME", "FleetConfig", "grid_positions", "load_toml"]
+
+DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)
+"""PX4 SITL's default home (Zurich)."""
+
+
+@dataclass(frozen=True, slots=True)
+class FleetConfig:
+    """Everything needed to serve a fleet of mock vehicles."""
+
+    count: int = 1
+    """Number of vehicles; vehicle i has system id i + 1."""
+    flavour: str = "px4"
+    """``"ardupilot"`` or ``"px4"``."""
+    home: GeoPoint = DEFAULT_HOME
+    """Fleet home; vehicles are placed around it."""
+    base_port: int = 14540
+    """Vehicle i streams to udp 127.0.0.1:(base_port + i)."""
+    observer_base_port: int | None = None
+    """If set, vehicle i also streams telemetry to 127.0.0.1:(observer_base_port + i)."""
+    control_port: int | None = None
+    """If set, the fault-injection control endpoint listens on 127.0.0.1:control_port."""
+    host: str = "127.0.0.1"
+    signing: SigningConfig | None = None
+    speedup: float = 1.0
+    """Simulated seconds per wall-clock second."""
+    ekf_delay_s: float = 3.0
+    """Simulated seconds after boot before the EKF has a position and arming is allowed."""
+    telemetry_hz: float = 10.0
+    """Default rate of GLOBAL_POSITION_INT, LOCAL_POSITION_NED and ATTITUDE."""
+    physics_hz: float = 50.0
+    """Physics steps per simulated second (and runner ticks per wall second)."""
+    spacing_m: float = 5.0
+    """Grid spacing of the default start positions."""
+    positions: tuple[tuple[float, float], ...] = ()
+    """Start positions as (north, east) metres from home; default a grid."""
+    environment: Environment = field(default_factory=Environment)
+    params: tuple[tuple[str, float], ...] = ()
+    """Parameter overrides (native units) applied to every vehicle."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.count <= 250:
+            raise ValueError("count must be between 1 and 250 (system ids are 8 bits)")
+        if self.flavour not in AUTOPILOTS:
+            raise ValueError(f"flavour must be one of {sorted(AUTOPILOTS)}")
+        if not (math.isfinite(self.speedup) and 0.01 <= self.speedup <= 100):
+            raise ValueError("speedup must be within 0.01..100")
+        if not (math.isfinite(self.ekf_delay_s) and self.ekf_delay_s >= 0):
+            raise ValueError("ekf_delay_s must be >= 0")
+        if not 0 < self.telemetry_hz <= 50 or not 10 <= self.physics_hz <= 400:
+            raise ValueError("telemetry_hz must be in (0, 50] and physics_hz in [10, 400]")
+        if self.positions and len(self.positions) != self.count:
+            raise ValueError(f"{len(self.positions)} positions given for {self.count} vehicles")
+        top = max(self.base_port, self.observer_base_port or 0) + self.count
+        if self.base_port < 1 or top > 65536:
+            raise ValueError("port range out of bounds")
+
+    def start_positions(self) -> tuple[tuple[float, float], ...]:
+        """(north, east) offsets from home of every vehicle."""
+        return self.positions or grid_positions(self.count, self.spacing_m)
+
+
+def grid_positions(count: int, spacing_m: float) -> tuple[tuple[float, float], ...]:
+    """A square-ish grid north-east of home; vehicle 0 sits at home."""
+    cols = max(1, math.ceil(math.sqrt(count)))
+    return tuple(((i // cols) * spacing_m, (i % cols) * spacing_m) for i in range(count))
+
+
+_SCALARS = {
+    "count": int,
+    "flavour": str,
+    "base_port": int,
+    "observer_base_port": int,
+    "control_port": int,
+    "speedup": float,
+    "ekf_delay_s": float,
+    "telemetry_hz": float,
+    "physics_hz": float,
+    "spacing_m": float,
+}
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a fleet TOML file into :class:`FleetConfig` keyword arguments.
+
+    Keys: the scalar fields above, ``home = [lat, lon, alt]``, ``signing_key``
+    (hex), ``[environment]`` (``wind_ned_m_s``, ``gust_m_s``, ``gps_noise_m``,
+    ``seed``), ``[params]`` (name = value) and ``[[vehicle]]`` tables with
+    either ``north_m``/``east_m`` or ``lat``/``lon``.
+    """
+    doc = tomllib.loads(Path(path).read_text())
+    out: dict[str, Any] = {}
+    for key, value in doc.items():
+        try:
+            if key in _SCALARS:
+                out[key] = _SCALARS[key](value)
+            elif key == "home":
+                out["home"] = GeoPoint(*(float(v) for v in value))
+            elif key == "signing_key":
+                out["signing"] = SigningConfig.from_hex(str(value))
+            elif key == "environment":
+                env = dict(value)
+                if "wind_ned_m_s" in env:
+                    env["wind_ned_m_s"] = tuple(float(v) for v in env["wind_ned_m_s"])
+                out["environment"] = Environment(**env)
+            elif key == "params":
+                out["params"] = tuple((str(k), float(v)) for k, v in value.items())
+            elif key != "vehicle":
+                raise KeyError(key)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ValueError(f"{path}: bad key {key!r}: {exc}") from exc
+    if "vehicle" in doc:
+        home = out.get("home", DEFAULT_HOME)
+        out["positions"] = tuple(_position(home, v, path) for v in doc["vehicle"])
+        out.setdefault("count", len(out["positions"]))
+    return out
+
+
+def _position(home: GeoPoint, entry: dict[str, Any], path: str | Path) -> tuple[float, float]:
+    if set(entry) == {"north_m", "east_m"}:
+        return float(entry["north_m"]), float(entry["east_m"])
+    if set(entry) == {"lat", "lon"}:
+        n, e, _ = ned_from_geo(home, float(entry["lat"]), float(entry["lon"]), home.alt_m)
+        return n, e
+    raise ValueError(f"{path}: [[vehicle]] needs north_m/east_m or lat/lon, got {sorted(entry)}")

@@ -1,0 +1,106 @@
+"""The local control endpoint: fault injection and state queries from outside.
+
+A UDP socket on 127.0.0.1 takes one JSON object per datagram and answers with
+one JSON object. Requests::
+
+    {"op": "fault", "vehicle": 3, "fault": "link-loss", "duration_s": 5}
+    {"op": "clear", "vehicle": 3}
+    {"op": "status"}                      -> {"ok": true, "vehicles": [...]}
+
+``vehicle`` is the 0-based index (system id − 1). Every answer has ``ok``;
+errors add ``error``. :func:`request` is the client used by
+``tpmp sitl fault``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import socket
+from typing import TYPE_CHECKING, Any
+
+from sitl_mock.states import Fault
+
+if TYPE_CHECKING:
+    from sitl_mock.fleet import Fleet
+
+__all__ = ["ControlServer", "request"]
+
+log = logging.getLogger("sitl_mock")
+
+
+class ControlServer:
+    """Serves control requests for a fleet (driven by the fleet's runner thread)."""
+
+    def __init__(self, fleet: Fleet, host: str, port: int) -> None:
+        self.fleet = fleet
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.setblocking(False)
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.sock.close()
+
+    def handle(self) -> None:
+        """Answer every pending request."""
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            try:
+                reply = self._dispatch(json.loads(data))
+            except (ValueError, KeyError, TypeError, IndexError) as exc:
+                log.warning("control: bad request %r: %s", data[:200], exc)
+                reply = {"ok": False, "error": str(exc)}
+            try:
+                self.sock.sendto(json.dumps(reply).encode(), addr)
+            except OSError as exc:
+                log.info("control: reply to %s failed: %s", addr, exc)
+
+    def _dispatch(self, req: dict[str, Any]) -> dict[str, Any]:
+        op = req["op"]
+        if op == "status":
+            return {"ok": True, "vehicles": [self._status(i) for i in range(self.fleet.count)]}
+        index = int(req["vehicle"])
+        if not 0 <= index < self.fleet.count:
+            raise IndexError(f"no vehicle {index}")
+        if op == "fault":
+            self.fleet.inject(index, Fault(req["fault"]), float(req.get("duration_s", 0.0)))
+            return {"ok": True}
+        if op == "clear":
+            self.fleet.clear_faults(index)
+            return {"ok": True}
+        raise ValueError(f"unknown op {op!r}")
+
+    def _status(self, i: int) -> dict[str, Any]:
+        s = self.fleet.state(i)
+        return {
+            "vehicle": i,
+            "sysid": i + 1,
+            "armed": s.armed,
+            "mode": s.mode.value,
+            "landed": s.landed_state.name,
+            "north_m": s.north_m,
+            "east_m": s.east_m,
+            "down_m": s.down_m,
+            "lat_deg": s.lat_deg,
+            "lon_deg": s.lon_deg,
+            "battery": s.battery_soc,
+            "time_s": s.time_s,
+        }
+
+
+def request(
+    port: int, payload: dict[str, Any], host: str = "127.0.0.1", timeout_s: float = 2.0
+) -> dict[str, Any]:
+    """Send one control request and return the decoded answer."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.settimeout(timeout_s)
+        sock.sendto(json.dumps(payload).encode(), (host, port))
+        data, _ = sock.recvfrom(1 << 20)
+    answer: dict[str, Any] = json.loads(data)
+    return answer
