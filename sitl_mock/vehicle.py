@@ -54,6 +54,9 @@ POS_GAIN = 1.0
 """Position loop gain, 1/s (ArduCopter PSC_POSXY_P)."""
 VEL_GAIN = 4.0
 """Velocity loop gain, 1/s: how fast the velocity follows its demand."""
+BRAKE_MARGIN = 0.9
+"""Fraction of the acceleration limit the braking curve plans with, so that the
+velocity loop's lag does not turn into overshoot."""
 YAW_RATE_RAD_S = math.radians(90.0)
 SPEED_CAP_M_S = 20.0
 """Largest horizontal speed DO_CHANGE_SPEED accepts (ArduCopter's WPNAV_SPEED maximum)."""
@@ -634,7 +637,7 @@ class Vehicle:
             en, ee = sp.north_m - p[0], sp.east_m - p[1]
             dist = math.hypot(en, ee)
             if dist > 1e-9:
-                s = _sqrt_controller(dist, POS_GAIN, accel_h)
+                s = _sqrt_controller(dist, POS_GAIN, accel_h * BRAKE_MARGIN)
                 vn += en / dist * s
                 ve += ee / dist * s
         limit = self._speed_limit_h()
@@ -644,7 +647,7 @@ class Vehicle:
         vd = sp.vd_m_s or 0.0
         if sp.down_m is not None:
             ed = sp.down_m - p[2]
-            vd += math.copysign(_sqrt_controller(abs(ed), POS_GAIN, accel_z), ed)
+            vd += math.copysign(_sqrt_controller(abs(ed), POS_GAIN, accel_z * BRAKE_MARGIN), ed)
         up = self._speed_up if self._speed_up is not None else self.params.si("speed_up")
         dn = self._speed_dn if self._speed_dn is not None else self.params.si("speed_dn")
         vd = min(max(vd, -up), dn)

@@ -1,0 +1,95 @@
+"""Shared helpers for the sitl_mock tests: free ports, polling, a pymavlink client."""
+
+from __future__ import annotations
+
+import random
+import socket
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink import mavutil
+
+__all__ = ["Client", "free_udp_base", "wait_until"]
+
+
+def free_udp_base(n: int, tries: int = 200) -> int:
+    """A port p such that UDP ports p .. p+n-1 on 127.0.0.1 are free right now."""
+    for _ in range(tries):
+        base = random.randrange(20000, 60000 - n)
+        socks = []
+        try:
+            for p in range(base, base + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port range")
+
+
+def wait_until(pred: Callable[[], Any], timeout_s: float, period_s: float = 0.05) -> Any:
+    """Poll ``pred`` until it returns something truthy; fail after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = pred()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"condition not met within {timeout_s} s")
+        time.sleep(period_s)
+
+
+class Client:
+    """A pymavlink ground station listening where vehicle ``port`` streams to."""
+
+    def __init__(self, port: int, key: bytes | None = None, sysid: int = 255) -> None:
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=sysid, source_component=190
+        )
+        self.mav = self.conn.mav
+        if key is not None:
+            self.conn.setup_signing(key, sign_outgoing=True)
+        hb = self.wait("HEARTBEAT", timeout_s=10)
+        self.target = hb.get_srcSystem()
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.conn.close()
+
+    def wait(self, msg_type: str | list[str], cond: Callable[[Any], bool] | None = None,
+             timeout_s: float = 5.0) -> Any:
+        """Next message of ``msg_type`` satisfying ``cond``; AssertionError on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.conn.recv_match(type=msg_type, blocking=True, timeout=0.2)
+            if msg is not None and (cond is None or cond(msg)):
+                return msg
+        raise AssertionError(f"no {msg_type} within {timeout_s} s")
+
+    def drain(self) -> None:
+        """Discard everything received so far."""
+        while self.conn.recv_match(blocking=False) is not None:
+            pass
+
+    def command(self, command: int, *params: float, timeout_s: float = 2.0) -> int:
+        """COMMAND_LONG; returns the COMMAND_ACK result."""
+        p = [*params, *[0.0] * (7 - len(params))]
+        self.mav.command_long_send(self.target, 1, command, 0, *p)
+        ack = self.wait("COMMAND_ACK", lambda m: m.command == command, timeout_s)
+        return int(ack.result)
+
+    def command_int(self, command: int, frame: int, params: tuple[float, float, float, float],
+                    x: int, y: int, z: float, timeout_s: float = 2.0) -> int:
+        """COMMAND_INT; returns the COMMAND_ACK result."""
+        self.mav.command_int_send(self.target, 1, frame, command, 0, 0, *params, x, y, z)
+        ack = self.wait("COMMAND_ACK", lambda m: m.command == command, timeout_s)
+        return int(ack.result)
+
+    def arm(self, timeout_s: float = 10.0) -> None:
+        """Arm, retrying while the EKF is not ready (as a real client must)."""
+        wait_until(lambda: self.command(400, 1) == 0, timeout_s, period_s=0.3)
