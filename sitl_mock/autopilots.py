@@ -62,6 +62,9 @@ class Autopilot:
     reposition_speed_honoured: ClassVar[bool]
     """Whether DO_REPOSITION param1 (ground speed) is applied."""
     """Modes in which DO_CHANGE_SPEED is accepted."""
+    checks_modes_when_disarmed: ClassVar[bool]
+    """Whether a position mode is refused without a position while disarmed too
+    (ArduCopter lets any mode be set disarmed and leaves it to the arming checks)."""
     prearm_result: ClassVar[Result]
     prearm_text: ClassVar[str]
     gps_prearm_text: ClassVar[str]
@@ -151,6 +154,7 @@ class ArduCopter(Autopilot):
     reposition_speed_honoured = False
     param_bytewise = False
     sw_version = 0x040500FF
+    checks_modes_when_disarmed = False
     prearm_result = Result.DENIED
     prearm_text = "PreArm: Need Position Estimate"
     gps_prearm_text = "PreArm: GPS 1: Bad fix"
@@ -246,6 +250,7 @@ class PX4(Autopilot):
     reposition_speed_honoured = True
     param_bytewise = True
     sw_version = 0x010F00FF
+    checks_modes_when_disarmed = True
     prearm_result = Result.TEMPORARILY_REJECTED
     prearm_text = "Preflight Fail: No valid position estimate"
     gps_prearm_text = "Preflight Fail: GPS fix too low"

@@ -409,7 +409,8 @@ class Vehicle:
         mode = self.ap.mode_of(custom_mode)
         if mode is None:
             return Outcome(Result.DENIED, f"Unknown mode {custom_mode}")
-        if mode in _POSITION_MODES and not self.position_ok:
+        checked = self.armed or self.ap.checks_modes_when_disarmed
+        if mode in _POSITION_MODES and not self.position_ok and checked:
             return Outcome(Result.DENIED, "Mode change failed: requires position")
         if mode is Mode.OFFBOARD and not self._setpoint_stream_ok():
             return Outcome(Result.DENIED, "Offboard: no setpoint stream")
