@@ -8,6 +8,12 @@ maxima of the UAVs' bids. Then any two UAVs are at the same fraction
 between them is a convex function of ``s`` and never exceeds the larger of its
 values at the two ends (Theorem 4): a topology feasible at the start and at the
 destinations is feasible throughout.
+
+Real airframes cannot jump to a constant speed. Theorem 4 only needs every UAV
+at the same fraction ``s(t)`` of its path, for *any* common ``s``, so the
+agent flies :class:`Profile`: a trapezoid in ``s`` whose longest leg
+accelerates at ``a``, cruises at ``v`` and brakes at ``a``; shorter legs
+scale down, so no UAV exceeds either limit.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from dataclasses import dataclass
 from planner.errors import InfeasibleError
 from planner.geometry import Point
 
-__all__ = ["MotionPlan", "UlmcBid", "ulmc", "ulmc_bid"]
+__all__ = ["MotionPlan", "Profile", "UlmcBid", "ulmc", "ulmc_bid"]
 
 
 @dataclass(frozen=True, slots=True, order=True)
@@ -118,3 +124,70 @@ def ulmc(
     t_move = max((b.t_move for b in bids), default=0.0)
     departure = max((b.t_dep for b in bids), default=default_dep)
     return MotionPlan(departure, t_move, dict(start), dict(dest))
+
+
+@dataclass(frozen=True, slots=True)
+class Profile:
+    """The common progress ``s(t)`` of a plan, flown with bounded acceleration.
+
+    Parameters
+    ----------
+    t_dep : float
+        Common departure time.
+    length : float
+        Length of the longest leg in metres (``t_move * v`` of the ULMC bids).
+    v, a : float
+        Cruise speed (m/s) and acceleration (m/s²) of the longest leg.
+
+    Examples
+    --------
+    >>> p = Profile(10.0, 100.0, 10.0, 2.0)
+    >>> p.duration, p.progress(10.0), p.progress(12.5), p.progress(25.0)
+    (15.0, (0.0, 0.0), (0.0625, 0.05), (1.0, 0.0))
+    >>> Profile(0.0, 0.0, 10.0, 2.0).progress(0.0)
+    (1.0, 0.0)
+    """
+
+    t_dep: float
+    length: float
+    v: float
+    a: float
+
+    def __post_init__(self) -> None:
+        if not (self.v > 0 and self.a > 0 and self.length >= 0):
+            raise InfeasibleError("profile needs v > 0, a > 0 and a non-negative length")
+
+    @property
+    def _peak(self) -> float:
+        return min(self.v, math.sqrt(self.length * self.a))
+
+    @property
+    def duration(self) -> float:
+        """Time from departure to arrival, in seconds."""
+        if self.length <= 0:
+            return 0.0
+        vp = self._peak
+        return self.length / vp + vp / self.a
+
+    @property
+    def t_end(self) -> float:
+        """Arrival time."""
+        return self.t_dep + self.duration
+
+    def progress(self, t: float) -> tuple[float, float]:
+        """``(s, ds/dt)`` at time ``t``: the path fraction and its rate, per second."""
+        if self.length <= 0 or t >= self.t_end:
+            return (1.0, 0.0)
+        tau = t - self.t_dep
+        if tau <= 0:
+            return (0.0, 0.0)
+        vp, a, d = self._peak, self.a, self.length
+        t_ramp = vp / a
+        if tau < t_ramp:
+            x, v = 0.5 * a * tau * tau, a * tau
+        elif tau <= self.duration - t_ramp:
+            x, v = 0.5 * vp * t_ramp + vp * (tau - t_ramp), vp
+        else:
+            rest = self.duration - tau
+            x, v = d - 0.5 * a * rest * rest, a * rest
+        return (min(1.0, x / d), v / d)

@@ -1,0 +1,375 @@
+"""Swarm configuration: one TOML file, parsed once into frozen dataclasses.
+
+This is the only agent module that reads configuration files. Every key is
+checked; a bad one raises :class:`~agent.errors.ConfigError` naming it. The
+swarm as a whole is checked too: the topology must be a tree over the UAVs,
+the initial formation must keep it, ids and MAVLink system ids must be unique,
+and the formation must lie in the operating area. See ``config/demo.toml``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from shapely.geometry import Point as ShapelyPoint
+from shapely.geometry import Polygon
+
+from agent.errors import ConfigError
+from planner import Point, Topology, TopologyError
+
+__all__ = ["Origin", "SwarmConfig", "Timing", "UavConfig", "ZenohConfig", "load", "parse"]
+
+
+@dataclass(frozen=True, slots=True)
+class Origin:
+    """The geodetic origin of the local ENU frame."""
+
+    lat: float
+    """Latitude in degrees."""
+    lon: float
+    """Longitude in degrees."""
+    alt: float
+    """Altitude above mean sea level in metres (the ground at the origin)."""
+
+
+@dataclass(frozen=True, slots=True)
+class UavConfig:
+    """One airframe."""
+
+    id: int
+    """The UAV's id in the topology."""
+    sysid: int
+    """Its autopilot's MAVLink system id."""
+    mavlink: str
+    """pymavlink connection string, e.g. ``udpin:127.0.0.1:14540``."""
+    x: float
+    """Initial formation position, metres east of the origin."""
+    y: float
+    """Initial formation position, metres north of the origin."""
+    zenoh_listen: str
+    """Zenoh endpoint this agent listens on, e.g. ``tcp/127.0.0.1:7450``."""
+    address: str
+    """Network address of the airframe, for ``ip route`` lines."""
+
+
+@dataclass(frozen=True, slots=True)
+class ZenohConfig:
+    """How agents and ground stations meet on Zenoh."""
+
+    mode: str = "peer"
+    """``peer`` or ``client``."""
+    connect: tuple[str, ...] = ()
+    """Extra endpoints to connect to (routers); agents also connect to each other."""
+    multicast_scouting: bool = False
+    """Off by default: explicit endpoints converge fast and do not leak off-host."""
+    lease_ms: int = 1000
+    """Transport lease: a hung peer is noticed within about this long."""
+    config_file: str | None = None
+    """A Zenoh JSON5 configuration to start from, if any."""
+
+
+@dataclass(frozen=True, slots=True)
+class Timing:
+    """Protocol and flight timing, in seconds unless named otherwise."""
+
+    state_period_s: float = 0.2
+    """How often each agent publishes its state."""
+    setpoint_hz: float = 20.0
+    """Rate of position/velocity setpoints to the autopilot."""
+    departure_lead_s: float = 0.5
+    """Earliest departure is this long after a UAV bids, so the decision reaches everyone."""
+    retransmit_s: float = 0.25
+    """Unanswered requests and open bids are sent again this often."""
+    bid_timeout_s: float = 3.0
+    """A round whose bids are not all in by then is aborted."""
+    tp3_timeout_s: float = 30.0
+    """A round whose TP3 has not finished by then is aborted."""
+    arrival_tolerance_m: float = 3.0
+    """A UAV within this of its destination counts as arrived."""
+
+
+@dataclass(frozen=True, slots=True)
+class SwarmConfig:
+    """A whole swarm: geometry, ranges, topology, airframes, transport."""
+
+    name: str
+    """Swarm name; every Zenoh key starts ``tpmp/<name>/``."""
+    origin: Origin
+    altitude_m: float
+    """Flight altitude above the origin, metres."""
+    altitude_step_m: float
+    """Vertical separation between altitude layers (UAV i flies in layer i % layers)."""
+    layers: int
+    """Number of altitude layers."""
+    r_c: float
+    """Communication range, metres: every Ẽ edge stays shorter."""
+    r_s: float
+    """Sensing range, metres: a target within it is covered."""
+    v_max: float
+    """Cruise speed of the longest leg, m/s."""
+    a_max: float
+    """Acceleration of the common motion profile, m/s²."""
+    margin_m: float
+    """TP3 plans with ``r_c - margin_m``: room for tracking and GPS error."""
+    guard_m: float
+    """The safety monitor alarms and holds past ``r_c - guard_m``."""
+    area: tuple[Point, ...]
+    """The operating area: a polygon in local metres."""
+    edges: tuple[tuple[int, int], ...]
+    """The communication topology Ẽ."""
+    uavs: tuple[UavConfig, ...]
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    timing: Timing = field(default_factory=Timing)
+    signing_key_file: str | None = None
+    """MAVLink 2 signing key (32 bytes, hex) for every link, if set."""
+
+    @property
+    def topology(self) -> Topology:
+        """Ẽ as a planner topology."""
+        return Topology([u.id for u in self.uavs], self.edges)
+
+    @property
+    def formation(self) -> dict[int, Point]:
+        """Initial formation positions by UAV id."""
+        return {u.id: (u.x, u.y) for u in self.uavs}
+
+    def uav(self, uav_id: int) -> UavConfig:
+        """The airframe with this id; :class:`ConfigError` if none."""
+        for u in self.uavs:
+            if u.id == uav_id:
+                return u
+        raise ConfigError(f"no UAV with id {uav_id} in swarm {self.name!r}")
+
+    def in_area(self, p: Point) -> bool:
+        """True if ``p`` lies in the operating area (boundary included)."""
+        return bool(Polygon(self.area).covers(ShapelyPoint(p)))
+
+    def altitude_of(self, uav_id: int) -> float:
+        """Flight altitude of one UAV above the origin: its layer's."""
+        index = [u.id for u in self.uavs].index(uav_id)
+        return self.altitude_m + self.altitude_step_m * (index % max(1, self.layers))
+
+
+def _get(
+    d: Mapping[str, Any], key: str, where: str, kind: type | tuple[type, ...], default: Any = ...
+) -> Any:
+    if key not in d:
+        if default is ...:
+            raise ConfigError(f"{where}.{key}: missing")
+        return default
+    v = d[key]
+    ok = isinstance(v, kind) and not (isinstance(v, bool) and kind in (int, float, (int, float)))
+    if not ok:
+        raise ConfigError(f"{where}.{key}: expected {getattr(kind, '__name__', kind)}, got {v!r}")
+    if isinstance(v, float) and not math.isfinite(v):
+        raise ConfigError(f"{where}.{key}: not finite")
+    return v
+
+
+def _num(
+    d: Mapping[str, Any], key: str, where: str, default: Any = ..., *, positive: bool = False
+) -> float:
+    v = float(_get(d, key, where, (int, float), default))
+    if positive and v <= 0:
+        raise ConfigError(f"{where}.{key}: must be positive, got {v}")
+    return v
+
+
+def _point(v: Any, where: str) -> Point:
+    if (
+        not isinstance(v, list)
+        or len(v) != 2
+        or not all(isinstance(c, int | float) and not isinstance(c, bool) for c in v)
+        or not all(math.isfinite(c) for c in v)
+    ):
+        raise ConfigError(f"{where}: expected [x, y] in metres, got {v!r}")
+    return (float(v[0]), float(v[1]))
+
+
+_KNOWN = {
+    "swarm": {
+        "name",
+        "origin",
+        "altitude_m",
+        "altitude_step_m",
+        "layers",
+        "r_c",
+        "r_s",
+        "v_max",
+        "a_max",
+        "margin_m",
+        "guard_m",
+        "area",
+        "edges",
+        "signing_key_file",
+    },
+    "zenoh": {"mode", "connect", "multicast_scouting", "lease_ms", "config_file"},
+    "timing": set(Timing.__dataclass_fields__),
+    "uav": {"id", "sysid", "mavlink", "x", "y", "zenoh_listen", "address"},
+}
+
+
+def _unknown(d: Mapping[str, Any], section: str, where: str) -> None:
+    extra = sorted(set(d) - _KNOWN[section])
+    if extra:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(extra)}")
+
+
+def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConfig:
+    """Build and check a :class:`SwarmConfig` from decoded TOML."""
+    extra = sorted(set(data) - {"swarm", "zenoh", "timing", "uav"})
+    if extra:
+        raise ConfigError(f"unknown section(s) {', '.join(extra)}")
+    s = _get(data, "swarm", "config", dict)
+    _unknown(s, "swarm", "swarm")
+    name = _get(s, "name", "swarm", str)
+    o = _get(s, "origin", "swarm", dict)
+    origin = Origin(
+        _num(o, "lat", "swarm.origin"),
+        _num(o, "lon", "swarm.origin"),
+        _num(o, "alt", "swarm.origin", 0.0),
+    )
+    if not (-90 <= origin.lat <= 90 and -180 <= origin.lon <= 180):
+        raise ConfigError("swarm.origin: latitude or longitude out of range")
+    r_c = _num(s, "r_c", "swarm", positive=True)
+    r_s = _num(s, "r_s", "swarm", positive=True)
+    margin = _num(s, "margin_m", "swarm", 0.0)
+    guard = _num(s, "guard_m", "swarm", 1.0)
+    if not 0 <= margin < r_c or not 0 <= guard < r_c:
+        raise ConfigError("swarm.margin_m and swarm.guard_m must lie in [0, r_c)")
+    area_raw = _get(s, "area", "swarm", list)
+    area = tuple(_point(p, f"swarm.area[{i}]") for i, p in enumerate(area_raw))
+    if len(area) < 3 or not Polygon(area).is_valid or Polygon(area).area <= 0:
+        raise ConfigError("swarm.area: need a simple polygon of at least 3 corners")
+    edges = []
+    for i, e in enumerate(_get(s, "edges", "swarm", list)):
+        if not (
+            isinstance(e, list)
+            and len(e) == 2
+            and all(isinstance(x, int) and not isinstance(x, bool) for x in e)
+        ):
+            raise ConfigError(f"swarm.edges[{i}]: expected [id, id], got {e!r}")
+        edges.append((e[0], e[1]))
+    key_file = _get(s, "signing_key_file", "swarm", str, None)
+    if key_file is not None and base_dir is not None and not Path(key_file).is_absolute():
+        key_file = str(base_dir / key_file)
+
+    z = _get(data, "zenoh", "config", dict, {})
+    _unknown(z, "zenoh", "zenoh")
+    mode = _get(z, "mode", "zenoh", str, "peer")
+    if mode not in ("peer", "client"):
+        raise ConfigError(f"zenoh.mode: expected 'peer' or 'client', got {mode!r}")
+    connect = _get(z, "connect", "zenoh", list, [])
+    if not all(isinstance(c, str) for c in connect):
+        raise ConfigError("zenoh.connect: expected a list of endpoint strings")
+    zcfg = ZenohConfig(
+        mode=mode,
+        connect=tuple(connect),
+        multicast_scouting=_get(z, "multicast_scouting", "zenoh", bool, False),
+        lease_ms=int(_num(z, "lease_ms", "zenoh", 1000, positive=True)),
+        config_file=_get(z, "config_file", "zenoh", str, None),
+    )
+    t = _get(data, "timing", "config", dict, {})
+    _unknown(t, "timing", "timing")
+    timing = Timing(**{k: _num(t, k, "timing", getattr(Timing(), k), positive=True) for k in t})
+
+    uavs = []
+    for i, u in enumerate(_get(data, "uav", "config", list)):
+        where = f"uav[{i}]"
+        if not isinstance(u, dict):
+            raise ConfigError(f"{where}: expected a table")
+        _unknown(u, "uav", where)
+        uid = _get(u, "id", where, int)
+        uavs.append(
+            UavConfig(
+                id=uid,
+                sysid=_get(u, "sysid", where, int),
+                mavlink=_get(u, "mavlink", where, str),
+                x=_num(u, "x", where),
+                y=_num(u, "y", where),
+                zenoh_listen=_get(u, "zenoh_listen", where, str),
+                address=_get(u, "address", where, str, f"10.42.0.{uid + 1}"),
+            )
+        )
+    if not uavs:
+        raise ConfigError("uav: the swarm has no UAVs")
+    for key in ("id", "sysid", "zenoh_listen", "mavlink"):
+        values = [getattr(u, key) for u in uavs]
+        dups = sorted({v for v in values if values.count(v) > 1}, key=str)
+        if dups:
+            raise ConfigError(f"uav: duplicate {key} {dups}")
+    if any(not 1 <= u.sysid <= 255 for u in uavs):
+        raise ConfigError("uav: sysid must lie in 1..255")
+
+    cfg = SwarmConfig(
+        name=name,
+        origin=origin,
+        altitude_m=_num(s, "altitude_m", "swarm", positive=True),
+        altitude_step_m=_num(s, "altitude_step_m", "swarm", 0.0),
+        layers=int(_num(s, "layers", "swarm", 1, positive=True)),
+        r_c=r_c,
+        r_s=r_s,
+        v_max=_num(s, "v_max", "swarm", positive=True),
+        a_max=_num(s, "a_max", "swarm", 2.0, positive=True),
+        margin_m=margin,
+        guard_m=guard,
+        area=area,
+        edges=tuple(edges),
+        uavs=tuple(uavs),
+        zenoh=zcfg,
+        timing=timing,
+        signing_key_file=key_file,
+    )
+    try:
+        topo = cfg.topology
+    except TopologyError as e:
+        raise ConfigError(f"swarm.edges: {e}") from None
+    bad = topo.violations(cfg.formation, r_c)
+    if bad:
+        a, b, d = bad[0]
+        raise ConfigError(
+            f"uav: the initial formation breaks edge ({a}, {b}): {d:.1f} m > r_c = {r_c:g} m"
+        )
+    outside = [u.id for u in uavs if not cfg.in_area((u.x, u.y))]
+    if outside:
+        raise ConfigError(f"uav: formation positions of {outside} lie outside swarm.area")
+    return cfg
+
+
+def _override(data: dict[str, Any], assignment: str) -> None:
+    key, sep, raw = assignment.partition("=")
+    if not sep or not key:
+        raise ConfigError(f"--set {assignment!r}: expected key=value")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    node: Any = data
+    parts = key.split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"--set {key}: {p} is not a table")
+    node[parts[-1]] = value
+
+
+def load(path: str | Path, overrides: Sequence[str] = ()) -> SwarmConfig:
+    """Read, override (``key=value``, TOML values) and check a swarm configuration file."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    for o in overrides:
+        _override(data, o)
+    try:
+        return parse(data, base_dir=p.parent)
+    except ConfigError as e:
+        raise ConfigError(f"{p}: {e}") from None

@@ -1,0 +1,922 @@
+"""The swarm protocol of one agent, sans-IO: messages and time in, messages and flight out.
+
+Theory of operation
+-------------------
+Targets are planned one *round* at a time, in an order every UAV agrees on.
+The *coordinator* — the lowest id among the live agents, so no election is
+needed — accepts targets (``submit``), gives each a sequence number and opens
+rounds; it never plans for anyone. A round for target τ runs:
+
+1. ``RoundStart`` (coordinator): τ, the kind (``start`` when the swarm stands
+   still, ``midway`` when a plan is running: Alg. 4), the base destinations,
+   the earlier targets and the running plan's targets. It is self-contained,
+   so every UAV plans from the same state even after lost traffic.
+2. ``KmaBid`` (every UAV): its own count of disturbed anchors (§4.2). The
+   coordinator announces the smallest bid's UAV as root (``RootElected``).
+3. TP3 as ``HelpRequest``/``HelpReply`` between Ẽ-neighbours
+   (:mod:`agent.tpub`); the root ends it with ``Tp3Done``.
+4. ``UlmcBid`` (every UAV): its new destination, its minimum move time and
+   earliest departure, and which of the plan's targets it would cover.
+5. ``Decision`` (coordinator): ``committed`` with the maxima of the bids
+   (Alg. 3) — or, for a midway target that would uncover a plan target,
+   ``deferred`` (it waits for the swarm to stop); ``given_up`` when TP3 fails;
+   ``aborted`` on a timeout or a lost UAV. Nothing is applied before the
+   decision, and a decision carries the whole resulting state, so a plan
+   that cannot complete leaves nothing half-done: everyone keeps flying the
+   last committed plan, which ends standing still.
+
+Every UAV flies its committed leg on the common profile
+(:class:`planner.ulmc.Profile`): the same fraction ``s(t)`` of its path at
+every instant, which keeps Ẽ feasible (Theorem 4).
+
+Lost messages: open bids and unanswered requests are sent again every
+``retransmit_s``; the coordinator repeats its latest round message; duplicates
+are recognised by round and request numbers and answered idempotently.
+
+The protocol takes ``now`` (swarm clock) in every call and returns
+:data:`Action` values; it has no sockets, threads, clocks or logging.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from enum import Enum
+
+from agent.config import SwarmConfig
+from agent.errors import RemoteProtocolError
+from agent.geo import to_local
+from agent.messages import (
+    XY,
+    Alarm,
+    Command,
+    Decision,
+    Event,
+    HelpReply,
+    HelpRequest,
+    KmaBid,
+    Message,
+    RootElected,
+    RoundStart,
+    Routes,
+    State,
+    SubmitReply,
+    TargetStatus,
+    TargetSubmit,
+    Tp3Done,
+    UlmcBid,
+)
+from agent.tpub import TpubRunner
+from planner import Point, Topology, coverage, kma_bid
+from planner.kma import anchors
+from planner.ulmc import Profile
+
+__all__ = [
+    "Action",
+    "Fly",
+    "Hold",
+    "Leg",
+    "Log",
+    "Phase",
+    "Publish",
+    "Send",
+    "SwarmProtocol",
+]
+
+
+# -- actions -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Publish:
+    """Broadcast ``msg`` on the key of its kind."""
+
+    msg: Message
+
+
+@dataclass(frozen=True, slots=True)
+class Send:
+    """Deliver ``msg`` to one UAV's inbox."""
+
+    uav: int
+    msg: Message
+
+
+@dataclass(frozen=True, slots=True)
+class Leg:
+    """A committed straight leg on the common profile."""
+
+    start: Point
+    dest: Point
+    profile: Profile
+
+    def setpoint(self, t: float) -> tuple[Point, Point]:
+        """Position and velocity (m, m/s, ENU) the UAV should have at time ``t``."""
+        s, rate = self.profile.progress(t)
+        dx, dy = self.dest[0] - self.start[0], self.dest[1] - self.start[1]
+        return (self.start[0] + s * dx, self.start[1] + s * dy), (rate * dx, rate * dy)
+
+
+@dataclass(frozen=True, slots=True)
+class Fly:
+    """Fly ``leg`` (replacing the current one)."""
+
+    leg: Leg
+
+
+@dataclass(frozen=True, slots=True)
+class Hold:
+    """Brake and hold position now."""
+
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class Log:
+    """A line for the agent's log."""
+
+    level: str
+    text: str
+
+
+Action = Publish | Send | Fly | Hold | Log
+"""What the protocol asks its adapters to do."""
+
+
+class Phase(Enum):
+    """Where an agent stands in its flight life (set by the flight layer)."""
+
+    STARTING = "starting"
+    READY = "ready"  # in formation, taking part in rounds
+    HOLD = "hold"  # braked by an alarm or a command; no new rounds
+    LANDING = "landing"
+    LINK_LOST = "link_lost"
+
+
+# -- internal state -----------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class _Committed:
+    """The swarm's agreed state after the last decided round."""
+
+    r: int
+    dests: dict[int, Point]
+    starts: dict[int, Point]
+    profile: Profile | None
+    plan_targets: dict[int, Point] = field(default_factory=dict)
+    waiting: list[XY] = field(default_factory=list)
+
+    def position(self, uav: int, t: float) -> Point:
+        """Where ``uav`` is on the committed plan at time ``t``."""
+        if self.profile is None:
+            return self.dests[uav]
+        s, _ = self.profile.progress(t)
+        a, b = self.starts[uav], self.dests[uav]
+        return (a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]))
+
+    def running(self, t: float) -> bool:
+        return self.profile is not None and t < self.profile.t_end
+
+
+@dataclass(slots=True)
+class _Target:
+    id: int
+    x: float
+    y: float
+    seq: int
+    t: float
+
+
+@dataclass(slots=True)
+class _Round:
+    """The coordinator's view of an open round."""
+
+    start: RoundStart
+    opened: float
+    phase: str = "kma"  # kma -> tp3 -> ulmc
+    phase_since: float = 0.0
+    kma: dict[int, KmaBid] = field(default_factory=dict)
+    root: int | None = None
+    ulmc: dict[int, UlmcBid] = field(default_factory=dict)
+    repeat: Message | None = None
+
+
+@dataclass(slots=True)
+class _Part:
+    """This UAV's part in a round."""
+
+    start: RoundStart
+    runner: TpubRunner
+    kma: KmaBid
+    root: int | None = None
+    tp3_done: Tp3Done | None = None
+    ulmc: UlmcBid | None = None
+
+
+_LOOPBACK = (RoundStart, KmaBid, RootElected, Tp3Done, UlmcBid, Decision)
+"""Messages an agent publishes and must also act on itself."""
+
+
+def _xy(items: Iterable[XY]) -> dict[int, Point]:
+    return {i: (x, y) for i, x, y in items}
+
+
+def _pack(d: dict[int, Point]) -> list[XY]:
+    return [(i, p[0], p[1]) for i, p in sorted(d.items())]
+
+
+class SwarmProtocol:
+    """One agent's protocol state machine.
+
+    Parameters
+    ----------
+    config : SwarmConfig
+    me : int
+        This UAV's id.
+    now : float
+        Swarm clock at creation.
+    """
+
+    def __init__(self, config: SwarmConfig, me: int, *, now: float) -> None:
+        self.cfg = config
+        self.topo: Topology = config.topology
+        if me not in self.topo:
+            raise ValueError(f"UAV {me} is not in the swarm")
+        self.me = me
+        self.phase = Phase.STARTING
+        self.alive: set[int] = {me}
+        self.states: dict[int, State] = {}
+        self.committed = _Committed(0, dict(config.formation), dict(config.formation), None)
+        self.targets: dict[int, _Target] = {}
+        self.pending: list[int] = []  # accepted targets without a round yet
+        self.fold_backlog: list[int] = []
+        self.covered_reported: set[int] = set()
+        self.round: _Round | None = None  # when coordinator
+        self.part: _Part | None = None
+        self.leg: Leg | None = None
+        self.alarms: dict[tuple[int, str], float] = {}
+        self.held = False
+        self.seq = 0
+        self.next_round = 1
+        self.next_target_id = 1_000_000 + 1_000 * me
+        self._last_retransmit = now
+        self._last_decision: Decision | None = None
+        self.position: Point = config.formation[me]
+        self.link_ok = True
+        self.r_plan = config.r_c - config.margin_m
+
+    # -- who is who ------------------------------------------------------------------
+
+    @property
+    def coordinator(self) -> int:
+        """The coordinator: the lowest live id."""
+        return min(self.alive)
+
+    @property
+    def is_coordinator(self) -> bool:
+        """True if this agent coordinates the rounds."""
+        return self.coordinator == self.me
+
+    def routes(self) -> Routes:
+        """This UAV's static routing table over Ẽ."""
+        return Routes(uav=self.me, table=sorted(self.topo.routing_table(self.me).items()))
+
+    def _event(self, now: float, code: str, text: str, level: str = "info") -> list[Action]:
+        return [
+            Publish(Event(t=now, code=code, text=text, uav=self.me, level=level)),  # type: ignore[arg-type]
+            Log("warning" if level != "info" else "info", f"{code}: {text}"),
+        ]
+
+    # -- inputs ------------------------------------------------------------------------
+
+    def peer_alive(self, uav: int, now: float) -> list[Action]:
+        """A peer's liveliness token appeared."""
+        if uav not in self.topo:
+            return self._event(now, "unknown_uav", f"liveliness from unknown UAV {uav}", "warning")
+        self.alive.add(uav)
+        return []
+
+    def peer_lost(self, uav: int, now: float) -> list[Action]:
+        """A peer's liveliness token vanished: hold if it is a neighbour; abort its rounds."""
+        if uav not in self.alive or uav == self.me:
+            return []
+        self.alive.discard(uav)
+        self.states.pop(uav, None)
+        out: list[Action] = []
+        if uav in self.topo.neighbors(self.me):
+            self.alarms[(uav, "neighbour_lost")] = now
+            out.append(Publish(Alarm(t=now, uav=self.me, kind="neighbour_lost", peer=uav)))
+            out += self._hold(now, f"neighbour {uav} lost")
+        if self.round is not None and self.is_coordinator:
+            out += self._abort(now, f"UAV {uav} was lost during the round")
+        return self._loopback(out, now)
+
+    def set_phase(self, phase: Phase, now: float) -> list[Action]:
+        """The flight layer reports a new phase."""
+        self.phase = phase
+        return []
+
+    def telemetry(self, x: float, y: float, now: float) -> None:
+        """Own position from the autopilot (local metres)."""
+        self.position = (x, y)
+
+    def link_lost(self, now: float) -> list[Action]:
+        """The autopilot link is gone: stop planning and tell the swarm."""
+        self.link_ok = False
+        self.phase = Phase.LINK_LOST
+        out: list[Action] = [Publish(Alarm(t=now, uav=self.me, kind="link_lost"))]
+        return out + self._event(now, "link_lost", "autopilot link lost; not planning", "error")
+
+    def link_restored(self, now: float) -> list[Action]:
+        """The autopilot answers again."""
+        self.link_ok = True
+        if self.phase == Phase.LINK_LOST:
+            self.phase = Phase.HOLD
+        return self._event(now, "link_restored", "autopilot link restored; holding")
+
+    def state(self, now: float, **flight: object) -> State:
+        """This UAV's state message; the flight layer adds mode, battery, speed."""
+        dest = self.committed.dests[self.me]
+        cov = coverage({self.me: self.position}, self._target_points(), self.cfg.r_s)[self.me]
+        return State(
+            uav=self.me,
+            t=now,
+            phase=self.phase.value,
+            x=self.position[0],
+            y=self.position[1],
+            dest_x=dest[0],
+            dest_y=dest[1],
+            epoch=self.committed.r,
+            covered=sorted(cov),
+            link_ok=self.link_ok,
+            coordinator=self.is_coordinator,
+            **flight,  # type: ignore[arg-type]
+        )
+
+    def _target_points(self) -> dict[int, Point]:
+        return {t.id: (t.x, t.y) for t in self.targets.values()}
+
+    def receive(self, msg: Message, now: float) -> list[Action]:
+        """Handle one message from the bus.
+
+        Raises
+        ------
+        RemoteProtocolError
+            For a message that names an unknown UAV or breaks a protocol rule;
+            the adapter logs it, publishes an event and carries on.
+        """
+        return self._loopback(self._dispatch(msg, now), now)
+
+    def _loopback(self, actions: list[Action], now: float) -> list[Action]:
+        """Our own round messages concern us too: handle them as if received."""
+        out: list[Action] = []
+        queue = list(actions)
+        while queue:
+            a = queue.pop(0)
+            out.append(a)
+            if isinstance(a, Publish) and isinstance(a.msg, _LOOPBACK):
+                queue.extend(self._dispatch(a.msg, now))
+        return out
+
+    def _dispatch(self, msg: Message, now: float) -> list[Action]:
+        if isinstance(msg, State):
+            self._known(msg.uav, "state")
+            if msg.uav != self.me:
+                self.states[msg.uav] = msg
+                self.alive.add(msg.uav)
+            return []
+        if isinstance(msg, TargetStatus):
+            return self._on_target_status(msg)
+        if isinstance(msg, RoundStart):
+            return self._on_round_start(msg, now)
+        if isinstance(msg, KmaBid):
+            self._known(msg.uav, "KMA bid")
+            if self.round is not None and self.is_coordinator:
+                return self._coord_kma(msg, now)
+            return []
+        if isinstance(msg, RootElected):
+            self._known(msg.root, "root")
+            return self._on_root(msg, now)
+        if isinstance(msg, HelpRequest):
+            return self._on_help(msg, now)
+        if isinstance(msg, HelpReply):
+            return self._on_help_reply(msg, now)
+        if isinstance(msg, Tp3Done):
+            self._known(msg.root, "TP3 result")
+            return self._on_tp3_done(msg, now)
+        if isinstance(msg, UlmcBid):
+            self._known(msg.uav, "ULMC bid")
+            if self.round is not None and self.is_coordinator:
+                return self._coord_ulmc(msg, now)
+            return []
+        if isinstance(msg, Decision):
+            return self._on_decision(msg, now)
+        if isinstance(msg, Command):
+            return self._on_command(msg, now)
+        if isinstance(msg, Alarm):
+            self._known(msg.uav, "alarm")
+            if msg.uav != self.me and msg.kind == "edge":
+                self.alarms[(msg.uav, "edge")] = now
+                return self._hold(now, f"edge alarm from UAV {msg.uav}")
+            return []
+        return []  # Event, Routes, SubmitReply, TargetSubmit: nothing for us to do
+
+    def _known(self, uav: int, what: str) -> None:
+        if uav not in self.topo:
+            raise RemoteProtocolError(f"{what} names unknown UAV {uav}")
+
+    # -- targets -------------------------------------------------------------------------
+
+    def submit(self, sub: TargetSubmit, now: float) -> tuple[SubmitReply, list[Action]]:
+        """A target submission (the coordinator's queryable); answers accepted or refused."""
+        if not self.is_coordinator:
+            return SubmitReply(
+                accepted=False, reason=f"not the coordinator (UAV {self.coordinator} is)"
+            ), []
+        if sub.x is not None and sub.y is not None:
+            p = (float(sub.x), float(sub.y))
+        else:
+            assert sub.lat is not None and sub.lon is not None
+            p = to_local(self.cfg.origin, sub.lat, sub.lon)
+        tid = sub.target_id
+        if tid is not None and tid in self.targets:
+            t = self.targets[tid]
+            if math.dist((t.x, t.y), p) <= 1e-6:
+                return SubmitReply(accepted=True, target_id=tid, seq=t.seq, reason="duplicate"), []
+            return self._refuse(now, tid, p, f"target id {tid} is already used elsewhere")
+        if not self.cfg.in_area(p):
+            return self._refuse(
+                now, tid, p, f"({p[0]:.1f}, {p[1]:.1f}) lies outside the operating area"
+            )
+        if tid is None:
+            while self.next_target_id in self.targets:
+                self.next_target_id += 1
+            tid = self.next_target_id
+        self.seq = max([self.seq] + [t.seq for t in self.targets.values()]) + 1
+        self.targets[tid] = _Target(tid, p[0], p[1], self.seq, now)
+        self.pending.append(tid)
+        status = TargetStatus(target_id=tid, status="accepted", t=now, x=p[0], y=p[1])
+        out: list[Action] = [Publish(status), Log("info", f"target {tid} accepted as #{self.seq}")]
+        reply = SubmitReply(accepted=True, target_id=tid, seq=self.seq)
+        return reply, self._loopback(out + self._coordinate(now), now)
+
+    def _refuse(
+        self, now: float, tid: int | None, p: Point, reason: str
+    ) -> tuple[SubmitReply, list[Action]]:
+        st = TargetStatus(target_id=tid, status="refused", t=now, x=p[0], y=p[1], reason=reason)
+        out = [Publish(st), *self._event(now, "target_refused", reason, "warning")]
+        return SubmitReply(accepted=False, target_id=tid, reason=reason), out
+
+    def _on_target_status(self, msg: TargetStatus) -> list[Action]:
+        if (
+            msg.status == "accepted"
+            and msg.target_id is not None
+            and msg.target_id not in self.targets
+        ):
+            seq = max([0] + [t.seq for t in self.targets.values()]) + 1
+            self.targets[msg.target_id] = _Target(msg.target_id, msg.x, msg.y, seq, msg.t)
+            self.pending.append(msg.target_id)
+        elif msg.status == "covered" and msg.target_id is not None:
+            self.covered_reported.add(msg.target_id)
+        return []
+
+    # -- participant: a round ------------------------------------------------------------
+
+    def _on_round_start(self, m: RoundStart, now: float) -> list[Action]:
+        if (self.part is not None and self.part.start.r >= m.r) or m.r <= self.committed.r:
+            return []  # a repeat, or already decided
+        if self.committed.r < m.after:
+            return []  # the decision it builds on has not reached us yet; both are repeated
+        base = _xy(m.base)
+        if set(base) != set(self.topo.ids):
+            raise RemoteProtocolError(f"round {m.r}: base does not list every UAV")
+        self.next_round = max(self.next_round, m.r + 1)
+        if m.target_id not in self.targets:
+            self.targets[m.target_id] = _Target(m.target_id, m.tx, m.ty, len(self.targets) + 1, now)
+        if m.target_id in self.pending:
+            self.pending.remove(m.target_id)
+        existing = _xy(m.existing)
+        cov = coverage(base, existing, self.cfg.r_s)
+        tau = (m.tx, m.ty)
+        bid = kma_bid(
+            self.me, self.topo, base, anchors(cov), tau, r_s=self.cfg.r_s, r_c=self.cfg.r_c
+        )
+        runner = TpubRunner(
+            m.r, self.me, self.topo, base, cov[self.me], tau, r_plan=self.r_plan, r_s=self.cfg.r_s
+        )
+        self.part = _Part(
+            m, runner, KmaBid(r=m.r, uav=self.me, disturbed=bid.disturbed, distance=bid.distance)
+        )
+        return [Publish(self.part.kma)]
+
+    def _on_root(self, m: RootElected, now: float) -> list[Action]:
+        p = self.part
+        if p is None or p.start.r != m.r or p.root is not None:
+            return []
+        p.root = m.root
+        if m.root == self.me:
+            return self._tpub_out(p.runner.start_root())
+        return []
+
+    def _on_help(self, m: HelpRequest, now: float) -> list[Action]:
+        self._known(m.src, "help request")
+        if m.dst != self.me:
+            return []
+        if m.src not in self.topo.neighbors(self.me):
+            raise RemoteProtocolError(f"help request from UAV {m.src}, which is not a neighbour")
+        p = self.part
+        if p is None or p.start.r != m.r:
+            return []  # the round start will come first (it is repeated)
+        return self._tpub_out(p.runner.on_request(m))
+
+    def _on_help_reply(self, m: HelpReply, now: float) -> list[Action]:
+        self._known(m.src, "help reply")
+        p = self.part
+        if m.dst != self.me or p is None or p.start.r != m.r:
+            return []
+        return self._tpub_out(p.runner.on_reply(m))
+
+    def _tpub_out(self, msgs: list[HelpRequest | HelpReply | Tp3Done]) -> list[Action]:
+        out: list[Action] = []
+        for msg in msgs:
+            if isinstance(msg, Tp3Done):
+                out.append(Publish(msg))
+            else:
+                out.append(Send(msg.dst, msg))
+        return out
+
+    def _on_tp3_done(self, m: Tp3Done, now: float) -> list[Action]:
+        out: list[Action] = []
+        if self.round is not None and self.is_coordinator and self.round.start.r == m.r:
+            out += self._coord_tp3(m, now)
+        p = self.part
+        if p is None or p.start.r != m.r or p.tp3_done is not None:
+            return out
+        p.tp3_done = m
+        if not m.ok:
+            return out
+        p.ulmc = self._ulmc_bid(p, now)
+        return [*out, Publish(p.ulmc)]
+
+    def _ulmc_bid(self, p: _Part, now: float) -> UlmcBid:
+        dest = p.runner.dest
+        depart = now + self.cfg.timing.departure_lead_s
+        # Alg. 3's minimum move time, from wherever on the running leg we will depart:
+        # the distance to dest is convex along that leg, so its ends bound it.
+        here = self.committed.position(self.me, depart)
+        far = max(math.dist(here, dest), math.dist(self.committed.dests[self.me], dest))
+        covers = [
+            tid for tid, x, y in p.start.plan_targets if math.dist((x, y), dest) <= self.cfg.r_s
+        ]
+        return UlmcBid(
+            r=p.start.r,
+            uav=self.me,
+            x=dest[0],
+            y=dest[1],
+            t_move=far / self.cfg.v_max,
+            t_dep=depart,
+            covers=covers,
+        )
+
+    def _on_decision(self, m: Decision, now: float) -> list[Action]:
+        if m.r <= self.committed.r:
+            return []
+        dests = _xy(m.dests)
+        starts = _xy(m.starts)
+        if set(dests) != set(self.topo.ids) or set(starts) != set(self.topo.ids):
+            raise RemoteProtocolError(f"decision {m.r} does not list every UAV")
+        profile = Profile(m.t_dep, m.t_move * self.cfg.v_max, self.cfg.v_max, self.cfg.a_max)
+        self.committed = _Committed(
+            m.r, dests, starts, profile, _xy(m.plan_targets), list(m.waiting)
+        )
+        self.next_round = max(self.next_round, m.r + 1)
+        if self.part is not None and self.part.start.r <= m.r:
+            self.part = None  # a late decision must not end a newer round
+        if m.target_id in self.pending:
+            self.pending.remove(m.target_id)
+        if self.is_coordinator:
+            self._last_decision = m
+        leg = Leg(starts[self.me], dests[self.me], profile)
+        if leg == self.leg:
+            return []
+        # Every decision carries the running plan, so a missed commit is caught up here.
+        self.leg = leg
+        return [] if self.held else [Fly(leg)]
+
+    # -- coordinator -----------------------------------------------------------------------
+
+    def _ready(self, now: float) -> bool:
+        if len(self.alive) != len(self.topo) or self.held or self.phase != Phase.READY:
+            return False
+        return all(
+            uav == self.me
+            or (
+                (s := self.states.get(uav)) is not None
+                and s.phase == Phase.READY.value
+                and s.link_ok
+            )
+            for uav in self.topo.ids
+        )
+
+    def _coordinate(self, now: float) -> list[Action]:
+        """Open the next round if the swarm is ready and none is open."""
+        if not self.is_coordinator or self.round is not None or not self._ready(now):
+            return []
+        c = self.committed
+        if self.fold_backlog:
+            tid, kind = self.fold_backlog.pop(0), "midway"
+        elif c.waiting and not c.running(now):
+            tid, kind = c.waiting[0][0], "start"
+            self.fold_backlog = [w[0] for w in c.waiting[1:]]
+        elif self.pending:
+            tid = self.pending.pop(0)
+            kind = "midway" if c.running(now) and c.plan_targets else "start"
+        else:
+            return []
+        t = self.targets[tid]
+        base = c.dests
+        existing = {k: (v.x, v.y) for k, v in self.targets.items() if v.seq < t.seq}
+        plan_targets = {} if kind == "start" else c.plan_targets
+        r = max(self.next_round, c.r + 1)
+        self.next_round = r + 1
+        start = RoundStart(
+            r=r,
+            after=c.r,
+            kind=kind,  # type: ignore[arg-type]
+            target_id=tid,
+            tx=t.x,
+            ty=t.y,
+            base=_pack(base),
+            existing=_pack(existing),
+            plan_targets=_pack(plan_targets),
+        )
+        self.round = _Round(start, now, phase_since=now, repeat=start)
+        return [Publish(start)]
+
+    def _coord_kma(self, m: KmaBid, now: float) -> list[Action]:
+        rd = self.round
+        assert rd is not None
+        if m.r != rd.start.r or rd.phase != "kma":
+            return []
+        rd.kma[m.uav] = m
+        if len(rd.kma) < len(self.topo):
+            return []
+        best = min(rd.kma.values(), key=lambda b: (b.disturbed, b.distance, b.uav))
+        rd.root, rd.phase, rd.phase_since = best.uav, "tp3", now
+        elected = RootElected(r=rd.start.r, root=best.uav)
+        rd.repeat = elected
+        return [Publish(elected)]
+
+    def _coord_tp3(self, m: Tp3Done, now: float) -> list[Action]:
+        rd = self.round
+        assert rd is not None
+        if rd.phase != "tp3" or m.root != rd.root:
+            return []
+        if not m.ok:
+            if rd.start.kind == "midway":
+                return self._decide_deferred(now, f"TP3 failed: {m.reason}")
+            return self._decide_given_up(now, f"TP3 failed: {m.reason}")
+        rd.phase, rd.phase_since, rd.repeat = "ulmc", now, m
+        return []
+
+    def _coord_ulmc(self, m: UlmcBid, now: float) -> list[Action]:
+        rd = self.round
+        assert rd is not None
+        if m.r != rd.start.r or rd.phase != "ulmc":
+            return []
+        rd.ulmc[m.uav] = m
+        if len(rd.ulmc) < len(self.topo):
+            return []
+        s = rd.start
+        tau = (s.tx, s.ty)
+        if s.kind == "midway":
+            covered = {tid for b in rd.ulmc.values() for tid in b.covers}
+            lost = [tid for tid, _, _ in s.plan_targets if tid not in covered]
+            if lost:
+                return self._decide_deferred(now, f"target {lost[0]} would no longer be covered")
+        t_dep = max(b.t_dep for b in rd.ulmc.values())
+        t_move = max(b.t_move for b in rd.ulmc.values())
+        dests = {u: (b.x, b.y) for u, b in rd.ulmc.items()}
+        starts = {u: self.committed.position(u, t_dep) for u in self.topo.ids}
+        plan_targets = dict(_xy(s.plan_targets)) if s.kind == "midway" else {}
+        plan_targets[s.target_id] = tau
+        waiting = [w for w in self.committed.waiting if w[0] != s.target_id]
+        d = Decision(
+            r=s.r,
+            outcome="committed",
+            target_id=s.target_id,
+            t_dep=t_dep,
+            t_move=t_move,
+            starts=_pack(starts),
+            dests=_pack(dests),
+            plan_targets=_pack(plan_targets),
+            waiting=waiting,
+        )
+        return self._close(d, now)
+
+    def _plan_fields(self) -> dict[str, object]:
+        """The running plan, as every decision repeats it."""
+        c = self.committed
+        if c.profile is None:
+            return {"t_dep": 0.0, "t_move": 0.0, "starts": _pack(c.dests), "dests": _pack(c.dests)}
+        return {
+            "t_dep": c.profile.t_dep,
+            "t_move": c.profile.length / self.cfg.v_max,
+            "starts": _pack(c.starts),
+            "dests": _pack(c.dests),
+        }
+
+    def _decide_deferred(self, now: float, reason: str) -> list[Action]:
+        rd = self.round
+        assert rd is not None
+        s = rd.start
+        waiting = list(self.committed.waiting)
+        if all(w[0] != s.target_id for w in waiting):
+            waiting.append((s.target_id, s.tx, s.ty))  # a retried waiting target keeps its place
+        d = Decision(
+            r=s.r,
+            outcome="deferred",
+            target_id=s.target_id,
+            **self._plan_fields(),  # type: ignore[arg-type]
+            plan_targets=_pack(self.committed.plan_targets),
+            waiting=waiting,
+            reason=reason,
+        )
+        st = TargetStatus(
+            target_id=s.target_id, status="waiting", t=now, x=s.tx, y=s.ty, reason=reason
+        )
+        return [*self._close(d, now), Publish(st)]
+
+    def _decide_given_up(self, now: float, reason: str, outcome: str = "given_up") -> list[Action]:
+        rd = self.round
+        assert rd is not None
+        s = rd.start
+        waiting = [w for w in self.committed.waiting if w[0] != s.target_id]
+        d = Decision(
+            r=s.r,
+            outcome=outcome,  # type: ignore[arg-type]
+            target_id=s.target_id,
+            **self._plan_fields(),  # type: ignore[arg-type]
+            plan_targets=_pack(self.committed.plan_targets),
+            waiting=waiting,
+            reason=reason,
+        )
+        st = TargetStatus(
+            target_id=s.target_id, status="given_up", t=now, x=s.tx, y=s.ty, reason=reason
+        )
+        return [
+            *self._close(d, now),
+            Publish(st),
+            *self._event(now, outcome, f"target {s.target_id}: {reason}", "warning"),
+        ]
+
+    def _abort(self, now: float, reason: str) -> list[Action]:
+        return self._decide_given_up(now, f"plan abandoned: {reason}", "aborted")
+
+    def _close(self, d: Decision, now: float) -> list[Action]:
+        self.round = None
+        return [Publish(d)]
+
+    def _coord_tick(self, now: float) -> list[Action]:
+        out: list[Action] = []
+        rd = self.round
+        tm = self.cfg.timing
+        if rd is not None:
+            missing: list[int] = []
+            if rd.phase == "kma":
+                missing = [u for u in self.topo.ids if u not in rd.kma]
+            elif rd.phase == "ulmc":
+                missing = [u for u in self.topo.ids if u not in rd.ulmc]
+            if missing and now - rd.phase_since > tm.bid_timeout_s:
+                return self._abort(now, f"no {rd.phase.upper()} bid from UAV(s) {missing}")
+            if rd.phase == "tp3" and now - rd.phase_since > tm.tp3_timeout_s:
+                return self._abort(now, f"TP3 did not finish within {tm.tp3_timeout_s:g} s")
+            if rd.repeat is not None and now - self._last_retransmit >= tm.retransmit_s:
+                out.append(Publish(rd.repeat))
+        if self._last_decision is not None and now - self._last_retransmit >= tm.retransmit_s:
+            out.append(Publish(self._last_decision))  # the swarm's state, for anyone who missed it
+        out += self._report_covered(now)
+        return out + self._coordinate(now)
+
+    def _report_covered(self, now: float) -> list[Action]:
+        """Plan targets whose covering UAV has arrived: tell the ground station."""
+        c = self.committed
+        if c.running(now) or not c.plan_targets:
+            return []
+        out: list[Action] = []
+        tol = self.cfg.timing.arrival_tolerance_m
+        for tid, tp in c.plan_targets.items():
+            if tid in self.covered_reported:
+                continue
+            u = min(self.topo.ids, key=lambda v: (math.dist(tp, c.dests[v]), v))
+            here = (
+                self.position
+                if u == self.me
+                else ((self.states[u].x, self.states[u].y) if u in self.states else None)
+            )
+            if here is None or math.dist(here, c.dests[u]) > tol:
+                continue
+            self.covered_reported.add(tid)
+            st = TargetStatus(
+                target_id=tid,
+                status="covered",
+                t=now,
+                x=tp[0],
+                y=tp[1],
+                by=u,
+                reason=f"{math.dist(here, tp):.1f} m from UAV {u}",
+            )
+            out.append(Publish(st))
+        return out
+
+    # -- time ------------------------------------------------------------------------------
+
+    def tick(self, now: float) -> list[Action]:
+        """Advance time: retransmissions, timeouts, the coordinator's work."""
+        return self._loopback(self._tick(now), now)
+
+    def _tick(self, now: float) -> list[Action]:
+        out: list[Action] = []
+        if self.is_coordinator:
+            out += self._coord_tick(now)
+        if now - self._last_retransmit >= self.cfg.timing.retransmit_s:
+            self._last_retransmit = now
+            p = self.part
+            if p is not None:
+                if p.root is None:
+                    out.append(Publish(p.kma))
+                req = p.runner.pending_request()
+                if req is not None:
+                    out.append(Send(req.dst, req))
+                if p.runner.done is not None:
+                    out.append(Publish(p.runner.done))  # until the decision: others bid on it
+                if p.ulmc is not None:
+                    out.append(Publish(p.ulmc))
+        return out
+
+    # -- holds and commands -------------------------------------------------------------
+
+    def _hold(self, now: float, reason: str) -> list[Action]:
+        if self.held:
+            return []
+        self.held = True
+        self.phase = Phase.HOLD
+        out: list[Action] = [Hold(reason), *self._event(now, "hold", reason, "warning")]
+        if self.round is not None and self.is_coordinator:
+            out += self._abort(now, reason)
+        return out
+
+    def edge_alarm(self, peer: int, length: float, now: float) -> list[Action]:
+        """The safety monitor saw an edge past the guard band: alarm the swarm and hold."""
+        self.alarms[(self.me, "edge")] = now
+        alarm = Alarm(t=now, uav=self.me, kind="edge", peer=peer, length=length)
+        hold = self._hold(now, f"edge ({self.me}, {peer}) is {length:.1f} m")
+        return self._loopback([Publish(alarm), *hold], now)
+
+    def _on_command(self, m: Command, now: float) -> list[Action]:
+        if m.uav is not None and m.uav != self.me:
+            self._known(m.uav, "command")
+            return []
+        if m.cmd == "hold":
+            return self._hold(now, "hold commanded")
+        if m.cmd == "resume":
+            return self._resume(now)
+        return self._event(now, "command", f"{m.cmd} is handled by the flight layer")
+
+    def _resume(self, now: float) -> list[Action]:
+        """Leave a hold: the swarm stands where it braked; that becomes the committed state."""
+        if not self.held:
+            return []
+        here = {u: (s.x, s.y) for u, s in self.states.items()} | {self.me: self.position}
+        if set(here) != set(self.topo.ids) or self.topo.violations(here, self.cfg.r_c):
+            return self._event(
+                now, "resume_refused", "not every UAV is heard, or an edge is over r_c", "warning"
+            )
+        self.held = False
+        self.alarms.clear()
+        self.phase = Phase.READY
+        if not self.is_coordinator:
+            return []
+        if self.round is not None:
+            self.round = None
+        r = max(self.next_round, self.committed.r + 1)
+        self.next_round = r + 1
+        d = Decision(
+            r=r,
+            outcome="committed",
+            target_id=-1,
+            t_dep=now,
+            t_move=0.0,
+            starts=_pack(here),
+            dests=_pack(here),
+            plan_targets=[],
+            waiting=self.committed.waiting
+            + [
+                (t, *p)
+                for t, p in self.committed.plan_targets.items()
+                if t not in self.covered_reported
+            ],
+        )
+        return self._close(d, now)

@@ -1,0 +1,79 @@
+"""The distributed protocol (sans-IO, simulated delivery) equals the centralised planner."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agent.messages import Decision, RootElected, RoundStart
+from planner import PlannerError, plan_target
+from tests.planner.swarms import random_swarm
+
+from .harness import Harness, swarm_config
+
+
+def _round_messages(h: Harness, r: int) -> tuple[RoundStart, RootElected | None]:
+    start = next(m for m in h.published if isinstance(m, RoundStart) and m.r == r)
+    root = next((m for m in h.published if isinstance(m, RootElected) and m.r == r), None)
+    return start, root
+
+
+def check_round(h: Harness, d: Decision) -> str:
+    """Compare one decided round with planner.plan_target on the same inputs."""
+    start, elected = _round_messages(h, d.r)
+    base = {i: (x, y) for i, x, y in start.base}
+    existing = {i: (x, y) for i, x, y in start.existing}
+    cfg = h.cfg
+    try:
+        ref = plan_target(
+            cfg.topology,
+            base,
+            (start.tx, start.ty),
+            existing,
+            r_c=cfg.r_c,
+            r_s=cfg.r_s,
+            margin=cfg.margin_m,
+        )
+    except PlannerError:
+        assert d.outcome in ("given_up", "deferred"), d
+        return "failed"
+    assert elected is not None and elected.root == ref.root
+    if d.outcome == "deferred":
+        # Alg. 4 refused the fold; the plan computed is still the planner's
+        return "deferred"
+    assert d.outcome == "committed", d
+    dests = {i: (x, y) for i, x, y in d.dests}
+    for u, p in ref.result.destinations.items():
+        assert math.dist(p, dests[u]) <= 1e-6, (u, p, dests[u])
+    assert not cfg.topology.violations(dests, cfg.r_c)
+    return "committed"
+
+
+def fly_scenario(seed: int, k: int, m: int, *, drop: float) -> list[str]:
+    topo, pos = random_swarm(k, seed, spread=0.9)
+    margin = [0.0, 2.0, 5.0][seed % 3]
+    cfg = swarm_config(topo, pos, margin=margin)
+    h = Harness(cfg, seed, drop=drop)
+    rng = np.random.default_rng(seed + 1)
+    outcomes = []
+    for i in range(m):
+        reply = h.submit(*rng.uniform(-400, 400, 2))
+        assert reply.accepted
+        n = len(h.decisions)
+        h.run_until(lambda n=n: len(h.decisions) > n, timeout_s=120)
+        outcomes += [check_round(h, d) for d in h.decisions[n:]]
+        if rng.random() < 0.6 or i == m - 1:
+            h.settle()
+    # every agent agrees on the final state
+    finals = {u: p.committed.dests for u, p in h.protos.items()}
+    assert all(f == finals[h.coordinator] for f in finals.values())
+    return outcomes
+
+
+@pytest.mark.parametrize("seed", range(50))
+def test_distributed_equals_centralised(seed: int) -> None:
+    k = 2 + seed % 24
+    outcomes = fly_scenario(seed, k, 4, drop=0.0 if seed % 2 else 0.1)
+    assert "committed" in outcomes or "deferred" in outcomes
