@@ -57,10 +57,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fault = actions.add_parser("fault", help="inject a fault into a running fleet")
     fault.add_argument("fault", choices=[f.value for f in Fault])
     fault.add_argument("--vehicle", type=int, required=True, help="0-based vehicle index")
-    fault.add_argument("--duration", type=float, default=0.0, help="link-loss seconds")
+    fault.add_argument("--duration", type=float, default=0.0, help="link-loss sim seconds")
     clear = actions.add_parser("clear", help="clear GPS/link faults of a vehicle")
     clear.add_argument("--vehicle", type=int, required=True)
-    actions.add_parser("status", help="print the fleet's state as JSON")
+    status = actions.add_parser("status", help="print the fleet's state as JSON")
+    for action in (fault, clear, status):
+        # SUPPRESS keeps a --control-port given before the action from being reset.
+        action.add_argument("--control-port", type=int, default=argparse.SUPPRESS,
+                            help="the fleet's control endpoint port")
 
 
 def _config(args: argparse.Namespace) -> FleetConfig:

@@ -270,12 +270,18 @@ def test_gps_loss_lands_and_blocks_arming() -> None:
     sim.run(0.1)
     assert sim.v.mode is Mode.LAND
     sim.run_until(lambda: not sim.v.armed, 60)
-    assert sim.v.arm().result is sim.v.ap.prearm_result
-    assert sim.v.set_mode(4).result is Result.DENIED
+    assert sim.v.set_mode(4).result is Result.ACCEPTED  # ArduCopter: any mode while disarmed
+    outcome = sim.v.arm()
+    assert (outcome.result, outcome.text) == (Result.DENIED, "PreArm: GPS 1: Bad fix")
     sim.v.clear_faults()
-    assert sim.v.arm().result is Result.DENIED  # LAND is not an armable mode
-    assert sim.v.set_mode(4).result is Result.ACCEPTED
     assert sim.v.arm().result is Result.ACCEPTED
+
+
+def test_px4_refuses_position_modes_without_position_even_disarmed() -> None:
+    sim = Sim(PX4(), ekf_delay_s=5.0)
+    sim.run(1.0)
+    assert sim.v.set_mode(sim.v.ap.custom_mode_for(Mode.HOLD)).result is Result.DENIED
+    assert sim.v.set_mode(sim.v.ap.custom_mode_for(Mode.MANUAL)).result is Result.ACCEPTED
 
 
 def test_link_loss_is_temporary_and_kill_is_not() -> None:

@@ -1,0 +1,231 @@
+"""Whole fleets over UDP: ten vehicles at once, fault injection, config, the CLI."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sitl_mock import Fault, Fleet, FleetConfig, Mode, control_request, load_toml
+from sitl_mock.geo import geo_from_ned
+
+from .helpers import Client, free_udp_base, wait_until
+
+ACCEPTED = 0
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _guided_takeoff(c: Client, alt: float) -> None:
+    assert c.command(176, 1, 4) == ACCEPTED
+    c.arm()
+    assert c.command(22, 0, 0, 0, 0, 0, 0, alt) == ACCEPTED
+
+
+@pytest.mark.timeout(90)
+def test_ten_vehicles_reach_their_targets_within_acceleration_limits() -> None:
+    n = 10
+    base = free_udp_base(n)
+    cfg = FleetConfig(count=n, flavour="ardupilot", base_port=base, ekf_delay_s=1.0, speedup=4.0)
+    with Fleet(cfg) as fleet:
+        clients = [Client(base + i) for i in range(n)]
+        try:
+            assert [c.target for c in clients] == list(range(1, n + 1))
+            for c in clients:
+                _guided_takeoff(c, 5.0)
+            wait_until(lambda: all(-fleet.state(i).down_m > 4.8 for i in range(n)), 30)
+            targets = []
+            for i, c in enumerate(clients):
+                s = fleet.state(i)
+                north, east = s.north_m + 10.0 + 5.0 * i, s.east_m - 3.0 * i
+                lat, lon, alt = geo_from_ned(s.home, north, east, -5.0)
+                assert c.command_int(192, 0, (-1, 0, 0, math.nan), int(lat * 1e7),
+                                     int(lon * 1e7), alt) == ACCEPTED
+                targets.append((north, east))
+            samples: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
+
+            def arrived() -> bool:
+                done = True
+                for i, (north, east) in enumerate(targets):
+                    s = fleet.state(i)
+                    samples[i].append((s.time_s, s.vn_m_s, s.ve_m_s))
+                    speed = math.hypot(s.vn_m_s, s.ve_m_s)
+                    done &= math.hypot(s.north_m - north, s.east_m - east) < 0.3 and speed < 0.1
+                return done
+
+            wait_until(arrived, 45, period_s=0.02)
+            for series in samples:
+                speeds = [math.hypot(vn, ve) for _, vn, ve in series]
+                assert max(speeds) <= 10.0 + 1e-6  # WPNAV_SPEED
+                for (t0, vn0, ve0), (t1, vn1, ve1) in itertools.pairwise(series):
+                    if t1 - t0 > 0.1:
+                        assert math.hypot(vn1 - vn0, ve1 - ve0) / (t1 - t0) <= 2.5 * 1.05
+        finally:
+            for c in clients:
+                c.close()
+
+
+@pytest.mark.timeout(60)
+def test_killed_vehicle_heartbeat_stops_others_continue() -> None:
+    base = free_udp_base(2)
+    with Fleet(FleetConfig(count=2, base_port=base, ekf_delay_s=0.0, speedup=2.0)) as fleet:
+        c0, c1 = Client(base), Client(base + 1)
+        try:
+            fleet.inject(0, Fault.KILL)
+            c0.drain()
+            time.sleep(0.1)
+            c0.drain()
+            with pytest.raises(AssertionError):
+                c0.wait("HEARTBEAT", timeout_s=2.0)
+            c1.wait("HEARTBEAT", timeout_s=2.0)
+        finally:
+            c0.close()
+            c1.close()
+
+
+@pytest.mark.timeout(60)
+def test_link_loss_silences_the_vehicle_for_its_duration() -> None:
+    base = free_udp_base(1)
+    with Fleet(FleetConfig(count=1, base_port=base, ekf_delay_s=0.0, speedup=2.0)) as fleet:
+        c = Client(base)
+        try:
+            fleet.inject(0, "link-loss", duration_s=4.0)  # sim seconds: 2 s of wall time
+            time.sleep(0.1)
+            c.drain()
+            c.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            with pytest.raises(AssertionError):
+                c.wait(["HEARTBEAT", "COMMAND_ACK"], timeout_s=1.2)
+            c.wait("HEARTBEAT", timeout_s=5.0)
+            assert not fleet.state(0).armed  # the command was lost with the link
+            assert fleet.stats(0)["link_down_drop"] >= 1
+        finally:
+            c.close()
+
+
+@pytest.mark.timeout(90)
+def test_low_battery_triggers_rtl_and_lands_home() -> None:
+    base = free_udp_base(1)
+    cfg = FleetConfig(count=1, flavour="ardupilot", base_port=base, ekf_delay_s=0.0,
+                      speedup=8.0, params=(("RTL_ALT", 1000.0), ("LAND_SPEED", 150.0)))
+    with Fleet(cfg) as fleet:
+        c = Client(base)
+        try:
+            _guided_takeoff(c, 6.0)
+            wait_until(lambda: -fleet.state(0).down_m > 5.8, 20)
+            s = fleet.state(0)
+            lat, lon, alt = geo_from_ned(s.home, 30.0, 20.0, -6.0)
+            assert c.command_int(192, 0, (-1, 0, 0, math.nan), int(lat * 1e7),
+                                 int(lon * 1e7), alt) == ACCEPTED
+            wait_until(lambda: fleet.state(0).north_m > 29.0, 20)
+            fleet.inject(0, Fault.LOW_BATTERY)
+            c.wait("STATUSTEXT", lambda m: "Battery" in m.text, timeout_s=5)
+            c.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout_s=5)  # RTL
+            sys_status = c.wait("SYS_STATUS")
+            assert sys_status.battery_remaining <= 10
+            c.wait("HEARTBEAT", lambda m: not m.base_mode & 128, timeout_s=40)
+            s = fleet.state(0)
+            assert math.hypot(s.north_m, s.east_m) < 1.0 and s.mode is Mode.RTL
+        finally:
+            c.close()
+
+
+@pytest.mark.timeout(60)
+def test_gps_loss_and_motor_failure_show_in_telemetry() -> None:
+    base = free_udp_base(2)
+    with Fleet(FleetConfig(count=2, base_port=base, ekf_delay_s=0.0, speedup=4.0)) as fleet:
+        c0, c1 = Client(base), Client(base + 1)
+        try:
+            fleet.inject(0, Fault.GPS_LOSS)
+            c0.wait("GPS_RAW_INT", lambda m: m.fix_type == 1 and m.satellites_visible == 0)
+            assert c0.command(400, 1) == 1  # PX4: TEMPORARILY_REJECTED
+            fleet.clear_faults(0)
+            c0.wait("GPS_RAW_INT", lambda m: m.fix_type == 3)
+            c1.arm()
+            c1.mav.param_set_send(2, 1, b"MIS_TAKEOFF_ALT", 10.0, 9)
+            c1.wait("PARAM_VALUE")
+            assert c1.command(22, *[math.nan] * 7) == ACCEPTED
+            wait_until(lambda: -fleet.state(1).down_m > 9.0, 20)
+            fleet.inject(1, Fault.MOTOR_FAILURE)
+            c1.wait("HEARTBEAT", lambda m: m.system_status == 6, timeout_s=5)  # EMERGENCY
+            wait_until(lambda: fleet.state(1).down_m == 0.0, 10)
+            c1.wait("STATUSTEXT", lambda m: "Crash" in m.text, timeout_s=5)
+        finally:
+            c0.close()
+            c1.close()
+
+
+def test_toml_config_positions_and_example_file(tmp_path: Path) -> None:
+    path = tmp_path / "fleet.toml"
+    path.write_text(
+        'flavour = "px4"\nspeedup = 2\n[params]\nMPC_XY_CRUISE = 7.5\n'
+        "[[vehicle]]\nnorth_m = 1\neast_m = 2\n[[vehicle]]\nnorth_m = -3\neast_m = 4\n"
+    )
+    kwargs = load_toml(path)
+    assert kwargs["count"] == 2 and kwargs["positions"] == ((1.0, 2.0), (-3.0, 4.0))
+    base = free_udp_base(2)
+    with Fleet(FleetConfig(**kwargs, base_port=base)) as fleet:
+        assert (fleet.state(1).north_m, fleet.state(1).east_m) == (0.0, 0.0)
+        home = fleet.state(1).home
+        lat, lon, _ = geo_from_ned(fleet.config.home, -3.0, 4.0, 0.0)
+        assert (home.lat_deg, home.lon_deg) == pytest.approx((lat, lon))
+        assert fleet.state(0).speed_limit_m_s == pytest.approx(7.5)
+    example = load_toml(REPO / "config" / "sitl_example.toml")
+    assert FleetConfig(**example).count == 3
+    bad = tmp_path / "bad.toml"
+    bad.write_text("colour = 3\n")
+    with pytest.raises(ValueError, match="colour"):
+        load_toml(bad)
+
+
+def _tpmp(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tpmp", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=30, check=False)
+
+
+@pytest.mark.timeout(60)
+def test_cli_serves_a_fleet_and_injects_faults_from_outside() -> None:
+    base = free_udp_base(3)
+    control = free_udp_base(1)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tpmp", "sitl", "--count", "3", "--flavour", "ardupilot",
+         "--base-port", str(base), "--control-port", str(control), "--speedup", "2",
+         "--ekf-delay", "0", "--home=-35.36,149.16,584"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        c = Client(base + 2)
+        try:
+            assert c.target == 3
+            hb = c.wait("HEARTBEAT")
+            assert hb.autopilot == 3 and hb.get_srcComponent() == 1
+            status = wait_until(lambda: _status(control), 10)
+            assert [v["sysid"] for v in status["vehicles"]] == [1, 2, 3]
+            assert status["vehicles"][0]["lat_deg"] == pytest.approx(-35.36)
+            done = _tpmp("sitl", "fault", "--control-port", str(control), "--vehicle", "2",
+                         "kill")
+            assert done.returncode == 0, done.stderr
+            c.drain()
+            time.sleep(0.2)
+            c.drain()
+            with pytest.raises(AssertionError):
+                c.wait("HEARTBEAT", timeout_s=2.0)
+            bad = control_request(control, {"op": "fault", "vehicle": 9, "fault": "kill"})
+            assert bad["ok"] is False
+            assert _tpmp("sitl", "status", "--control-port", str(control)).returncode == 0
+        finally:
+            c.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    assert proc.returncode == 0
+
+
+def _status(port: int) -> dict[str, object] | None:
+    try:
+        return control_request(port, {"op": "status"}, timeout_s=0.5)
+    except OSError:
+        return None
