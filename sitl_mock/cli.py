@@ -18,8 +18,10 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import signal
 import sys
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -27,6 +29,7 @@ from sitl_mock.config import FleetConfig, load_toml
 from sitl_mock.endpoint import SigningConfig
 from sitl_mock.geo import GeoPoint
 from sitl_mock.states import Fault
+from sitl_mock.vehicle import Environment
 
 __all__ = ["add_arguments", "run"]
 
@@ -39,6 +42,23 @@ def _home(text: str) -> GeoPoint:
         raise argparse.ArgumentTypeError(f"--home wants LAT,LON,ALT: {exc}") from exc
 
 
+def _ids(text: str) -> frozenset[int]:
+    try:
+        return frozenset(int(v) for v in text.split(",") if v.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"message ids wanted: {exc}") from exc
+
+
+def _floats(n: int) -> Callable[[str], tuple[float, ...]]:
+    def parse(text: str) -> tuple[float, ...]:
+        values = tuple(float(v) for v in text.split(","))
+        if len(values) != n or not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(f"{n} comma-separated finite numbers wanted")
+        return values
+
+    return parse
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``sitl`` options and its ``fault``/``clear``/``status`` actions."""
     parser.add_argument("--count", type=int, help="number of vehicles (default 1)")
@@ -48,9 +68,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--observer-base-port", type=int, help="read-only telemetry copies")
     parser.add_argument("--control-port", type=int, help="UDP port of the control endpoint")
     parser.add_argument("--signing-key", help="64 hex digits: enforce MAVLink 2 signing")
+    parser.add_argument("--allow-unsigned", type=_ids, default=None, metavar="IDS",
+                        help="message ids accepted unsigned under signing (default 0,109: "
+                        "HEARTBEAT, RADIO_STATUS; '' for none)")
     parser.add_argument("--speedup", type=float, help="sim seconds per wall second (1)")
     parser.add_argument("--ekf-delay", type=float, help="seconds before arming is possible (3)")
     parser.add_argument("--telemetry-hz", type=float, help="position/attitude rate (10)")
+    parser.add_argument("--wind", type=_floats(3), metavar="N,E,D", help="steady wind, m/s")
+    parser.add_argument("--gust", type=float, help="gust standard deviation, m/s")
+    parser.add_argument("--gps-noise", type=float, help="GPS noise standard deviation, m")
+    parser.add_argument("--seed", type=int, help="random seed (vehicle i uses seed + i)")
     parser.add_argument("--config", help="TOML file (positions, params, environment)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every refusal")
     actions = parser.add_subparsers(dest="action", metavar="ACTION")
@@ -82,7 +109,12 @@ def _config(args: argparse.Namespace) -> FleetConfig:
     }
     kwargs.update({k: v for k, v in flags.items() if v is not None})
     if args.signing_key:
-        kwargs["signing"] = SigningConfig.from_hex(args.signing_key)
+        kwargs["signing"] = SigningConfig.from_hex(args.signing_key, args.allow_unsigned)
+    env = {"wind_ned_m_s": args.wind, "gust_m_s": args.gust, "gps_noise_m": args.gps_noise,
+           "seed": args.seed}
+    env = {k: v for k, v in env.items() if v is not None}
+    if env:
+        kwargs["environment"] = replace(kwargs.get("environment", Environment()), **env)
     config = FleetConfig(**{k: v for k, v in kwargs.items() if k != "positions"})
     if "positions" in kwargs:
         config = replace(config, positions=tuple(kwargs["positions"])[: config.count])

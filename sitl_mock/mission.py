@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -21,7 +22,8 @@ from sitl_mock.vehicle import MissionItem
 __all__ = ["MAX_ITEMS", "MissionTransfer"]
 
 log = logging.getLogger("sitl_mock")
-Message = mavlink.MAVLink_message
+Message: TypeAlias = Any
+"""A pymavlink message: untyped, its fields depend on the message type."""
 MAX_ITEMS = 500
 """Largest mission accepted (MAV_MISSION_NO_SPACE beyond)."""
 _FRAMES = frozenset({0, 2, 3, 5, 6, 10, 11})

@@ -18,6 +18,7 @@ import struct
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -30,7 +31,8 @@ from sitl_mock.vehicle import ItemReached, MissionCurrent, Outcome, Setpoint, St
 __all__ = ["Command", "VehicleProtocol"]
 
 log = logging.getLogger("sitl_mock")
-Message = mavlink.MAVLink_message
+Message: TypeAlias = Any
+"""A pymavlink message: untyped, its fields depend on the message type."""
 FORCE_DISARM_MAGIC = 21196
 _IGNORE_POS = 0b111
 _IGNORE_VEL = 0b111000

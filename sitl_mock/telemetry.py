@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -19,7 +20,8 @@ from sitl_mock.vehicle import Snapshot
 
 __all__ = ["BUILDERS", "DEFAULT_RATES_HZ", "StreamScheduler", "autopilot_version", "heartbeat"]
 
-Message = mavlink.MAVLink_message
+Message: TypeAlias = Any
+"""A pymavlink message: untyped, its fields depend on the message type."""
 Builder = Callable[[Snapshot, Autopilot], Message]
 
 _SENSORS = (
