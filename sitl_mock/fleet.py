@@ -91,7 +91,12 @@ class Fleet:
             self._slots.append(_Slot(vehicle, VehicleProtocol(vehicle, i + 1, rates), endpoint))
         self.control: ControlServer | None = None
         if config.control_port is not None:
-            self.control = ControlServer(self, config.host, config.control_port)
+            try:
+                self.control = ControlServer(self, config.host, config.control_port)
+            except OSError:
+                for slot in self._slots:
+                    slot.endpoint.close()
+                raise
 
     # ------------------------------------------------------------- lifecycle
 
@@ -197,15 +202,23 @@ class Fleet:
                 now = (wall - self._t0) * self.config.speedup
                 for key, _ in ready:
                     if isinstance(key.data, _Slot):
-                        self._receive(key.data, wall)
+                        self._guarded(key.data, self._receive, key.data, wall)
                     else:
                         key.data.handle()
                 if wall >= next_tick:
                     for slot in self._slots:
-                        self._tick(slot, now, max_dt, wall)
+                        self._guarded(slot, self._tick, slot, now, max_dt, wall)
                     next_tick += period
                     if next_tick < wall:
                         next_tick = wall + period
+
+    def _guarded(self, slot: _Slot, fn: Callable[..., None], *args: object) -> None:
+        """Run one vehicle's work; a bug in one vehicle must not stop the fleet."""
+        try:
+            fn(*args)
+        except Exception:
+            slot.protocol.stats["internal_error"] += 1
+            log.exception("vehicle %d: internal error (vehicle keeps running)", slot.protocol.sysid)
 
     def _receive(self, slot: _Slot, wall: float) -> None:
         for msg, addr in slot.endpoint.read(wall):

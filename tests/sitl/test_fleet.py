@@ -229,3 +229,30 @@ def _status(port: int) -> dict[str, object] | None:
         return control_request(port, {"op": "status"}, timeout_s=0.5)
     except OSError:
         return None
+
+
+@pytest.mark.timeout(30)
+def test_acks_are_prompt_and_a_vehicle_bug_does_not_stop_the_fleet() -> None:
+    base = free_udp_base(2)
+    with Fleet(FleetConfig(count=2, base_port=base, ekf_delay_s=0.0)) as fleet:
+        c0, c1 = Client(base), Client(base + 1)
+        try:
+            latencies = []
+            for _ in range(20):
+                start = time.monotonic()
+                c0.command(512, 242)  # REQUEST_MESSAGE(HOME_POSITION)
+                latencies.append(time.monotonic() - start)
+            assert max(latencies) < 0.5  # MAVSDK retries after ~0.5 s
+            vehicle = fleet._slots[1].vehicle
+
+            def broken() -> None:
+                raise RuntimeError("injected bug")
+
+            vehicle.land = broken  # type: ignore[method-assign,assignment]
+            c1.mav.command_long_send(2, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)
+            wait_until(lambda: fleet.stats(1).get("internal_error", 0) >= 1, 5)
+            assert c1.command(512, 242) == ACCEPTED  # vehicle 1 still answers
+            c0.wait("HEARTBEAT")
+        finally:
+            c0.close()
+            c1.close()
