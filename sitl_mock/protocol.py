@@ -76,6 +76,7 @@ class VehicleProtocol:
             "PARAM_REQUEST_READ": self._on_param_read,
             "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync,
+            "PING": self._on_ping,
             "MISSION_COUNT": self._on_mission_count,
             "MISSION_ITEM_INT": self._on_mission_item,
             "MISSION_ITEM": self._on_mission_item,
@@ -388,6 +389,12 @@ class VehicleProtocol:
         if msg.tc1 != 0:
             return []
         return [mavlink.MAVLink_timesync_message(int(self.vehicle.now * 1e9), msg.ts1)]
+
+    def _on_ping(self, msg: Message, src: tuple[int, int]) -> list[Message]:
+        """A PING with target 0 is a request: echo it back addressed to the sender."""
+        if msg.target_system != 0:
+            return []
+        return [mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, src[0], src[1])]
 
     # ---------------------------------------------------------------- mission
 

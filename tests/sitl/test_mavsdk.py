@@ -15,6 +15,7 @@ from .helpers import free_udp_base, wait_until
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.action import Action, ActionError  # noqa: E402
+from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
 from mavsdk.plugins.offboard import Offboard, PositionNedYaw, VelocityNedYaw  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
 
@@ -93,3 +94,45 @@ def test_mavsdk_flies_the_mock(flavour: str, sdk: Any) -> None:
         wait_until(lambda: not telemetry.armed(), 60)
         assert telemetry.landed_state() == LandedState.ON_GROUND
         assert fleet.state(0).down_m == pytest.approx(0.0, abs=1e-6)
+
+
+def _waypoint(lat: float, lon: float, alt: float) -> Any:
+    nan = math.nan
+    return MissionItem(
+        latitude_deg=lat, longitude_deg=lon, relative_altitude_m=alt, speed_m_s=6.0,
+        is_fly_through=True, gimbal_pitch_deg=nan, gimbal_yaw_deg=nan,
+        camera_action=MissionItem.CameraAction.NONE, loiter_time_s=nan,
+        camera_photo_interval_s=nan, acceptance_radius_m=1.0, yaw_deg=nan,
+        camera_photo_distance_m=nan, vehicle_action=MissionItem.VehicleAction.NONE,
+    )
+
+
+@pytest.mark.timeout(90)
+def test_mavsdk_mission_plugin_flies_a_px4_mission(sdk: Any) -> None:
+    """MAVSDK's Mission plugin targets PX4 (ArduPilot missions are tested via pymavlink)."""
+    base = free_udp_base(1)
+    cfg = FleetConfig(count=1, flavour="px4", base_port=base, ekf_delay_s=0.0, speedup=4.0,
+                      params=(("RTL_RETURN_ALT", 10.0),))
+    with Fleet(cfg) as fleet:
+        sdk.add_any_connection(f"udpin://127.0.0.1:{base}")
+        system = sdk.first_autopilot(10.0)
+        assert system is not None
+        action, mission, telemetry = Action(system), Mission(system), Telemetry(system)
+        home = fleet.state(0).home
+        deg_n = 1.0 / 111_195.0
+        deg_e = deg_n / math.cos(math.radians(home.lat_deg))
+        plan = MissionPlan([
+            _waypoint(home.lat_deg + 15 * deg_n, home.lon_deg, 8.0),
+            _waypoint(home.lat_deg + 15 * deg_n, home.lon_deg + 15 * deg_e, 8.0),
+        ])
+        mission.set_return_to_launch_after_mission(True)
+        mission.upload_mission(plan)
+        _arm(action)
+        mission.start_mission()
+        wait_until(mission.is_mission_finished, 40)
+        assert mission.mission_progress().current == 2
+        s = fleet.state(0)
+        assert (s.north_m, s.east_m) == pytest.approx((15.0, 15.0), abs=1.5)
+        wait_until(lambda: not telemetry.armed(), 40)  # RTL after the mission
+        s = fleet.state(0)
+        assert math.hypot(s.north_m, s.east_m) < 1.0

@@ -139,6 +139,13 @@ def test_timesync_is_answered(h: Harness) -> None:
     assert h.send(mavlink.MAVLink_timesync_message(5, 1)) == []
 
 
+def test_ping_requests_are_echoed(h: Harness) -> None:
+    (reply,) = h.send(mavlink.MAVLink_ping_message(42, 7, 0, 0))
+    assert (reply.time_usec, reply.seq, reply.target_system, reply.target_component) == (
+        42, 7, 255, 190)
+    assert h.send(mavlink.MAVLink_ping_message(42, 7, 255, 190)) == []  # a response: ignored
+
+
 def test_commands_for_other_systems_or_components_are_ignored(h: Harness) -> None:
     assert h.send(mavlink.MAVLink_command_long_message(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)) == []
     assert h.send(mavlink.MAVLink_command_long_message(1, 100, 512, 0, 148, 0, 0, 0, 0, 0, 0)) == []
