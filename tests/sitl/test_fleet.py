@@ -213,6 +213,20 @@ def test_cli_serves_a_fleet_and_injects_faults_from_outside() -> None:
             c.drain()
             with pytest.raises(AssertionError):
                 c.wait("HEARTBEAT", timeout_s=2.0)
+            c1 = Client(base + 1)
+            try:
+                done = _tpmp("sitl", "fault", "--control-port", str(control), "--vehicle", "1",
+                             "link-loss", "--duration", "1000")
+                assert done.returncode == 0, done.stderr
+                time.sleep(0.2)
+                c1.drain()
+                with pytest.raises(AssertionError):
+                    c1.wait("HEARTBEAT", timeout_s=1.5)
+                done = _tpmp("sitl", "clear", "--control-port", str(control), "--vehicle", "1")
+                assert done.returncode == 0, done.stderr
+                c1.wait("HEARTBEAT", timeout_s=3.0)
+            finally:
+                c1.close()
             bad = control_request(control, {"op": "fault", "vehicle": 9, "fault": "kill"})
             assert bad["ok"] is False
             assert _tpmp("sitl", "status", "--control-port", str(control)).returncode == 0
@@ -256,3 +270,18 @@ def test_acks_are_prompt_and_a_vehicle_bug_does_not_stop_the_fleet() -> None:
         finally:
             c0.close()
             c1.close()
+
+
+def test_fleet_api_params_and_sim_time() -> None:
+    base = free_udp_base(2)
+    with Fleet(FleetConfig(count=2, base_port=base, speedup=5.0)) as fleet:
+        assert fleet.count == 2 and fleet.port(1) == base + 1
+        assert fleet.vehicle_port(0) != fleet.vehicle_port(1)
+        assert fleet.set_param(1, "MPC_XY_CRUISE", 9.0)
+        assert not fleet.set_param(1, "MPC_XY_CRUISE", math.nan)
+        assert fleet.state(1).speed_limit_m_s == pytest.approx(9.0)
+        assert fleet.state(0).speed_limit_m_s == pytest.approx(5.0)
+        t0 = fleet.sim_time()
+        time.sleep(0.2)
+        assert fleet.sim_time() - t0 >= 0.9  # 5x faster than the wall clock
+        wait_until(lambda: fleet.state(0).time_s > 0.5, 5)

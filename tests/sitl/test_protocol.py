@@ -343,3 +343,42 @@ def test_mission_refusals(h: Harness) -> None:
     assert ack.type == mavlink.MAV_MISSION_UNSUPPORTED_FRAME
     (ack,) = h.send(mavlink.MAVLink_mission_clear_all_message(1, 1))
     assert ack.type == mavlink.MAV_MISSION_ACCEPTED
+
+
+def test_message_interval_query_and_capabilities_request(h: Harness) -> None:
+    replies = h.send(mavlink.MAVLink_command_long_message(1, 1, 510, 0, 33, 0, 0, 0, 0, 0, 0))
+    assert replies[0].result == ACCEPTED
+    assert (replies[1].message_id, replies[1].interval_us) == (33, 100_000)
+    replies = h.send(mavlink.MAVLink_command_long_message(1, 1, 520, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert [r.get_type() for r in replies] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
+    bytewise = mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert bool(replies[1].capabilities & bytewise) == (h.vehicle.ap.name == "px4")
+
+
+def test_px4_reposition_as_command_long_with_ground_speed() -> None:
+    h = Harness(PX4())
+    _fly(h)
+    lat, lon, alt = geo_from_ned(HOME, 40.0, 0.0, -10.0)
+    assert h.command(192, 3.0, 1, 0, math.pi / 2, lat, lon, alt) == ACCEPTED
+    assert h.vehicle.mode is Mode.HOLD
+    h.step(8.0)
+    assert h.vehicle.snapshot().speed_limit_m_s == pytest.approx(3.0)
+    assert max(abs(h.vehicle.k.vel[0]), 0.0) == pytest.approx(3.0, abs=0.05)
+    assert h.vehicle.k.yaw == pytest.approx(math.pi / 2, abs=1e-3)  # param4 yaw, 90°/s slew
+
+
+def test_legacy_mission_item_and_set_current(h: Harness) -> None:
+    h.send(mavlink.MAVLink_mission_count_message(1, 1, 2))
+    lat, lon, _ = geo_from_ned(HOME, 10.0, 0.0, 0.0)
+    for seq in range(2):
+        (reply,) = h.send(mavlink.MAVLink_mission_item_message(
+            1, 1, seq, 3, 16, 0, 1, 0, 0, 0, 0, lat, lon, 5.0))
+    assert reply.get_type() == "MISSION_ACK" and reply.type == mavlink.MAV_MISSION_ACCEPTED
+    assert h.vehicle.mission[1].x == pytest.approx(lat * 1e7, abs=50)  # float32 in MISSION_ITEM
+    assert h.command(224, 1) == ACCEPTED  # DO_SET_MISSION_CURRENT
+    assert h.vehicle.mission_seq == 1
+    assert h.command(224, 5) == DENIED
+    h.send(mavlink.MAVLink_mission_set_current_message(1, 1, 0))
+    assert h.vehicle.mission_seq == 0
+    current = [m for m in h.step(0.1) if m.get_type() == "MISSION_CURRENT"]
+    assert current and current[-1].seq == 0
