@@ -345,7 +345,16 @@ Message = (
 """Any wire message."""
 
 _decoder = msgspec.json.Decoder(Message)
-_encoder = msgspec.json.Encoder()
+
+
+def _enc_hook(obj: object) -> object:
+    item = getattr(obj, "item", None)  # numpy scalars
+    if callable(item):
+        return item()
+    raise NotImplementedError(f"cannot encode {type(obj).__name__}")
+
+
+_encoder = msgspec.json.Encoder(enc_hook=_enc_hook)
 MAX_BYTES = 1 << 20
 """Payloads above this size are refused unread."""
 

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("experiments.plan_cli", "simulate the online TPMP problem on a scenario"),
     "bench": ("experiments.bench_cli", "benchmarks (plan)"),
     "sitl": ("sitl_mock.cli", "serve N mock MAVLink autopilots"),
+    "agent": ("agent.cli", "run one UAV's agent (Zenoh + MAVLink)"),
 }
 """Subcommand name -> (module, one-line help)."""
 

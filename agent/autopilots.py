@@ -1,0 +1,129 @@
+"""What differs between ArduCopter and PX4, as two small classes behind one base.
+
+The flight layer asks the flavour how to take off, which mode follows
+position setpoints and how modes are numbered; it never branches on a name.
+Learned from the autopilot's HEARTBEAT (``autopilot`` field).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, ClassVar
+
+from pymavlink.dialects.v20 import common as mav
+
+if TYPE_CHECKING:
+    from agent.mavlink_link import MavlinkLink
+
+__all__ = ["ArduPilot", "Autopilot", "Px4", "flavour_for"]
+
+_PX4_AUTO = 4
+
+
+def _px4(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+class Autopilot:
+    """One firmware's conventions."""
+
+    name: ClassVar[str]
+    setpoint_mode: ClassVar[int]
+    """custom_mode that follows SET_POSITION_TARGET_* (GUIDED / OFFBOARD)."""
+    mode_names: ClassVar[dict[int, str]]
+
+    def mode_name(self, custom_mode: int) -> str:
+        """Human name of a heartbeat's custom_mode."""
+        return self.mode_names.get(custom_mode, f"mode {custom_mode}")
+
+    def set_mode_params(self, custom_mode: int) -> tuple[float, float, float]:
+        """DO_SET_MODE params 1-3 for ``custom_mode``."""
+        return (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(custom_mode), 0.0)
+
+    def takeoff(self, link: MavlinkLink, alt_m: float, timeout_s: float) -> None:
+        """Arm and climb to ``alt_m`` above home; raises LinkError on failure."""
+        raise NotImplementedError
+
+    def enter_setpoint_mode(self, link: MavlinkLink, timeout_s: float) -> None:
+        """Switch to the mode that follows setpoints (the stream must already run)."""
+        link.set_mode(self.setpoint_mode, timeout_s)
+
+    def allow_speed(self, link: MavlinkLink, speed: float) -> None:
+        """Let the setpoint mode fly at least ``speed`` m/s horizontally."""
+        raise NotImplementedError
+
+
+class ArduPilot(Autopilot):
+    """ArduCopter: GUIDED follows targets; NAV_TAKEOFF takes a relative altitude in GUIDED."""
+
+    name = "ardupilot"
+    setpoint_mode = 4
+    mode_names: ClassVar[dict[int, str]] = {
+        0: "STABILIZE",
+        2: "ALT_HOLD",
+        3: "AUTO",
+        4: "GUIDED",
+        5: "LOITER",
+        6: "RTL",
+        9: "LAND",
+        16: "POSHOLD",
+        17: "BRAKE",
+    }
+    rtl_mode = 6
+    land_mode = 9
+
+    def takeoff(self, link: MavlinkLink, alt_m: float, timeout_s: float) -> None:
+        """GUIDED, arm (retrying while the EKF settles), NAV_TAKEOFF with param7 = altitude."""
+        link.set_mode(self.setpoint_mode, timeout_s)
+        link.arm(timeout_s)
+        link.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_m), timeout_s=5.0)
+        link.wait_altitude(alt_m, timeout_s)
+
+    def allow_speed(self, link: MavlinkLink, speed: float) -> None:
+        """DO_CHANGE_SPEED in GUIDED, after the first target (which resets it)."""
+        link.command(mav.MAV_CMD_DO_CHANGE_SPEED, (1, speed, -1, 0))
+
+
+class Px4(Autopilot):
+    """PX4: OFFBOARD follows targets; takeoff altitude comes from MIS_TAKEOFF_ALT."""
+
+    name = "px4"
+    setpoint_mode = _px4(6)
+    mode_names: ClassVar[dict[int, str]] = {
+        _px4(1): "MANUAL",
+        _px4(2): "ALTCTL",
+        _px4(3): "POSCTL",
+        _px4(_PX4_AUTO, 1): "READY",
+        _px4(_PX4_AUTO, 2): "TAKEOFF",
+        _px4(_PX4_AUTO, 3): "HOLD",
+        _px4(_PX4_AUTO, 4): "MISSION",
+        _px4(_PX4_AUTO, 5): "RTL",
+        _px4(_PX4_AUTO, 6): "LAND",
+        _px4(6): "OFFBOARD",
+        _px4(7): "STABILIZED",
+    }
+
+    def set_mode_params(self, custom_mode: int) -> tuple[float, float, float]:
+        """PX4 splits custom_mode into main mode (param2) and sub mode (param3)."""
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        return (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub))
+
+    def takeoff(self, link: MavlinkLink, alt_m: float, timeout_s: float) -> None:
+        """MIS_TAKEOFF_ALT by PARAM_SET, arm, NAV_TAKEOFF with NaN (use the parameter)."""
+        link.set_param("MIS_TAKEOFF_ALT", alt_m, timeout_s=5.0)
+        link.arm(timeout_s)
+        nan = float("nan")
+        link.command(mav.MAV_CMD_NAV_TAKEOFF, (nan, 0, 0, nan, nan, nan, nan), timeout_s=5.0)
+        link.wait_altitude(alt_m, timeout_s)
+
+    def allow_speed(self, link: MavlinkLink, speed: float) -> None:
+        """OFFBOARD is capped by MPC_XY_VEL_MAX (DO_CHANGE_SPEED is refused there)."""
+        link.set_param("MPC_XY_VEL_MAX", speed)
+
+
+def flavour_for(autopilot: int) -> Autopilot:
+    """The flavour of a HEARTBEAT's ``autopilot`` field (MAV_AUTOPILOT)."""
+    if autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ArduPilot()
+    if autopilot == mav.MAV_AUTOPILOT_PX4:
+        return Px4()
+    raise ValueError(f"unsupported autopilot type {autopilot}")

@@ -1,0 +1,55 @@
+"""``tpmp agent --config FILE --id N``: run one UAV's agent (or print its routes)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+
+from agent.config import load
+from agent.errors import ConfigError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Register the options of ``tpmp agent``."""
+    p.add_argument("--config", required=True, help="swarm configuration (TOML)")
+    p.add_argument("--id", type=int, required=True, help="this UAV's id")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
+    )
+    p.add_argument(
+        "--routes", action="store_true", help="print the static routes as `ip route` lines and exit"
+    )
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def ip_routes(cfg_path: str, uav: int, overrides: list[str]) -> list[str]:
+    """``ip route`` lines for the UAV's static routing table over Ẽ."""
+    cfg = load(cfg_path, overrides)
+    addr = {u.id: u.address for u in cfg.uavs}
+    table = cfg.topology.routing_table(cfg.uav(uav).id)
+    return [f"ip route replace {addr[d]}/32 via {addr[h]}" for d, h in table.items()]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load the configuration and run the agent until SIGINT/SIGTERM."""
+    logging.basicConfig(
+        level=args.log_level,
+        format=f"%(asctime)s uav{args.id} %(name)s %(levelname)s %(message)s",
+    )
+    try:
+        if args.routes:
+            print("\n".join(ip_routes(args.config, args.id, args.set)))
+            return 0
+        cfg = load(args.config, args.set)
+        cfg.uav(args.id)
+    except ConfigError as e:
+        print(f"tpmp agent: error: {e}", file=sys.stderr)
+        return 2
+    from agent.node import Node
+
+    node = Node(cfg, args.id)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: node.stop())
+    return node.run()

@@ -1,0 +1,198 @@
+"""One agent process: the loop that shuttles values between Zenoh, MAVLink and the protocol.
+
+Every ``1 / setpoint_hz`` seconds the loop drains the Zenoh queue into the
+protocol, feeds it the autopilot's position and link health, runs the safety
+monitor, ticks the protocol, carries out its actions, publishes the state
+when due and streams the next setpoint. Nothing here decides anything: the
+decisions are :mod:`agent.protocol`'s.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from agent.config import SwarmConfig
+from agent.errors import LinkError, RemoteProtocolError
+from agent.flight import Flight
+from agent.mavlink_link import MavlinkLink
+from agent.messages import Command, Event
+from agent.protocol import Fly, Hold, Log, Phase, Publish, Send, SwarmProtocol
+from agent.safety import SafetyMonitor
+from agent.zenoh_bus import ZenohBus
+
+__all__ = ["Node"]
+
+log = logging.getLogger("tpmp.agent")
+
+ROUTES_PERIOD_S = 5.0
+"""How often the routing table is republished."""
+
+
+class Node:
+    """Runs one agent until :meth:`stop` (or a fatal error)."""
+
+    def __init__(
+        self, cfg: SwarmConfig, me: int, *, clock: Callable[[], float] = time.time
+    ) -> None:
+        self.cfg = cfg
+        self.me = me
+        self.clock = clock
+        self.uav = cfg.uav(me)
+        self._stop = threading.Event()
+
+    def stop(self) -> None:
+        """Ask the loop to finish."""
+        self._stop.set()
+
+    def run(self) -> int:
+        """Run the agent; returns an exit status."""
+        cfg, me = self.cfg, self.me
+        key = None
+        if cfg.signing_key_file:
+            try:
+                key = bytes.fromhex(Path(cfg.signing_key_file).read_text().strip())
+            except (OSError, ValueError) as e:
+                log.error("cannot read the signing key %s: %s", cfg.signing_key_file, e)
+                return 2
+        inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
+        try:
+            bus = ZenohBus(cfg, me, inbox)
+        except LinkError as e:
+            log.error("%s", e)
+            return 1
+        try:
+            link = MavlinkLink(self.uav.mavlink, self.uav.sysid, signing_key=key)
+        except LinkError as e:
+            log.error("%s", e)
+            bus.close()
+            return 1
+        try:
+            return self._loop(bus, link)
+        finally:
+            link.close()
+            bus.close()
+
+    def _loop(self, bus: ZenohBus, link: MavlinkLink) -> int:
+        cfg, me = self.cfg, self.me
+        proto = SwarmProtocol(cfg, me, now=self.clock())
+        flight = Flight(cfg, me, link, clock=self.clock)
+        safety = SafetyMonitor(cfg.topology, me, r_c=cfg.r_c, guard_m=cfg.guard_m)
+        starter = threading.Thread(target=flight.startup, name="startup", daemon=True)
+        starter.start()
+        period = 1.0 / cfg.timing.setpoint_hz
+        next_state = next_routes = 0.0
+        link_was_ok = True
+        while not self._stop.is_set():
+            now = self.clock()
+            actions: list[Any] = []
+            while True:
+                try:
+                    item = bus.inbox.get_nowait()
+                except queue.Empty:
+                    break
+                actions += self._handle(proto, flight, bus, item, now)
+            if flight.failed is not None and proto.phase == Phase.STARTING:
+                log.error("UAV %d could not start: %s", me, flight.failed)
+                bus.publish(
+                    Event(t=now, code="startup_failed", text=flight.failed, uav=me, level="error")
+                )
+                return 1
+            if flight.ready.is_set() and proto.phase == Phase.STARTING:
+                proto.set_phase(Phase.READY, now)
+                log.info("UAV %d in formation, ready", me)
+            here = flight.local()
+            if here is not None:
+                proto.telemetry(here[0], here[1], now)
+            ok = link.alive()
+            if ok != link_was_ok and link.telemetry.heartbeat_t > 0:
+                actions += proto.link_lost(now) if not ok else proto.link_restored(now)
+                if not ok:
+                    flight.hold()
+                link_was_ok = ok
+            if here is not None and proto.phase in (Phase.READY, Phase.HOLD):
+                reports = {u: ((s.x, s.y), s.t) for u, s in proto.states.items()}
+                for peer, length in safety.check(here, reports, now):
+                    actions += proto.edge_alarm(peer, length, now)
+            actions += proto.tick(now)
+            self._execute(actions, bus, flight)
+            bus.serve_submissions(proto.is_coordinator)
+            if now >= next_state:
+                next_state = now + cfg.timing.state_period_s
+                t = link.telemetry
+                mode = link.flavour.mode_name(t.custom_mode) if link.flavour else ""
+                bus.publish(
+                    proto.state(
+                        now,
+                        mode=mode,
+                        armed=t.armed,
+                        battery=t.battery,
+                        alt=t.alt_rel if t.alt_rel == t.alt_rel else 0.0,
+                        vx=t.ve,
+                        vy=t.vn,
+                    )
+                )
+            if now >= next_routes:
+                next_routes = now + ROUTES_PERIOD_S
+                bus.publish(proto.routes())
+            if link_was_ok:
+                flight.stream(now)
+            self._stop.wait(max(0.0, period - (self.clock() - now)))
+        return 0
+
+    def _handle(
+        self, proto: SwarmProtocol, flight: Flight, bus: ZenohBus, item: tuple[Any, ...], now: float
+    ) -> list[Any]:
+        kind = item[0]
+        try:
+            if kind == "msg":
+                msg = item[1]
+                if (
+                    isinstance(msg, Command)
+                    and msg.cmd in ("land", "rtl")
+                    and msg.uav in (None, self.me)
+                ):
+                    proto.set_phase(Phase.LANDING, now)
+                    (flight.land if msg.cmd == "land" else flight.return_home)()
+                    return []
+                return proto.receive(msg, now)
+            if kind == "alive":
+                return proto.peer_alive(item[1], now)
+            if kind == "lost":
+                return proto.peer_lost(item[1], now)
+            if kind == "submit":
+                reply, actions = proto.submit(item[1], now)
+                item[2](reply)
+                return actions
+            if kind == "bad":
+                raise RemoteProtocolError(item[1])
+        except RemoteProtocolError as e:
+            log.warning("refused: %s", e)
+            return [
+                Publish(Event(t=now, code="refused", text=str(e), uav=self.me, level="warning"))
+            ]
+        except LinkError as e:
+            log.error("autopilot: %s", e)
+            return [
+                Publish(Event(t=now, code="link_error", text=str(e), uav=self.me, level="error"))
+            ]
+        return []
+
+    def _execute(self, actions: list[Any], bus: ZenohBus, flight: Flight) -> None:
+        for a in actions:
+            if isinstance(a, Publish):
+                bus.publish(a.msg)
+            elif isinstance(a, Send):
+                bus.send(a.uav, a.msg)
+            elif isinstance(a, Fly):
+                flight.fly(a.leg)
+            elif isinstance(a, Hold):
+                flight.hold()
+                log.warning("hold: %s", a.reason)
+            elif isinstance(a, Log):
+                getattr(log, a.level, log.info)(a.text)

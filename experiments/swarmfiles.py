@@ -1,0 +1,101 @@
+"""Turn a scenario into a runnable swarm: the agents' TOML and the mock fleet's TOML.
+
+The mock's home is the swarm's origin and each mock vehicle starts at its UAV's
+formation position, so the swarm takes off in formation. Ports are laid out
+from three bases: MAVLink (vehicle i streams to ``mavlink_base + i``),
+ground-truth observers (``observer_base + i``) and Zenoh (agent i listens on
+``zenoh_base + i``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from experiments.scenario import Scenario
+
+__all__ = ["SwarmFiles", "write_swarm_files"]
+
+ORIGIN = (47.397742, 8.545594, 488.0)
+"""Default origin: PX4 SITL's home."""
+
+
+@dataclass(frozen=True, slots=True)
+class SwarmFiles:
+    """Where the generated files are, and the ports they use."""
+
+    swarm: Path
+    sitl: Path
+    mavlink_base: int
+    observer_base: int
+    zenoh_base: int
+
+
+def write_swarm_files(
+    scenario: Scenario,
+    out_dir: Path,
+    *,
+    name: str = "demo",
+    mavlink_base: int = 14540,
+    observer_base: int = 24540,
+    zenoh_base: int = 7450,
+    flavour: str = "px4",
+    v_max: float = 8.0,
+    a_max: float = 1.5,
+    margin_m: float = 5.0,
+    altitude_m: float = 20.0,
+    area_half_m: float = 700.0,
+    ekf_delay_s: float = 2.0,
+    telemetry_hz: float = 20.0,
+) -> SwarmFiles:
+    """Write ``swarm.toml`` and ``sitl.toml`` for ``scenario`` into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lat, lon, alt = ORIGIN
+    a = area_half_m
+    lines = [
+        "[swarm]",
+        f'name = "{name}"',
+        f"origin = {{ lat = {lat}, lon = {lon}, alt = {alt} }}",
+        f"altitude_m = {altitude_m}",
+        "altitude_step_m = 3.0",
+        "layers = 3",
+        f"r_c = {scenario.r_c}",
+        f"r_s = {scenario.r_s}",
+        f"v_max = {v_max}",
+        f"a_max = {a_max}",
+        f"margin_m = {margin_m}",
+        "guard_m = 1.0",
+        f"area = [[{-a}, {-a}], [{a}, {-a}], [{a}, {a}], [{-a}, {a}]]",
+        f"edges = {[list(e) for e in scenario.edges]}",
+        "",
+        "[zenoh]",
+        'mode = "peer"',
+        "multicast_scouting = false",
+        "lease_ms = 1000",
+        "",
+    ]
+    sitl = [
+        f"home = [{lat}, {lon}, {alt}]",
+        f'flavour = "{flavour}"',
+        f"ekf_delay_s = {ekf_delay_s}",
+        f"telemetry_hz = {telemetry_hz}",
+        f"count = {len(scenario.uavs)}",
+        "",
+    ]
+    for i, u in enumerate(sorted(scenario.uavs, key=lambda u: u.id)):
+        lines += [
+            "[[uav]]",
+            f"id = {u.id}",
+            f"sysid = {i + 1}",
+            f'mavlink = "udpin:127.0.0.1:{mavlink_base + i}"',
+            f"x = {u.x}",
+            f"y = {u.y}",
+            f'zenoh_listen = "tcp/127.0.0.1:{zenoh_base + i}"',
+            "",
+        ]
+        sitl += ["[[vehicle]]", f"north_m = {u.y}", f"east_m = {u.x}", ""]
+    swarm_path = out_dir / "swarm.toml"
+    sitl_path = out_dir / "sitl.toml"
+    swarm_path.write_text("\n".join(lines))
+    sitl_path.write_text("\n".join(sitl))
+    return SwarmFiles(swarm_path, sitl_path, mavlink_base, observer_base, zenoh_base)
