@@ -16,7 +16,12 @@ from planner import Point, Topology
 
 
 def swarm_config(
-    topo: Topology, pos: dict[int, Point], *, margin: float = 0.0, **swarm: Any
+    topo: Topology,
+    pos: dict[int, Point],
+    *,
+    margin: float = 0.0,
+    zenoh_base: int = 17450,
+    **swarm: Any,
 ) -> SwarmConfig:
     """A swarm configuration around a planner topology (ports are never opened here)."""
     data = {
@@ -39,7 +44,7 @@ def swarm_config(
                 "mavlink": f"udpin:127.0.0.1:{14540 + i}",
                 "x": pos[u][0],
                 "y": pos[u][1],
-                "zenoh_listen": f"tcp/127.0.0.1:{17450 + i}",
+                "zenoh_listen": f"tcp/127.0.0.1:{zenoh_base + i}",
             }
             for i, u in enumerate(topo.ids)
         ],

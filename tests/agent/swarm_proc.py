@@ -118,6 +118,7 @@ class Swarm:
         self.logs: list[Path] = []
         self.inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
         self.received: list[Message] = []
+        self.received_at: list[float] = []
 
     def _spawn(self, name: str, *args: str) -> subprocess.Popen[bytes]:
         log = self.tmp / f"{name}.log"
@@ -172,6 +173,7 @@ class Swarm:
             return
         if item[0] == "msg":
             self.received.append(item[1])
+            self.received_at.append(time.time())
 
     def wait(self, pred: Any, timeout_s: float, what: str) -> None:
         deadline = time.time() + timeout_s

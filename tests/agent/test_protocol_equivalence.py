@@ -7,25 +7,20 @@ import math
 import numpy as np
 import pytest
 
-from agent.messages import Decision, RootElected, RoundStart
+from agent.config import SwarmConfig
+from agent.messages import Decision, Message, RootElected, RoundStart
 from planner import PlannerError, plan_target
 from tests.planner.swarms import random_swarm
 
 from .harness import Harness, swarm_config
 
 
-def _round_messages(h: Harness, r: int) -> tuple[RoundStart, RootElected | None]:
-    start = next(m for m in h.published if isinstance(m, RoundStart) and m.r == r)
-    root = next((m for m in h.published if isinstance(m, RootElected) and m.r == r), None)
-    return start, root
-
-
-def check_round(h: Harness, d: Decision) -> str:
+def check_round(cfg: SwarmConfig, published: list[Message], d: Decision) -> str:
     """Compare one decided round with planner.plan_target on the same inputs."""
-    start, elected = _round_messages(h, d.r)
+    start = next(m for m in published if isinstance(m, RoundStart) and m.r == d.r)
+    elected = next((m for m in published if isinstance(m, RootElected) and m.r == d.r), None)
     base = {i: (x, y) for i, x, y in start.base}
     existing = {i: (x, y) for i, x, y in start.existing}
-    cfg = h.cfg
     try:
         ref = plan_target(
             cfg.topology,
@@ -63,7 +58,7 @@ def fly_scenario(seed: int, k: int, m: int, *, drop: float) -> list[str]:
         assert reply.accepted
         n = len(h.decisions)
         h.run_until(lambda n=n: len(h.decisions) > n, timeout_s=120)
-        outcomes += [check_round(h, d) for d in h.decisions[n:]]
+        outcomes += [check_round(cfg, h.published, d) for d in h.decisions[n:]]
         if rng.random() < 0.6 or i == m - 1:
             h.settle()
     # every agent agrees on the final state

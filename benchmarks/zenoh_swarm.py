@@ -1,0 +1,167 @@
+"""K protocol agents on real Zenoh sessions in one process, with ideal airframes.
+
+Each agent is a :class:`~agent.protocol.SwarmProtocol` behind its own
+:class:`~agent.zenoh_bus.ZenohBus` (its own session, its own TCP endpoint on
+loopback, multicast off) and its own thread; the airframe is ideal — it is
+exactly where its committed leg says. Used by the Zenoh equivalence tests and
+by the agent latency benchmark, where the autopilot is not what is measured.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from typing import Any
+
+from agent.config import SwarmConfig
+from agent.errors import RemoteProtocolError
+from agent.messages import Decision, Message, TargetSubmit
+from agent.protocol import Phase, Publish, Send, SwarmProtocol
+from agent.zenoh_bus import ZenohBus
+
+__all__ = ["ZenohSwarm"]
+
+
+class _Agent(threading.Thread):
+    def __init__(self, cfg: SwarmConfig, me: int, swarm: ZenohSwarm) -> None:
+        super().__init__(daemon=True, name=f"agent-{me}")
+        self.cfg = cfg
+        self.me = me
+        self.swarm = swarm
+        self.inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
+        self.bus = ZenohBus(cfg, me, self.inbox)
+        self.proto = SwarmProtocol(cfg, me, now=time.time())
+        self.proto.set_phase(Phase.READY, time.time())
+        self.halt = threading.Event()
+        self.committed_at: dict[int, float] = {}
+
+    def run(self) -> None:
+        next_state = 0.0
+        while not self.halt.is_set():
+            now = time.time()
+            actions: list[Any] = []
+            try:
+                item = self.inbox.get(timeout=0.005)
+            except queue.Empty:
+                item = None
+            while item is not None:
+                actions += self._handle(item, time.time())
+                try:
+                    item = self.inbox.get_nowait()
+                except queue.Empty:
+                    item = None
+            now = time.time()
+            leg = self.proto.leg
+            if leg is not None:
+                self.proto.telemetry(*leg.setpoint(now)[0], now)
+            actions += self.proto.tick(now)
+            self._execute(actions)
+            self.bus.serve_submissions(self.proto.is_coordinator)
+            if now >= next_state:
+                next_state = now + self.cfg.timing.state_period_s
+                self.bus.publish(self.proto.state(now))
+
+    def _handle(self, item: tuple[Any, ...], now: float) -> list[Any]:
+        try:
+            if item[0] == "msg":
+                return self.proto.receive(item[1], now)
+            if item[0] == "alive":
+                return self.proto.peer_alive(item[1], now)
+            if item[0] == "lost":
+                return self.proto.peer_lost(item[1], now)
+            if item[0] == "submit":
+                reply, actions = self.proto.submit(item[1], now)
+                item[2](reply)
+                return actions
+        except RemoteProtocolError:
+            return []
+        return []
+
+    def _execute(self, actions: list[Any]) -> None:
+        for a in actions:
+            if isinstance(a, Publish):
+                self.bus.publish(a.msg)
+                if isinstance(a.msg, Decision):
+                    self.swarm.record(self.me, a.msg)
+            elif isinstance(a, Send):
+                self.bus.send(a.uav, a.msg)
+        if self.proto.committed.r not in self.committed_at:
+            self.committed_at[self.proto.committed.r] = time.time()
+
+
+class ZenohSwarm:
+    """Start K agents and a ground-station session; stop them all on exit."""
+
+    def __init__(self, cfg: SwarmConfig) -> None:
+        self.cfg = cfg
+        self.decisions: dict[int, Decision] = {}
+        self.published: list[Message] = []
+        self._lock = threading.Lock()
+        self.agents = [_Agent(cfg, u.id, self) for u in cfg.uavs]
+        self.gcs_inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
+        self.gcs = ZenohBus(cfg, None, self.gcs_inbox)
+
+    def record(self, me: int, d: Decision) -> None:
+        with self._lock:
+            self.decisions.setdefault(d.r, d)
+
+    def __enter__(self) -> ZenohSwarm:
+        for a in self.agents:
+            a.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for a in self.agents:
+            a.halt.set()
+        for a in self.agents:
+            a.join(timeout=2)
+            a.bus.close()
+        self.gcs.close()
+
+    def drain_gcs(self) -> None:
+        while True:
+            try:
+                item = self.gcs_inbox.get_nowait()
+            except queue.Empty:
+                return
+            if item[0] == "msg":
+                self.published.append(item[1])
+
+    def ready(self, timeout_s: float = 30.0) -> None:
+        """Wait until the coordinator sees every agent alive and ready."""
+        coord = min(self.agents, key=lambda a: a.me)
+        deadline = time.time() + timeout_s
+        while not coord.proto._ready(time.time()):
+            if time.time() > deadline:
+                raise TimeoutError("the swarm did not assemble")
+            time.sleep(0.05)
+
+    def submit(self, x: float, y: float) -> tuple[int, float]:
+        """Submit a target through the ground station's session; return (id, time sent)."""
+        t0 = time.time()
+        for _ in range(20):
+            reply = self.gcs.submit(TargetSubmit(x=float(x), y=float(y)))
+            if reply is not None and reply.accepted and reply.target_id is not None:
+                return reply.target_id, t0
+            time.sleep(0.1)
+        raise TimeoutError("no coordinator took the target")
+
+    def decision_for(self, target_id: int, timeout_s: float) -> Decision:
+        deadline = time.time() + timeout_s
+        while time.time() < deadline:
+            with self._lock:
+                for d in self.decisions.values():
+                    if d.target_id == target_id:
+                        return d
+            time.sleep(0.002)
+        raise TimeoutError(f"no decision for target {target_id}")
+
+    def all_committed(self, r: int, timeout_s: float) -> float:
+        """Wait until every agent has applied decision ``r``; return when the last one did."""
+        deadline = time.time() + timeout_s
+        while time.time() < deadline:
+            if all(r in a.committed_at for a in self.agents):
+                return max(a.committed_at[r] for a in self.agents)
+            time.sleep(0.002)
+        raise TimeoutError(f"decision {r} did not reach every agent")
