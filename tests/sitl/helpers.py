@@ -52,6 +52,9 @@ class Client:
             f"udpin:127.0.0.1:{port}", source_system=sysid, source_component=190
         )
         self.mav = self.conn.mav
+        # A test thread does not read while it polls ground truth; a larger buffer keeps
+        # the kernel from dropping one-off messages (ACKs, STATUSTEXT) in the meantime.
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True)
         hb = self.wait("HEARTBEAT", timeout_s=10)
@@ -77,7 +80,12 @@ class Client:
             pass
 
     def command(self, command: int, *params: float, timeout_s: float = 2.0) -> int:
-        """COMMAND_LONG; returns the COMMAND_ACK result."""
+        """COMMAND_LONG; returns the COMMAND_ACK result.
+
+        The backlog is drained first: a socket nobody read for a while has a full
+        kernel buffer, which would drop the ACK on arrival.
+        """
+        self.drain()
         p = [*params, *[0.0] * (7 - len(params))]
         self.mav.command_long_send(self.target, 1, command, 0, *p)
         ack = self.wait("COMMAND_ACK", lambda m: m.command == command, timeout_s)
@@ -85,7 +93,8 @@ class Client:
 
     def command_int(self, command: int, frame: int, params: tuple[float, float, float, float],
                     x: int, y: int, z: float, timeout_s: float = 2.0) -> int:
-        """COMMAND_INT; returns the COMMAND_ACK result."""
+        """COMMAND_INT; returns the COMMAND_ACK result (backlog drained first)."""
+        self.drain()
         self.mav.command_int_send(self.target, 1, frame, command, 0, 0, *params, x, y, z)
         ack = self.wait("COMMAND_ACK", lambda m: m.command == command, timeout_s)
         return int(ack.result)

@@ -121,6 +121,7 @@ def test_low_battery_triggers_rtl_and_lands_home() -> None:
             assert c.command_int(192, 0, (-1, 0, 0, math.nan), int(lat * 1e7),
                                  int(lon * 1e7), alt) == ACCEPTED
             wait_until(lambda: fleet.state(0).north_m > 29.0, 20)
+            c.drain()
             fleet.inject(0, Fault.LOW_BATTERY)
             c.wait("STATUSTEXT", lambda m: "Battery" in m.text, timeout_s=5)
             c.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout_s=5)  # RTL
@@ -145,14 +146,16 @@ def test_gps_loss_and_motor_failure_show_in_telemetry() -> None:
             fleet.clear_faults(0)
             c0.wait("GPS_RAW_INT", lambda m: m.fix_type == 3)
             c1.arm()
+            c1.drain()
             c1.mav.param_set_send(2, 1, b"MIS_TAKEOFF_ALT", 10.0, 9)
             c1.wait("PARAM_VALUE")
             assert c1.command(22, *[math.nan] * 7) == ACCEPTED
             wait_until(lambda: -fleet.state(1).down_m > 9.0, 20)
+            c1.drain()
             fleet.inject(1, Fault.MOTOR_FAILURE)
             c1.wait("HEARTBEAT", lambda m: m.system_status == 6, timeout_s=5)  # EMERGENCY
-            wait_until(lambda: fleet.state(1).down_m == 0.0, 10)
-            c1.wait("STATUSTEXT", lambda m: "Crash" in m.text, timeout_s=5)
+            c1.wait("STATUSTEXT", lambda m: "Crash" in m.text, timeout_s=10)
+            assert fleet.state(1).down_m == 0.0 and not fleet.state(1).armed
         finally:
             c0.close()
             c1.close()

@@ -23,6 +23,7 @@ def _takeoff(c: Client, flavour: str, alt: float) -> None:
         c.arm()
         assert c.command(22, 0, 0, 0, 0, 0, 0, alt) == ACCEPTED
     else:
+        c.drain()
         c.mav.param_set_send(c.target, 1, b"MIS_TAKEOFF_ALT", alt, mavlink.MAV_PARAM_TYPE_REAL32)
         echo = c.wait("PARAM_VALUE", lambda m: m.param_id == "MIS_TAKEOFF_ALT")
         assert echo.param_value == pytest.approx(alt)
@@ -129,6 +130,7 @@ def test_mission_upload_and_auto_flight(flavour: str) -> None:
             home = fleet.state(0).home
             items = [(16, 0, 0, 0)] if flavour == "ardupilot" else []  # ArduPilot's home slot
             items += [(22, 0, 0, 6), (16, 25, 0, 6), (16, 25, 25, 6), (20, 0, 0, 0)]
+            c.drain()
             c.mav.mission_count_send(c.target, 1, len(items))
             while True:
                 msg = c.wait(["MISSION_REQUEST_INT", "MISSION_ACK"])
