@@ -164,20 +164,20 @@ class _Committed:
     r: int
     dests: dict[int, Point]
     starts: dict[int, Point]
-    profile: Profile | None
+    t_dep: float
+    t_move: float
+    profile: Profile
     plan_targets: dict[int, Point] = field(default_factory=dict)
     waiting: list[XY] = field(default_factory=list)
 
     def position(self, uav: int, t: float) -> Point:
         """Where ``uav`` is on the committed plan at time ``t``."""
-        if self.profile is None:
-            return self.dests[uav]
         s, _ = self.profile.progress(t)
         a, b = self.starts[uav], self.dests[uav]
         return (a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]))
 
     def running(self, t: float) -> bool:
-        return self.profile is not None and t < self.profile.t_end
+        return t < self.profile.t_end
 
 
 @dataclass(slots=True)
@@ -248,14 +248,16 @@ class SwarmProtocol:
         self.phase = Phase.STARTING
         self.alive: set[int] = {me}
         self.states: dict[int, State] = {}
-        self.committed = _Committed(0, dict(config.formation), dict(config.formation), None)
+        still = Profile(0.0, 0.0, config.v_max, config.a_max)
+        f = dict(config.formation)
+        self.committed = _Committed(0, f, dict(f), 0.0, 0.0, still)
         self.targets: dict[int, _Target] = {}
         self.pending: list[int] = []  # accepted targets without a round yet
         self.fold_backlog: list[int] = []
         self.covered_reported: set[int] = set()
         self.round: _Round | None = None  # when coordinator
         self.part: _Part | None = None
-        self.leg: Leg | None = None
+        self.leg = Leg(f[me], f[me], still)
         self.alarms: dict[tuple[int, str], float] = {}
         self.held = False
         self.seq = 0
@@ -489,6 +491,8 @@ class SwarmProtocol:
             return []  # a repeat, or already decided
         if self.committed.r < m.after:
             return []  # the decision it builds on has not reached us yet; both are repeated
+        if not self.link_ok:
+            return []  # without an autopilot we do not plan
         base = _xy(m.base)
         if set(base) != set(self.topo.ids):
             raise RemoteProtocolError(f"round {m.r}: base does not list every UAV")
@@ -589,7 +593,7 @@ class SwarmProtocol:
             raise RemoteProtocolError(f"decision {m.r} does not list every UAV")
         profile = Profile(m.t_dep, m.t_move * self.cfg.v_max, self.cfg.v_max, self.cfg.a_max)
         self.committed = _Committed(
-            m.r, dests, starts, profile, _xy(m.plan_targets), list(m.waiting)
+            m.r, dests, starts, m.t_dep, m.t_move, profile, _xy(m.plan_targets), list(m.waiting)
         )
         self.next_round = max(self.next_round, m.r + 1)
         if self.part is not None and self.part.start.r <= m.r:
@@ -719,11 +723,9 @@ class SwarmProtocol:
     def _plan_fields(self) -> dict[str, object]:
         """The running plan, as every decision repeats it."""
         c = self.committed
-        if c.profile is None:
-            return {"t_dep": 0.0, "t_move": 0.0, "starts": _pack(c.dests), "dests": _pack(c.dests)}
         return {
-            "t_dep": c.profile.t_dep,
-            "t_move": c.profile.length / self.cfg.v_max,
+            "t_dep": c.t_dep,
+            "t_move": c.t_move,
             "starts": _pack(c.starts),
             "dests": _pack(c.dests),
         }
@@ -789,6 +791,9 @@ class SwarmProtocol:
                 missing = [u for u in self.topo.ids if u not in rd.kma]
             elif rd.phase == "ulmc":
                 missing = [u for u in self.topo.ids if u not in rd.ulmc]
+            blind = [u for u, st in self.states.items() if not st.link_ok]
+            if blind or not self.link_ok:
+                return self._abort(now, f"UAV(s) {blind or [self.me]} lost their autopilot")
             if missing and now - rd.phase_since > tm.bid_timeout_s:
                 return self._abort(now, f"no {rd.phase.upper()} bid from UAV(s) {missing}")
             if rd.phase == "tp3" and now - rd.phase_since > tm.tp3_timeout_s:

@@ -85,6 +85,8 @@ class Harness:
         self.holds: dict[int, list[Hold]] = {u: [] for u in self.protos}
         self.published: list[Message] = []
         self.check = check
+        self.silent: set[int] = set()
+        self.drop_if: Callable[[int, Message], bool] = lambda dst, msg: False
         for p in self.protos.values():
             for q in self.protos:
                 self.handle(p.me, p.peer_alive(q, self.now))
@@ -92,6 +94,8 @@ class Harness:
         self.broadcast_states()
 
     def handle(self, src: int, actions: list) -> None:
+        if src in self.silent:
+            return
         for a in actions:
             if isinstance(a, Publish):
                 self.published.append(a.msg)
@@ -108,7 +112,7 @@ class Harness:
                 self.holds[src].append(a)
 
     def _enqueue(self, dst: int, msg: Message) -> None:
-        if self.rng.random() < self.drop:
+        if dst in self.silent or self.drop_if(dst, msg) or self.rng.random() < self.drop:
             return
         at = self.now + self.rng.uniform(*self.latency)
         heapq.heappush(self.queue, (at, next(self._n), dst, encode(msg)))

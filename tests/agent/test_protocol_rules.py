@@ -1,0 +1,131 @@
+"""Protocol rules, scripted through the in-memory harness: aborts, holds, refusals, duplicates."""
+
+from __future__ import annotations
+
+import pytest
+
+from agent.errors import RemoteProtocolError
+from agent.messages import Command, Decision, HelpRequest, KmaBid, State, TargetStatus
+from agent.protocol import Hold, Phase
+from planner import Topology
+
+from .harness import Harness, swarm_config
+
+
+def line(k: int = 4, gap: float = 60.0) -> Harness:
+    topo = Topology(range(k), [(i, i + 1) for i in range(k - 1)])
+    pos = {i: (gap * i, 0.0) for i in range(k)}
+    return Harness(swarm_config(topo, pos), seed=1)
+
+
+def test_a_silent_uav_aborts_the_round_and_nothing_moves() -> None:
+    h = line()
+    h.silent.add(3)
+    reply = h.submit(400.0, 0.0)
+    assert reply.accepted
+    h.run_until(lambda: bool(h.decisions), timeout_s=10)
+    d = h.decisions[-1]
+    assert d.outcome == "aborted" and "[3]" in d.reason
+    assert not any(h.flown[u] for u in h.protos)
+    given_up = [m for m in h.published if isinstance(m, TargetStatus) and m.status == "given_up"]
+    assert given_up and given_up[0].target_id == reply.target_id
+
+
+def test_a_round_commits_everywhere_and_everyone_flies_its_leg() -> None:
+    h = line()
+    h.submit(400.0, 0.0)
+    h.run_until(lambda: bool(h.decisions), timeout_s=10)
+    assert h.decisions[-1].outcome == "committed"
+    h.run_until(lambda: all(h.flown[u] for u in h.protos), timeout_s=2)
+    legs = {u: h.flown[u][-1].leg for u in h.protos}
+    assert len({leg.profile for leg in legs.values()}) == 1  # one common profile
+    t_mid = legs[0].profile.t_dep + legs[0].profile.duration / 2
+    mid = {u: leg.setpoint(t_mid)[0] for u, leg in legs.items()}
+    assert not h.cfg.topology.violations(mid, h.cfg.r_c)
+
+
+def test_an_edge_alarm_holds_the_swarm_and_resume_rebases() -> None:
+    h = line()
+    actions = h.protos[2].edge_alarm(3, 69.5, h.now)
+    h.handle(2, actions)
+    h.run_until(lambda: all(h.holds[u] for u in h.protos), timeout_s=2)
+    assert all(p.phase == Phase.HOLD for p in h.protos.values())
+    h.submit(400.0, 0.0)
+    for _ in range(100):
+        h.step()
+    assert not h.decisions  # no round while held
+    for u in h.protos:
+        h.handle(u, h.protos[u].receive(Command(cmd="resume"), h.now))
+    h.broadcast_states()
+    h.run_until(
+        lambda: any(d.outcome == "committed" and d.target_id != -1 for d in h.decisions), 20
+    )
+
+
+def test_losing_a_neighbour_holds() -> None:
+    h = line()
+    out = h.protos[1].peer_lost(2, h.now)
+    assert any(isinstance(a, Hold) for a in out)
+    assert not any(isinstance(a, Hold) for a in h.protos[0].peer_lost(3, h.now))
+
+
+def test_unknown_ids_and_strangers_are_refused() -> None:
+    h = line()
+    p = h.protos[0]
+    with pytest.raises(RemoteProtocolError, match="unknown UAV 42"):
+        p.receive(State(uav=42, t=h.now, phase="ready"), h.now)
+    with pytest.raises(RemoteProtocolError, match="unknown UAV 9"):
+        p.receive(KmaBid(r=1, uav=9, disturbed=0, distance=1.0), h.now)
+    with pytest.raises(RemoteProtocolError, match="not a neighbour"):
+        p.receive(HelpRequest(r=1, req=1, src=3, dst=0, aim_x=0, aim_y=0, src_x=0, src_y=0), h.now)
+
+
+def test_submissions_outside_the_area_duplicates_and_id_clashes() -> None:
+    h = line()
+    out = h.submit(99_999.0, 0.0)
+    assert not out.accepted and "outside the operating area" in out.reason
+    a = h.submit(100.0, 10.0, target_id=7)
+    again = h.submit(100.0, 10.0, target_id=7)
+    assert a.accepted and again.accepted and again.seq == a.seq and again.reason == "duplicate"
+    clash = h.submit(-100.0, 10.0, target_id=7)
+    assert not clash.accepted and "already used" in clash.reason
+
+
+def test_only_the_coordinator_takes_targets() -> None:
+    h = line()
+    from agent.messages import TargetSubmit
+
+    reply, _ = h.protos[2].submit(TargetSubmit(x=1.0, y=1.0), h.now)
+    assert not reply.accepted and "UAV 0 is" in reply.reason
+
+
+def test_a_uav_that_missed_the_commit_catches_up_from_the_repeats() -> None:
+    h = line()
+    missed = []
+
+    def lose_first_decision(dst: int, msg: object) -> bool:
+        if dst == 3 and isinstance(msg, Decision) and not missed:
+            missed.append(msg)
+            return True
+        return False
+
+    h.drop_if = lose_first_decision
+    h.submit(200.0, 30.0)
+    h.run_until(lambda: bool(h.decisions), timeout_s=10)
+    assert missed and h.decisions[-1].outcome == "committed"
+    h.run_until(lambda: h.protos[3].committed.r == h.decisions[-1].r, 2)
+    d = h.decisions[-1]
+    leg = h.flown[3][-1].leg
+    assert leg.start == next((x, y) for i, x, y in d.starts if i == 3)
+    assert leg.dest == next((x, y) for i, x, y in d.dests if i == 3)
+    assert leg.profile == h.flown[0][-1].leg.profile
+
+
+def test_a_uav_without_its_autopilot_stops_planning() -> None:
+    h = line()
+    h.handle(2, h.protos[2].link_lost(h.now))
+    h.broadcast_states()
+    h.submit(200.0, 0.0)
+    for _ in range(200):
+        h.step()
+    assert not any(d.outcome == "committed" for d in h.decisions)
