@@ -113,10 +113,6 @@ class Endpoint:
         """The local port the vehicle sends from (and receives on)."""
         return int(self.sock.getsockname()[1])
 
-    def fileno(self) -> int:
-        """The socket's descriptor, for selectors."""
-        return self.sock.fileno()
-
     def close(self) -> None:
         """Close the socket."""
         self.sock.close()

@@ -205,11 +205,7 @@ class Snapshot:
     mission_seq: int
     mission_count: int
     speed_limit_m_s: float
-
-    @property
-    def relative_alt_m(self) -> float:
-        """True height above home."""
-        return -self.down_m
+    """The horizontal speed limit in force (after DO_CHANGE_SPEED)."""
 
 
 @dataclass(slots=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import pytest
 
@@ -32,7 +33,7 @@ def test_flags_build_the_fleet_config() -> None:
     assert (cfg.environment.gps_noise_m, cfg.environment.seed) == (0.5, 9)
 
 
-def test_flags_override_the_config_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_flags_override_the_config_file(tmp_path: Path) -> None:
     path = tmp_path / "f.toml"
     path.write_text('flavour = "px4"\nspeedup = 3\n[[vehicle]]\nnorth_m = 1\neast_m = 1\n'
                     "[[vehicle]]\nnorth_m = 2\neast_m = 2\n")

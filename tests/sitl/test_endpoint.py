@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 import time
+from collections.abc import Callable, Iterator
 
 import pytest
 from hypothesis import given, settings
@@ -28,8 +29,12 @@ def _cmd() -> mavlink.MAVLink_message:
     return mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
 
 
+Pair = Callable[..., tuple[Endpoint, socket.socket]]
+
+
 @pytest.fixture
-def pair():  # type: ignore[no-untyped-def]
+def pair() -> Iterator[Pair]:
+    """Make endpoints that stream to one shared client socket."""
     client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     client.bind(("127.0.0.1", 0))
     client.settimeout(2.0)
@@ -67,7 +72,7 @@ def test_split_frames_handles_concatenation_and_junk() -> None:
     assert junk == 4
 
 
-def test_several_frames_in_one_datagram_are_all_decoded(pair) -> None:  # type: ignore[no-untyped-def]
+def test_several_frames_in_one_datagram_are_all_decoded(pair: Pair) -> None:
     ep, sock = pair()
     mav = _client()
     data = _cmd().pack(mav) + mavlink.MAVLink_timesync_message(0, 5).pack(mav)
@@ -103,7 +108,7 @@ def test_corrupted_frames_are_counted_not_raised(index: int, xor: int) -> None:
             ep.close()
 
 
-def test_signing_drops_unsigned_wrongly_signed_and_replayed(pair) -> None:  # type: ignore[no-untyped-def]
+def test_signing_drops_unsigned_wrongly_signed_and_replayed(pair: Pair) -> None:
     ep, sock = pair(SigningConfig(KEY))
     good = _cmd().pack(_client(KEY))
     assert [m.get_type() for m in _deliver(ep, sock, good)] == ["COMMAND_LONG"]
@@ -117,14 +122,14 @@ def test_signing_drops_unsigned_wrongly_signed_and_replayed(pair) -> None:  # ty
     assert [m.get_type() for m in _deliver(ep, sock, heartbeat)] == ["HEARTBEAT"]
 
 
-def test_unsigned_exceptions_are_configurable(pair) -> None:  # type: ignore[no-untyped-def]
+def test_unsigned_exceptions_are_configurable(pair: Pair) -> None:
     ep, sock = pair(SigningConfig(KEY, frozenset()))
     heartbeat = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(_client())
     assert _deliver(ep, sock, heartbeat) == []
     assert ep.stats["unsigned"] == 1
 
 
-def test_telemetry_goes_out_signed(pair) -> None:  # type: ignore[no-untyped-def]
+def test_telemetry_goes_out_signed(pair: Pair) -> None:
     ep, sock = pair(SigningConfig(KEY))
     ep.send([mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)], [sock.getsockname()])
     data, _ = sock.recvfrom(1024)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Sequence
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -280,7 +281,7 @@ def test_set_position_target_ignored_outside_guided_silently() -> None:
     assert h.proto.stats["ignored_setpoint"] == 1
 
 
-def _upload(h: Harness, items: list[tuple[int, int, float, float, float]]) -> list[str]:
+def _upload(h: Harness, items: Sequence[tuple[int, int, float, float, float]]) -> list[str]:
     """Upload (command, frame, north, east, alt) items; returns the reply types seen."""
     seen = []
     replies = h.send(mavlink.MAVLink_mission_count_message(1, 1, len(items)))

@@ -146,7 +146,7 @@ def test_mission_upload_and_auto_flight(flavour: str) -> None:
             c.arm()
             assert c.command(300) == ACCEPTED  # MISSION_START
             first = 1 if flavour == "ardupilot" else 0
-            reached = []
+            reached: list[int] = []
             deadline = time.monotonic() + 60
             while len(reached) < len(items) - first - 1 and time.monotonic() < deadline:
                 msg = c.conn.recv_match(type="MISSION_ITEM_REACHED", blocking=True, timeout=0.5)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -30,7 +31,7 @@ class Sim:
             self.t += DT
             self.v.step(DT, self.t)
 
-    def run_until(self, pred, limit_s: float) -> float:  # type: ignore[no-untyped-def]
+    def run_until(self, pred: Callable[[], bool], limit_s: float) -> float:
         start = self.t
         while not pred():
             assert self.t - start < limit_s, "condition not reached in sim time"
@@ -209,7 +210,7 @@ def test_px4_offboard_needs_a_stream_and_falls_back_to_hold() -> None:
     assert sim.v.mode is Mode.OFFBOARD
     assert sim.v.k.pos[0] > 5.0
     sim.run(1.2)  # COM_OF_LOSS_T = 1 s
-    assert sim.v.mode is Mode.HOLD
+    assert sim.v.snapshot().mode is Mode.HOLD
     texts = [e.text for e in sim.v.drain_events() if isinstance(e, StatusText)]
     assert any("offboard loss" in t for t in texts)
 
@@ -318,7 +319,7 @@ def test_auto_flies_waypoints_and_reports_them(ap: Autopilot) -> None:
     sim.v.set_mission(tuple(items))
     assert sim.v.arm().result is Result.ACCEPTED
     assert sim.v.start_mission().result is Result.ACCEPTED
-    reached = []
+    reached: list[int] = []
 
     def landed() -> bool:
         reached.extend(e.seq for e in sim.v.drain_events() if isinstance(e, ItemReached))
@@ -385,3 +386,14 @@ def test_idle_armed_vehicle_disarms_after_delay() -> None:
     assert sim.v.armed
     sim.run(2.0)
     assert not sim.v.armed
+
+
+def test_px4_auto_takeoff_mode_via_set_mode() -> None:
+    sim = Sim(PX4(), MIS_TAKEOFF_ALT=4.0)
+    sim.run(0.1)
+    takeoff = sim.v.ap.custom_mode_for(Mode.TAKEOFF)
+    assert sim.v.set_mode(takeoff).result is Result.DENIED  # disarmed
+    sim.v.arm()
+    assert sim.v.set_mode(takeoff).result is Result.ACCEPTED
+    sim.run_until(lambda: sim.v.snapshot().mode is Mode.HOLD, 20)
+    assert -sim.v.k.pos[2] == pytest.approx(4.0, abs=0.2)
