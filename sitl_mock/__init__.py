@@ -15,7 +15,8 @@ from sitl_mock.endpoint import SigningConfig
 from sitl_mock.fleet import Fleet
 from sitl_mock.geo import GeoPoint
 from sitl_mock.states import Fault, LandedState, Mode, Result
-from sitl_mock.vehicle import Environment, Setpoint, Snapshot, Vehicle
+from sitl_mock.values import Environment, MissionItem, Outcome, Setpoint, Snapshot
+from sitl_mock.vehicle import Vehicle
 
 __all__ = [
     "AUTOPILOTS",
@@ -29,7 +30,9 @@ __all__ = [
     "FleetConfig",
     "GeoPoint",
     "LandedState",
+    "MissionItem",
     "Mode",
+    "Outcome",
     "Result",
     "Setpoint",
     "SigningConfig",

@@ -29,7 +29,7 @@ from sitl_mock.config import FleetConfig, load_toml
 from sitl_mock.endpoint import SigningConfig
 from sitl_mock.geo import GeoPoint
 from sitl_mock.states import Fault
-from sitl_mock.vehicle import Environment
+from sitl_mock.values import Environment
 
 __all__ = ["add_arguments", "run"]
 
@@ -68,9 +68,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--observer-base-port", type=int, help="read-only telemetry copies")
     parser.add_argument("--control-port", type=int, help="UDP port of the control endpoint")
     parser.add_argument("--signing-key", help="64 hex digits: enforce MAVLink 2 signing")
-    parser.add_argument("--allow-unsigned", type=_ids, default=None, metavar="IDS",
-                        help="message ids accepted unsigned under signing (default 0,109: "
-                        "HEARTBEAT, RADIO_STATUS; '' for none)")
+    parser.add_argument(
+        "--allow-unsigned",
+        type=_ids,
+        default=None,
+        metavar="IDS",
+        help="message ids accepted unsigned under signing (default 0,109: "
+        "HEARTBEAT, RADIO_STATUS; '' for none)",
+    )
     parser.add_argument("--speedup", type=float, help="sim seconds per wall second (1)")
     parser.add_argument("--ekf-delay", type=float, help="seconds before arming is possible (3)")
     parser.add_argument("--telemetry-hz", type=float, help="position/attitude rate (10)")
@@ -90,8 +95,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     status = actions.add_parser("status", help="print the fleet's state as JSON")
     for action in (fault, clear, status):
         # SUPPRESS keeps a --control-port given before the action from being reset.
-        action.add_argument("--control-port", type=int, default=argparse.SUPPRESS,
-                            help="the fleet's control endpoint port")
+        action.add_argument(
+            "--control-port",
+            type=int,
+            default=argparse.SUPPRESS,
+            help="the fleet's control endpoint port",
+        )
 
 
 def _config(args: argparse.Namespace) -> FleetConfig:
@@ -110,8 +119,12 @@ def _config(args: argparse.Namespace) -> FleetConfig:
     kwargs.update({k: v for k, v in flags.items() if v is not None})
     if args.signing_key:
         kwargs["signing"] = SigningConfig.from_hex(args.signing_key, args.allow_unsigned)
-    env = {"wind_ned_m_s": args.wind, "gust_m_s": args.gust, "gps_noise_m": args.gps_noise,
-           "seed": args.seed}
+    env = {
+        "wind_ned_m_s": args.wind,
+        "gust_m_s": args.gust,
+        "gps_noise_m": args.gps_noise,
+        "seed": args.seed,
+    }
     env = {k: v for k, v in env.items() if v is not None}
     if env:
         kwargs["environment"] = replace(kwargs.get("environment", Environment()), **env)

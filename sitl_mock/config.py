@@ -16,7 +16,7 @@ from typing import Any
 from sitl_mock.autopilots import AUTOPILOTS
 from sitl_mock.endpoint import SigningConfig
 from sitl_mock.geo import GeoPoint, ned_from_geo
-from sitl_mock.vehicle import Environment
+from sitl_mock.values import Environment
 
 __all__ = ["DEFAULT_HOME", "FleetConfig", "grid_positions", "load_toml"]
 

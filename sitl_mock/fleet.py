@@ -32,7 +32,8 @@ from sitl_mock.params import ParamTable
 from sitl_mock.protocol import VehicleProtocol
 from sitl_mock.states import Fault
 from sitl_mock.telemetry import default_rates_hz
-from sitl_mock.vehicle import Snapshot, Vehicle
+from sitl_mock.values import Snapshot
+from sitl_mock.vehicle import Vehicle
 
 __all__ = ["Fleet"]
 

@@ -17,7 +17,7 @@ from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl_mock.vehicle import MissionItem
+from sitl_mock.values import MissionItem
 
 __all__ = ["MAX_ITEMS", "MissionTransfer"]
 

@@ -26,7 +26,8 @@ from sitl_mock.geo import ned_from_geo
 from sitl_mock.mission import MissionTransfer
 from sitl_mock.states import Result, Severity
 from sitl_mock.telemetry import BUILDERS, StreamScheduler, autopilot_version
-from sitl_mock.vehicle import ItemReached, MissionCurrent, Outcome, Setpoint, StatusText, Vehicle
+from sitl_mock.values import ItemReached, MissionCurrent, Outcome, Setpoint, StatusText
+from sitl_mock.vehicle import Vehicle
 
 __all__ = ["Command", "VehicleProtocol"]
 

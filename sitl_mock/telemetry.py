@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_mock.autopilots import Autopilot
 from sitl_mock.states import Mode
-from sitl_mock.vehicle import Snapshot
+from sitl_mock.values import Snapshot
 
 __all__ = ["BUILDERS", "DEFAULT_RATES_HZ", "StreamScheduler", "autopilot_version", "heartbeat"]
 

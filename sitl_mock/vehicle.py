@@ -9,15 +9,11 @@ COMMAND_ACK result and an optional STATUSTEXT) and :meth:`Vehicle.step`, which
 advances physics by ``dt``. There are no sockets, clocks or threads here, so
 tests drive it deterministically.
 
-Guidance turns the current mode into a :class:`Setpoint` (per-axis position
-and/or velocity in NED metres relative to home, the EKF origin). The controller
-is ArduCopter's shape: a square-root position controller (linear near the
-target, ``sqrt(2·a·d)`` further out, so the vehicle brakes at the acceleration
-limit and does not overshoot) plus the setpoint's velocity as feed-forward,
-limited to the horizontal and vertical speed limits; a first-order velocity
-loop then asks for an acceleration limited to the acceleration limits. So a
-goto starts from rest and ramps up, and a moving setpoint with consistent
-velocity feed-forward is tracked with almost no lag.
+Guidance turns the current mode into a :class:`~sitl_mock.values.Setpoint`
+(per-axis position and/or velocity in NED metres from home, the EKF origin);
+:func:`sitl_mock.kinematics.track` flies it within the speed and acceleration
+limits in force, so a goto starts from rest and ramps up, and a moving setpoint
+with consistent velocity feed-forward is tracked with almost no lag.
 
 Flavour differences come from :class:`~sitl_mock.autopilots.Autopilot`; the
 parameters from :class:`~sitl_mock.params.ParamTable`. Things the protocol has
@@ -28,40 +24,32 @@ and are taken with :meth:`Vehicle.drain_events`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
 from sitl_mock.autopilots import Autopilot
 from sitl_mock.geo import GeoPoint, geo_from_ned, ned_from_geo
+from sitl_mock.kinematics import Body, Limits, Wind, fall, tilt, track
 from sitl_mock.params import ParamTable
 from sitl_mock.states import FailsafeAction, Fault, LandedState, Mode, Result, Severity
+from sitl_mock.values import (
+    ACCEPTED,
+    Environment,
+    Event,
+    ItemReached,
+    MissionCurrent,
+    MissionItem,
+    Outcome,
+    Setpoint,
+    Snapshot,
+    StatusText,
+)
 
-__all__ = [
-    "Environment",
-    "ItemReached",
-    "MissionCurrent",
-    "MissionItem",
-    "Outcome",
-    "Setpoint",
-    "Snapshot",
-    "StatusText",
-    "Vehicle",
-]
+__all__ = ["SPEED_CAP_M_S", "Vehicle"]
 
-GRAVITY_M_S2 = 9.80665
-POS_GAIN = 1.0
-"""Position loop gain, 1/s (ArduCopter PSC_POSXY_P)."""
-VEL_GAIN = 4.0
-"""Velocity loop gain, 1/s: how fast the velocity follows its demand."""
-BRAKE_MARGIN = 0.9
-"""Fraction of the acceleration limit the braking curve plans with, so that the
-velocity loop's lag does not turn into overshoot."""
-YAW_RATE_RAD_S = math.radians(90.0)
 SPEED_CAP_M_S = 20.0
 """Largest horizontal speed DO_CHANGE_SPEED accepts (ArduCopter's WPNAV_SPEED maximum)."""
-WIND_DRAG_1_S = 0.3
-"""Linear drag coefficient coupling the wind into the airframe."""
 LAND_ALT_LOW_M = 10.0
 """Below this height the vehicle descends at the slow landing speed."""
 BATTERY_FULL_V = 16.8
@@ -78,154 +66,6 @@ _POSITION_MODES = frozenset(
     {Mode.HOLD, Mode.GUIDED, Mode.OFFBOARD, Mode.AUTO, Mode.TAKEOFF, Mode.RTL}
 )
 _UNARMABLE_MODES = frozenset({Mode.RTL, Mode.LAND})
-
-
-@dataclass(frozen=True, slots=True)
-class Outcome:
-    """Result of a command: the COMMAND_ACK result and an optional STATUSTEXT."""
-
-    result: Result
-    text: str | None = None
-
-
-ACCEPTED = Outcome(Result.ACCEPTED)
-
-
-@dataclass(frozen=True, slots=True)
-class StatusText:
-    """An event: tell the operator something (STATUSTEXT)."""
-
-    severity: Severity
-    text: str
-
-
-@dataclass(frozen=True, slots=True)
-class ItemReached:
-    """An event: mission item ``seq`` was reached (MISSION_ITEM_REACHED)."""
-
-    seq: int
-
-
-@dataclass(frozen=True, slots=True)
-class MissionCurrent:
-    """An event: the current mission item changed (MISSION_CURRENT)."""
-
-    seq: int
-
-
-Event = StatusText | ItemReached | MissionCurrent
-
-
-@dataclass(frozen=True, slots=True)
-class Setpoint:
-    """A guidance target in NED metres/m·s⁻¹ from home; None leaves an axis free.
-
-    An axis with a position is position-controlled, with the velocity (if any)
-    as feed-forward; an axis with only a velocity is velocity-controlled.
-    """
-
-    north_m: float | None = None
-    east_m: float | None = None
-    down_m: float | None = None
-    vn_m_s: float | None = None
-    ve_m_s: float | None = None
-    vd_m_s: float | None = None
-    yaw_rad: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "yaw_rad"):
-            v = getattr(self, name)
-            if v is not None and not math.isfinite(v):
-                raise ValueError(f"setpoint {name} is not finite")
-
-
-@dataclass(frozen=True, slots=True)
-class MissionItem:
-    """One MISSION_ITEM_INT, as uploaded (x/y are degrees·1e7 in global frames)."""
-
-    seq: int
-    frame: int
-    command: int
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    x: int = 0
-    y: int = 0
-    z: float = 0.0
-    autocontinue: int = 1
-
-
-@dataclass(frozen=True, slots=True)
-class Environment:
-    """Disturbances: steady wind plus gusts, and GPS noise, all from one seed."""
-
-    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Steady wind velocity (towards which it blows), NED."""
-    gust_m_s: float = 0.0
-    """Standard deviation of the gust velocity (a first-order random process)."""
-    gps_noise_m: float = 0.0
-    """Standard deviation of the horizontal position error; vertical is 1.5×."""
-    seed: int = 0
-    """Seed of the vehicle's random generator (vehicle i uses seed + i)."""
-
-
-@dataclass(frozen=True, slots=True)
-class Snapshot:
-    """What the vehicle looks like at one instant: true and estimated state."""
-
-    time_s: float
-    armed: bool
-    mode: Mode
-    custom_mode: int
-    landed_state: LandedState
-    north_m: float
-    east_m: float
-    down_m: float
-    vn_m_s: float
-    ve_m_s: float
-    vd_m_s: float
-    est_north_m: float
-    est_east_m: float
-    est_down_m: float
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    """Estimated altitude AMSL."""
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-    battery_soc: float
-    battery_v: float
-    battery_a: float
-    gps_ok: bool
-    position_ok: bool
-    motors_ok: bool
-    home: GeoPoint
-    mission_seq: int
-    mission_count: int
-    speed_limit_m_s: float
-    """The horizontal speed limit in force (after DO_CHANGE_SPEED)."""
-
-
-@dataclass(slots=True)
-class _Kinematics:
-    pos: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    vel: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    acc: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    yaw: float = 0.0
-
-
-def _sqrt_controller(error: float, gain: float, accel: float) -> float:
-    """Speed towards a target ``error`` metres away that stops within ``accel``."""
-    linear = accel / (gain * gain)
-    if error <= linear:
-        return gain * error
-    return math.sqrt(2.0 * accel * (error - linear / 2.0))
-
-
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class Vehicle:
@@ -247,12 +87,13 @@ class Vehicle:
         self.ekf_delay_s = ekf_delay_s
         self.env = environment or Environment()
         self.rng = rng or np.random.default_rng(self.env.seed)
+        self.wind = Wind(self.env, self.rng)
         self.now = 0.0
         self.armed = False
         self.mode = autopilot.boot_mode
         self.custom_mode = autopilot.custom_mode_for(autopilot.boot_mode)
         self.landed = True
-        self.k = _Kinematics()
+        self.k = Body()
         self.target: Setpoint | None = None
         self.soc = 1.0
         self.current_a = 0.0
@@ -277,7 +118,6 @@ class Vehicle:
         self._rtl_alt = 0.0
         self._item_reached_at: float | None = None
         self._item_anchor: tuple[float, float] | None = None
-        self._gust = [0.0, 0.0, 0.0]
 
     # ----------------------------------------------------------------- queries
 
@@ -306,7 +146,7 @@ class Vehicle:
             dn = de = dd = 0.0
         en, ee, ed = k.pos[0] + dn, k.pos[1] + de, k.pos[2] + dd
         lat, lon, alt = geo_from_ned(self.home, en, ee, ed)
-        roll, pitch = self._tilt()
+        roll, pitch = tilt(k)
         return Snapshot(
             time_s=self.now,
             armed=self.armed,
@@ -348,12 +188,6 @@ class Vehicle:
         if self.mode is Mode.LAND or (self.mode is Mode.RTL and self._rtl_phase == "land"):
             return LandedState.LANDING
         return LandedState.IN_AIR
-
-    def _tilt(self) -> tuple[float, float]:
-        an, ae = self.k.acc[0], self.k.acc[1]
-        c, s = math.cos(self.k.yaw), math.sin(self.k.yaw)
-        forward, right = an * c + ae * s, -an * s + ae * c
-        return math.atan2(right, GRAVITY_M_S2), -math.atan2(forward, GRAVITY_M_S2)
 
     def _voltage(self) -> float:
         return (
@@ -606,16 +440,10 @@ class Vehicle:
             self._check_auto_disarm()
 
     def _fall(self, dt: float) -> None:
-        k = self.k
-        k.acc = [-WIND_DRAG_1_S * k.vel[0], -WIND_DRAG_1_S * k.vel[1], GRAVITY_M_S2]
-        for i in range(3):
-            k.vel[i] += k.acc[i] * dt
-            k.pos[i] += k.vel[i] * dt
-        if k.pos[2] >= 0.0:
-            impact = k.vel[2]
-            k.pos[2] = 0.0
-            k.vel = [0.0, 0.0, 0.0]
-            k.acc = [0.0, 0.0, 0.0]
+        fall(self.k, dt)
+        if self.k.pos[2] >= 0.0:
+            impact = self.k.vel[2]
+            self.k.rest_on_ground()
             self.landed = True
             self._taking_off = False
             if self.armed:
@@ -623,65 +451,21 @@ class Vehicle:
             self._say(Severity.CRITICAL, f"Crash: hit the ground at {impact:.1f} m/s")
 
     def _track(self, sp: Setpoint, dt: float) -> None:
-        """Square-root position control with feed-forward, speed and accel limits."""
-        k = self.k
-        p, v = k.pos, k.vel
-        accel_h = self.params.si("accel_h")
-        accel_z = self.params.si("accel_z")
-        vn = sp.vn_m_s or 0.0
-        ve = sp.ve_m_s or 0.0
-        if sp.north_m is not None and sp.east_m is not None:
-            en, ee = sp.north_m - p[0], sp.east_m - p[1]
-            dist = math.hypot(en, ee)
-            if dist > 1e-9:
-                s = _sqrt_controller(dist, POS_GAIN, accel_h * BRAKE_MARGIN)
-                vn += en / dist * s
-                ve += ee / dist * s
-        limit = self._speed_limit_h()
-        speed = math.hypot(vn, ve)
-        if speed > limit:
-            vn, ve = vn * limit / speed, ve * limit / speed
-        vd = sp.vd_m_s or 0.0
-        if sp.down_m is not None:
-            ed = sp.down_m - p[2]
-            vd += math.copysign(_sqrt_controller(abs(ed), POS_GAIN, accel_z * BRAKE_MARGIN), ed)
+        """Fly one step towards ``sp`` within the limits in force; detect touchdown."""
         up = self._speed_up if self._speed_up is not None else self.params.si("speed_up")
         dn = self._speed_dn if self._speed_dn is not None else self.params.si("speed_dn")
-        vd = min(max(vd, -up), dn)
-        an, ae = VEL_GAIN * (vn - v[0]), VEL_GAIN * (ve - v[1])
-        a = math.hypot(an, ae)
-        if a > accel_h:
-            an, ae = an * accel_h / a, ae * accel_h / a
-        ad = min(max(VEL_GAIN * (vd - v[2]), -accel_z), accel_z)
-        k.acc = [an, ae, ad]
-        wind = self._wind(dt)
-        for i, ai in enumerate((an, ae, ad)):
-            v[i] += (ai + WIND_DRAG_1_S * wind[i] * (i < 2)) * dt
-            p[i] += v[i] * dt
-        if sp.yaw_rad is not None:
-            err = _wrap_pi(sp.yaw_rad - k.yaw)
-            step = YAW_RATE_RAD_S * dt
-            k.yaw = _wrap_pi(k.yaw + min(max(err, -step), step))
+        limits = Limits(
+            self._speed_limit_h(), up, dn, self.params.si("accel_h"), self.params.si("accel_z")
+        )
+        track(self.k, sp, limits, self.wind.sample(dt), dt)
+        p, v = self.k.pos, self.k.vel
         if p[2] >= 0.0 and v[2] >= 0.0 and not self._taking_off:
             self._touchdown()
         elif p[2] > 0.0:
             p[2], v[2] = 0.0, 0.0
 
-    def _wind(self, dt: float) -> tuple[float, float, float]:
-        w = self.env.wind_ned_m_s
-        if self.env.gust_m_s <= 0.0:
-            return w
-        tau = 2.0
-        alpha = dt / tau
-        noise = self.rng.normal(0.0, self.env.gust_m_s * math.sqrt(2.0 * alpha), 3)
-        self._gust = [g * (1.0 - alpha) + float(x) for g, x in zip(self._gust, noise, strict=True)]
-        return (w[0] + self._gust[0], w[1] + self._gust[1], w[2])
-
     def _touchdown(self) -> None:
-        k = self.k
-        k.pos[2] = 0.0
-        k.vel = [0.0, 0.0, 0.0]
-        k.acc = [0.0, 0.0, 0.0]
+        self.k.rest_on_ground()
         self.landed = True
         self._landed_since = self.now
         landing = (

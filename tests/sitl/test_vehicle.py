@@ -12,7 +12,8 @@ from sitl_mock.autopilots import PX4, ArduCopter, Autopilot
 from sitl_mock.geo import GeoPoint, geo_from_ned
 from sitl_mock.params import ParamTable
 from sitl_mock.states import Fault, LandedState, Mode, Result
-from sitl_mock.vehicle import Environment, ItemReached, MissionItem, Setpoint, StatusText, Vehicle
+from sitl_mock.values import Environment, ItemReached, MissionItem, Setpoint, StatusText
+from sitl_mock.vehicle import Vehicle
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 DT = 0.02
