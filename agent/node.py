@@ -10,6 +10,7 @@ decisions are :mod:`agent.protocol`'s.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
@@ -86,17 +87,23 @@ class Node:
         starter = threading.Thread(target=flight.startup, name="startup", daemon=True)
         starter.start()
         period = 1.0 / cfg.timing.setpoint_hz
-        next_state = next_routes = 0.0
+        next_tick = next_state = next_routes = self.clock()
         link_was_ok = True
         while not self._stop.is_set():
+            # Messages are handled the moment they arrive; the periodic work runs every period.
+            try:
+                item = bus.inbox.get(timeout=max(0.0, next_tick - self.clock()))
+            except queue.Empty:
+                item = None
+            if item is not None:
+                now = self.clock()
+                actions = self._handle(proto, flight, bus, item, now)
+                self._execute(actions, bus, flight)
+                if self.clock() < next_tick:
+                    continue
             now = self.clock()
-            actions: list[Any] = []
-            while True:
-                try:
-                    item = bus.inbox.get_nowait()
-                except queue.Empty:
-                    break
-                actions += self._handle(proto, flight, bus, item, now)
+            next_tick = max(next_tick + period, now)
+            actions = []
             if flight.failed is not None and proto.phase == Phase.STARTING:
                 log.error("UAV %d could not start: %s", me, flight.failed)
                 bus.publish(
@@ -132,7 +139,7 @@ class Node:
                         mode=mode,
                         armed=t.armed,
                         battery=t.battery,
-                        alt=t.alt_rel if t.alt_rel == t.alt_rel else 0.0,
+                        alt=t.alt_rel if math.isfinite(t.alt_rel) else 0.0,
                         vx=t.ve,
                         vy=t.vn,
                     )
@@ -142,7 +149,6 @@ class Node:
                 bus.publish(proto.routes())
             if link_was_ok:
                 flight.stream(now)
-            self._stop.wait(max(0.0, period - (self.clock() - now)))
         return 0
 
     def _handle(

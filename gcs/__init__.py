@@ -1,1 +1,1 @@
-"""gcs: not built yet (see issues)."""
+"""Ground station: targets and commands to a swarm, live status, recording, plots, the demo."""

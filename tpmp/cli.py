@@ -21,6 +21,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("experiments.bench_cli", "benchmarks (plan)"),
     "sitl": ("sitl_mock.cli", "serve N mock MAVLink autopilots"),
     "agent": ("agent.cli", "run one UAV's agent (Zenoh + MAVLink)"),
+    "gcs": ("gcs.cli", "ground station: targets, commands, status, routes, record, plot"),
+    "demo": ("gcs.demo", "a local swarm on the mock autopilot, end to end: summary and plot"),
 }
 """Subcommand name -> (module, one-line help)."""
 

@@ -1,0 +1,287 @@
+"""``tpmp gcs``: send targets and commands to a swarm, watch it, record it, plot it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from agent.messages import Command, TargetStatus, TargetSubmit
+from gcs.record import Recorder
+from gcs.session import GcsError, Session, SwarmInfo
+from gcs.view import SwarmView
+
+__all__ = ["add_arguments", "run"]
+
+DEFAULT_SWARM = "config/demo.toml"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Register ``tpmp gcs`` and its subcommands."""
+    p.add_argument(
+        "--swarm", default=DEFAULT_SWARM, help=f"swarm configuration (default {DEFAULT_SWARM})"
+    )
+    sub = p.add_subparsers(dest="gcs_command", required=True, metavar="SUBCOMMAND")
+    t = sub.add_parser("target", help="send one target; wait for its outcome")
+    t.add_argument("x", type=float, nargs="?", help="metres east of the origin")
+    t.add_argument("y", type=float, nargs="?", help="metres north of the origin")
+    t.add_argument("--lat", type=float)
+    t.add_argument("--lon", type=float)
+    t.add_argument("--id", type=int, help="target id (default: the coordinator assigns one)")
+    t.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for coverage")
+    t.add_argument("--no-wait", action="store_true", help="return once accepted")
+    ts = sub.add_parser("targets", help="stream a scenario's targets at their appearance times")
+    ts.add_argument("scenario", help="scenario JSON (tpmp scenario)")
+    ts.add_argument("--timeout", type=float, default=600.0)
+    s = sub.add_parser("status", help="live view of every UAV")
+    s.add_argument("--once", action="store_true", help="print one snapshot and exit")
+    s.add_argument("--wait", type=float, default=2.0, help="seconds to listen before the snapshot")
+    sub.add_parser("routes", help="every UAV's static routing table")
+    r = sub.add_parser("record", help="record all swarm traffic to JSON Lines until stopped")
+    r.add_argument("file")
+    r.add_argument("--duration", type=float, help="stop after this many seconds")
+    pl = sub.add_parser("plot", help="plot a recording")
+    pl.add_argument("file")
+    pl.add_argument("--out", required=True, help="PNG to write")
+    c = sub.add_parser("command", help="hold, resume, land or rtl (all UAVs, or --uav)")
+    c.add_argument("cmd", choices=["hold", "resume", "land", "rtl"])
+    c.add_argument("--uav", type=int)
+
+
+def _fail(msg: str) -> int:
+    print(f"tpmp gcs: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    """Dispatch a ``tpmp gcs`` subcommand."""
+    try:
+        info = SwarmInfo.load(args.swarm)
+        if args.gcs_command == "plot":
+            from gcs.plot import plot
+
+            figures = plot(args.file, info, args.out)
+            print(
+                f"wrote {args.out}: {int(figures['covered'])} targets covered, "
+                f"longest edge {figures['longest_edge']:.1f} m (r_c {info.r_c:g} m)"
+            )
+            return 0
+        with Session(info) as session:
+            session.wait_for_swarm()
+            return _COMMANDS[args.gcs_command](session, args)
+    except GcsError as e:
+        return _fail(str(e))
+    except KeyboardInterrupt:
+        return 130
+
+
+def _target(session: Session, args: argparse.Namespace) -> int:
+    if (args.x is None) != (args.y is None) or (args.lat is None) != (args.lon is None):
+        return _fail("give X and Y, or --lat and --lon")
+    if (args.x is None) == (args.lat is None):
+        return _fail("give either X Y or --lat/--lon")
+    values = [v for v in (args.x, args.y, args.lat, args.lon) if v is not None]
+    if not all(math.isfinite(v) for v in values):
+        return _fail("coordinates must be finite numbers")
+    sub = TargetSubmit(
+        target_id=args.id, x=args.x, y=args.y, lat=args.lat, lon=args.lon, source="gcs"
+    )
+    reply = session.submit(sub)
+    if not reply.accepted:
+        print(f"refused: {reply.reason}")
+        return 1
+    print(f"accepted: target {reply.target_id} (#{reply.seq})", flush=True)
+    if args.no_wait:
+        return 0
+    return _await(session, {reply.target_id: None}, args.timeout)
+
+
+def _await(session: Session, pending: dict[int | None, object], timeout_s: float) -> int:
+    """Print outcomes until every pending target is covered or given up."""
+    deadline = time.time() + timeout_s
+    done: set[int] = set()
+    t_start = time.time()
+    failed = 0
+    while time.time() < deadline and len(done) < len(pending):
+        for _, _, msg, _ in session.drain(0.2):
+            if (
+                not isinstance(msg, TargetStatus)
+                or msg.target_id not in pending
+                or msg.target_id in done
+            ):
+                continue
+            if msg.status == "covered":
+                after = msg.t - t_start
+                tid, by = msg.target_id, msg.by
+                print(f"covered: target {tid} by UAV {by} after {after:.1f} s ({msg.reason})")
+                done.add(msg.target_id)
+            elif msg.status == "given_up":
+                print(f"given up: target {msg.target_id}: {msg.reason}")
+                done.add(msg.target_id)
+                failed += 1
+            elif msg.status == "waiting":
+                print(f"waiting: target {msg.target_id}: {msg.reason}")
+    missing = len(pending) - len(done)
+    if missing:
+        print(f"timed out: {missing} target(s) without an outcome after {timeout_s:g} s")
+    return 1 if missing or failed else 0
+
+
+def _targets(session: Session, args: argparse.Namespace) -> int:
+    try:
+        doc = json.loads(Path(args.scenario).read_text())
+        specs = sorted(
+            (
+                (float(t.get("t", 0.0)), int(t["id"]), float(t["x"]), float(t["y"]))
+                for t in doc["targets"]
+            ),
+        )
+    except OSError as e:
+        return _fail(f"{args.scenario}: cannot read: {e.strerror}")
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+        return _fail(f"{args.scenario}: not a scenario with targets ({e})")
+    t0 = time.time()
+    pending: dict[int | None, object] = {}
+    refused = 0
+    for t, tid, x, y in specs:
+        time.sleep(max(0.0, t0 + t - time.time()))
+        reply = session.submit(TargetSubmit(target_id=tid, x=x, y=y, source="scenario"))
+        if reply.accepted:
+            print(f"accepted: target {reply.target_id} at t = {time.time() - t0:.1f} s", flush=True)
+            pending[reply.target_id] = None
+        else:
+            print(f"refused: target {tid}: {reply.reason}", flush=True)
+            refused += 1
+    code = _await(session, pending, args.timeout)
+    return 1 if refused else code
+
+
+def _status_table(view: SwarmView, now: float) -> Table:
+    pending = view.count("accepted") + view.count("waiting")
+    tab = Table(
+        title=f"epoch {view.epoch} · targets: {view.count('covered')} covered, {pending} pending, "
+        f"{view.count('given_up')} given up, {len(view.refused)} refused · "
+        f"alarms {len(view.alarms)} · r_c {view.r_c:g} m"
+    )
+    for col in (
+        "UAV",
+        "phase",
+        "mode",
+        "armed",
+        "battery",
+        "position (m)",
+        "destination (m)",
+        "covered",
+        "edges (m)",
+        "heard",
+    ):
+        tab.add_column(col)
+    lengths = view.edge_lengths()
+    for u in view.uavs:
+        s = view.states.get(u)
+        if s is None:
+            tab.add_row(str(u), "—", "", "", "", "", "", "", "", "never")
+            continue
+        edges = " ".join(
+            f"{b if a == u else a}:{d:.0f}{'!' if d > view.r_c else ''}"
+            for (a, b), d in sorted(lengths.items())
+            if u in (a, b)
+        )
+        tab.add_row(
+            str(u),
+            s.phase,
+            s.mode,
+            "yes" if s.armed else "no",
+            f"{100 * s.battery:.0f} %" if s.battery >= 0 else "?",
+            f"{s.x:7.1f} {s.y:7.1f}",
+            f"{s.dest_x:7.1f} {s.dest_y:7.1f}",
+            ",".join(map(str, s.covered)) or "—",
+            edges,
+            f"{now - view.heard[u]:.1f} s ago",
+        )
+    return tab
+
+
+def _status(session: Session, args: argparse.Namespace) -> int:
+    info = session.info
+    view = SwarmView(info.uavs, info.edges, info.r_c)
+    console = Console()
+    if args.once:
+        end = time.time() + args.wait
+        while time.time() < end:
+            for t, _, msg, _ in session.drain(0.1):
+                if msg is not None:
+                    view.add(t, msg)
+            if len(view.states) == len(info.uavs) and time.time() > end - args.wait / 2:
+                break
+        console.print(_status_table(view, time.time()))
+        return 0 if len(view.states) == len(info.uavs) else 1
+    with Live(_status_table(view, time.time()), console=console, refresh_per_second=4) as live:
+        while True:
+            for t, _, msg, _ in session.drain(0.25):
+                if msg is not None:
+                    view.add(t, msg)
+            live.update(_status_table(view, time.time()))
+
+
+def _routes(session: Session, args: argparse.Namespace) -> int:
+    info = session.info
+    view = SwarmView(info.uavs, info.edges, info.r_c)
+    end = time.time() + 7.0  # routes are republished every 5 s
+    while time.time() < end and len(view.routes) < len(info.uavs):
+        for t, _, msg, _ in session.drain(0.2):
+            if msg is not None:
+                view.add(t, msg)
+    for u in info.uavs:
+        r = view.routes.get(u)
+        if r is None:
+            print(f"UAV {u}: no routing table heard")
+            continue
+        print(f"UAV {u} ({info.addresses[u]}):")
+        for dst, hop in r.table:
+            a, h = info.addresses[dst], info.addresses[hop]
+            print(f"  {a:>12} via {h:<12}  (UAV {dst} via UAV {hop})")
+    return 0 if len(view.routes) == len(info.uavs) else 1
+
+
+def _record(session: Session, args: argparse.Namespace) -> int:
+    rec = Recorder(args.file)
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    end = time.time() + args.duration if args.duration else math.inf
+    try:
+        while not stop["now"] and time.time() < end:
+            for t, key, msg, raw in session.drain(0.2):
+                rec.write(t, key, msg, raw)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rec.close()
+    print(f"recorded {rec.lines} messages to {args.file}")
+    return 0
+
+
+def _command(session: Session, args: argparse.Namespace) -> int:
+    for _ in range(3):  # a one-shot put right after opening can be lost
+        session.command(Command(cmd=args.cmd, uav=args.uav))
+        time.sleep(0.2)
+    print(f"sent {args.cmd} to {'UAV ' + str(args.uav) if args.uav is not None else 'the swarm'}")
+    return 0
+
+
+_COMMANDS = {
+    "target": _target,
+    "targets": _targets,
+    "status": _status,
+    "routes": _routes,
+    "record": _record,
+    "command": _command,
+}

@@ -1,0 +1,231 @@
+"""``tpmp demo``: a whole swarm on the built-in mock autopilot, targets from a ground station.
+
+Generates a scenario (or reads one), starts one ``tpmp sitl`` for the vehicles
+and one ``tpmp agent`` per UAV, waits for the formation, streams the targets at
+their appearance times, records everything (the swarm's traffic and the
+mock's ground truth) and, once every target has an outcome, prints a summary
+and draws the plot. Everything it started is stopped on the way out, on
+success, failure or Ctrl-C.
+
+The summary's average coverage follows the paper's Definition 3.1, measured
+in ground truth: for the i-th target to appear, ``n_i`` is the number of
+earlier targets within ``r_s`` of some UAV at the moment target i was
+reported covered (the end of its phase); average coverage is
+``Σ n_i / |T|``. Coverage time is from submission to that report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from agent.messages import TargetStatus, TargetSubmit
+from experiments.scenario import Scenario, ScenarioError, generate
+from gcs.local import LocalSwarm
+from gcs.plot import plot
+from gcs.record import Recorder
+from gcs.session import GcsError, Session
+from gcs.view import SwarmView
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Register the options of ``tpmp demo``."""
+    p.add_argument("--uavs", type=int, default=10)
+    p.add_argument("--targets", type=int, default=20)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--flavour", choices=["ardupilot", "px4"], default="px4")
+    p.add_argument("--scenario", help="use this scenario instead of generating one")
+    p.add_argument("--out", default="out/demo", help="folder for the recording, plot and logs")
+    p.add_argument("--size", type=float, default=500.0, help="side of the generated area, m")
+    p.add_argument("--interval", type=float, default=3.0, help="mean gap between targets, s")
+    p.add_argument("--v-max", type=float, default=12.0, help="cruise speed, m/s")
+    p.add_argument("--timeout", type=float, default=600.0, help="give up after this long, s")
+
+
+def _scenario(args: argparse.Namespace) -> Scenario:
+    if args.scenario:
+        from experiments._io import load_scenario
+
+        return load_scenario(args.scenario)
+    return generate(
+        args.uavs, args.targets, args.seed, size_m=args.size, mean_interval_s=args.interval
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo; exit status 0 only if every target was covered with no violation."""
+    console = Console()
+    try:
+        sc = _scenario(args)
+    except ScenarioError as e:
+        console.print(f"[red]tpmp demo: error: {e}")
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scenario.json").write_text(json.dumps(sc.to_dict(), indent=1))
+    rec = Recorder(out / "recording.jsonl")
+    started = time.time()
+    try:
+        with (
+            LocalSwarm(
+                sc,
+                out / "swarm",
+                flavour=args.flavour,
+                name="demo",
+                on_truth=rec.truth,
+                v_max=args.v_max,
+                a_max=2.0,
+                area_half_m=args.size,
+            ) as swarm,
+            Session(swarm.info, connect_timeout_s=30.0) as session,
+        ):
+            result = _fly(sc, swarm, session, rec, console, args.timeout)
+    except KeyboardInterrupt:
+        console.print("[yellow]interrupted: everything stopped")
+        return 130
+    except GcsError as e:
+        console.print(f"[red]tpmp demo: error: {e}")
+        return 1
+    finally:
+        rec.close()
+    png = out / "demo.png"
+    plot(out / "recording.jsonl", swarm.info, png)
+    result["wall_s"] = time.time() - started
+    _summary(console, sc, result, out, png)
+    (out / "summary.json").write_text(json.dumps(result, indent=1))
+    ok = result["covered"] == len(sc.targets) and result["violations"] == 0
+    return 0 if ok else 1
+
+
+def _fly(
+    sc: Scenario,
+    swarm: LocalSwarm,
+    session: Session,
+    rec: Recorder,
+    console: Console,
+    timeout_s: float,
+) -> dict[str, float]:
+    info = swarm.info
+    view = SwarmView(info.uavs, info.edges, info.r_c)
+    deadline = time.time() + timeout_s
+
+    def pump(wait: float) -> None:
+        for t, key, msg, raw in session.drain(wait):
+            rec.write(t, key, msg, raw)
+            if msg is not None:
+                view.add(t, msg)
+        dead = swarm.dead_agents()
+        if dead:
+            raise GcsError(f"agent(s) {dead} exited\n{swarm.log_tails()}")
+        if time.time() > deadline:
+            raise GcsError(f"the demo did not finish within {timeout_s:g} s\n{swarm.log_tails()}")
+
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
+        ready = bar.add_task("UAVs in formation", total=len(info.uavs))
+        while sum(1 for s in view.states.values() if s.phase == "ready") < len(info.uavs):
+            pump(0.2)
+            bar.update(ready, completed=sum(1 for s in view.states.values() if s.phase == "ready"))
+        bar.update(ready, completed=len(info.uavs))
+        covered = bar.add_task("targets covered", total=len(sc.targets))
+        specs = sorted(sc.targets, key=lambda t: (t.t, t.id))
+        submitted: dict[int, float] = {}
+        refused: list[str] = []
+        t0 = time.time()
+        for spec in specs:
+            while time.time() < t0 + spec.t:
+                pump(min(0.1, max(0.0, t0 + spec.t - time.time())))
+                bar.update(covered, completed=view.count("covered"))
+            reply = session.submit(
+                TargetSubmit(target_id=spec.id, x=spec.x, y=spec.y, source="demo")
+            )
+            if reply.accepted:
+                submitted[spec.id] = time.time()
+            else:
+                refused.append(f"target {spec.id}: {reply.reason}")
+        while sum(
+            1
+            for i in submitted
+            if view.targets.get(i) and view.targets[i].status in ("covered", "given_up")
+        ) < len(submitted):
+            pump(0.2)
+            bar.update(covered, completed=view.count("covered"))
+        bar.update(covered, completed=view.count("covered"))
+        for _ in range(10):  # a last second of ground truth after the final arrival
+            pump(0.1)
+    return _metrics(sc, swarm, view, submitted, refused)
+
+
+def _settled(view: SwarmView, target: int) -> bool:
+    st = view.targets.get(target)
+    return st is not None and st.status in ("covered", "given_up")
+
+
+def _metrics(
+    sc: Scenario,
+    swarm: LocalSwarm,
+    view: SwarmView,
+    submitted: dict[int, float],
+    refused: list[str],
+) -> dict[str, float]:
+    truth = swarm.truth
+    lengths = truth.edge_lengths()
+    r_c = swarm.info.r_c
+    order = [t for t in sorted(sc.targets, key=lambda t: (t.t, t.id)) if t.id in submitted]
+    n_sum, times = 0, []
+    for i, spec in enumerate(order):
+        st: TargetStatus | None = view.targets.get(spec.id)
+        if st is None or st.status != "covered":
+            continue
+        times.append(st.t - submitted[spec.id])
+        at = truth.positions_at(st.t)
+        n_sum += sum(
+            1 for e in order[:i] if any(math.dist((e.x, e.y), p) <= sc.r_s for p in at.values())
+        )
+    return {
+        "targets": float(len(sc.targets)),
+        "covered": float(view.count("covered")),
+        "given_up": float(view.count("given_up")),
+        "refused": float(len(refused)),
+        "average_coverage": n_sum / len(sc.targets) if sc.targets else 0.0,
+        "mean_coverage_time_s": sum(times) / len(times) if times else 0.0,
+        "longest_edge_m": max((length for _, length in lengths), default=0.0),
+        "r_c": r_c,
+        "violations": float(sum(1 for _, length in lengths if length > r_c)),
+        "truth_samples": float(len(truth.samples)),
+        "truth_rate_hz": truth.rate_hz(),
+        "alarms": float(len(view.alarms)),
+    }
+
+
+def _summary(console: Console, sc: Scenario, r: dict[str, float], out: Path, png: Path) -> None:
+    ok = r["covered"] == len(sc.targets) and r["violations"] == 0
+    head = "demo done" if ok else "demo FAILED"
+    lines = [
+        f"\n[bold]{head}[/bold] in {r['wall_s']:.0f} s: "
+        f"{len(sc.uavs)} UAVs, {int(r['targets'])} targets",
+        f"  covered {int(r['covered'])}, given up {int(r['given_up'])}, "
+        f"refused {int(r['refused'])}",
+        f"  average coverage {r['average_coverage']:.2f}, "
+        f"mean coverage time {r['mean_coverage_time_s']:.1f} s",
+        f"  longest Ẽ edge in ground truth {r['longest_edge_m']:.2f} m (r_c = {r['r_c']:g} m), "
+        f"violations {int(r['violations'])} of {int(r['truth_samples'])} samples "
+        f"({r['truth_rate_hz']:.0f} Hz per UAV), alarms {int(r['alarms'])}",
+        f"  wrote {out / 'recording.jsonl'}, {png}, {out / 'summary.json'}",
+    ]
+    console.print("\n".join(lines), soft_wrap=True)
+    sys.stdout.flush()

@@ -1,0 +1,225 @@
+"""A whole swarm on this machine: one `tpmp sitl`, one `tpmp agent` per UAV, ground truth.
+
+Used by ``tpmp demo`` and by the system tests. Every child runs in its own
+process group and is stopped (SIGTERM, then SIGKILL) on exit, whatever
+happened, so nothing is left behind. Ground truth is read from the mock's
+observer ports — the vehicles' own GLOBAL_POSITION_INT — never from the agents.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from pymavlink import mavutil
+
+from agent.config import Origin
+from agent.geo import to_local
+from experiments.scenario import Scenario
+from experiments.swarmfiles import SwarmFiles, write_swarm_files
+from gcs.session import SwarmInfo
+
+__all__ = ["GroundTruth", "LocalSwarm", "free_port_base"]
+
+
+def free_port_base(n: int, kind: int = socket.SOCK_DGRAM) -> int:
+    """A port p such that p .. p+n-1 are free on 127.0.0.1 right now (UDP or TCP)."""
+    for _ in range(200):
+        base = random.randrange(20000, 60000 - n)
+        socks = []
+        try:
+            for p in range(base, base + n):
+                s = socket.socket(socket.AF_INET, kind)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+class GroundTruth(threading.Thread):
+    """Reads every vehicle's observer stream; keeps ``(t, uav, x, y)`` samples."""
+
+    def __init__(
+        self,
+        info: SwarmInfo,
+        observer_base: int,
+        on_sample: Callable[[float, int, float, float], None] | None = None,
+    ) -> None:
+        super().__init__(daemon=True, name="ground-truth")
+        self.info = info
+        self.origin = Origin(*info.origin)
+        self.conns = [
+            mavutil.mavlink_connection(f"udpin:127.0.0.1:{observer_base + i}", dialect="common")
+            for i in range(len(info.uavs))
+        ]
+        self.samples: list[tuple[float, int, float, float]] = []
+        self.on_sample = on_sample
+        self._halt = threading.Event()
+
+    def run(self) -> None:
+        while not self._halt.is_set():
+            got = False
+            for i, c in enumerate(self.conns):
+                while (m := c.recv_match(type="GLOBAL_POSITION_INT", blocking=False)) is not None:
+                    x, y = to_local(self.origin, m.lat / 1e7, m.lon / 1e7)
+                    t, uav = time.time(), self.info.uavs[i]
+                    self.samples.append((t, uav, x, y))
+                    if self.on_sample is not None:
+                        self.on_sample(t, uav, x, y)
+                    got = True
+            if not got:
+                time.sleep(0.005)
+
+    def stop(self) -> None:
+        """Stop reading and close the sockets."""
+        self._halt.set()
+        self.join(timeout=2)
+        for c in self.conns:
+            c.close()
+
+    def edge_lengths(self) -> list[tuple[float, float]]:
+        """``(t, longest Ẽ edge)`` at every sample, from each vehicle's latest position."""
+        latest: dict[int, tuple[float, float]] = {}
+        out = []
+        for t, u, x, y in sorted(self.samples):
+            latest[u] = (x, y)
+            if len(latest) == len(self.info.uavs):
+                longest = max(
+                    (math.dist(latest[a], latest[b]) for a, b in self.info.edges), default=0.0
+                )
+                out.append((t, longest))
+        return out
+
+    def positions_at(self, t: float) -> dict[int, tuple[float, float]]:
+        """Each vehicle's latest position at time ``t``."""
+        latest: dict[int, tuple[float, float]] = {}
+        for ts, u, x, y in self.samples:
+            if ts > t:
+                break
+            latest[u] = (x, y)
+        return latest
+
+    def rate_hz(self) -> float:
+        """Samples per second per vehicle."""
+        if len(self.samples) < 2:
+            return 0.0
+        span = self.samples[-1][0] - self.samples[0][0]
+        return len(self.samples) / len(self.info.uavs) / span if span > 0 else 0.0
+
+
+class LocalSwarm:
+    """Start the mock fleet and the agents for ``scenario``; stop them all on exit."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        workdir: Path,
+        *,
+        flavour: str = "px4",
+        name: str | None = None,
+        on_truth: Callable[[float, int, float, float], None] | None = None,
+        **swarm: object,
+    ) -> None:
+        k = len(scenario.uavs)
+        self.files: SwarmFiles = write_swarm_files(
+            scenario,
+            workdir,
+            name=name or f"s{random.randrange(1 << 30)}",
+            mavlink_base=free_port_base(k),
+            observer_base=free_port_base(k),
+            zenoh_base=free_port_base(k, socket.SOCK_STREAM),
+            flavour=flavour,
+            **swarm,  # type: ignore[arg-type]
+        )
+        self.info = SwarmInfo.load(self.files.swarm)
+        self.workdir = workdir
+        self.on_truth = on_truth
+        self.procs: list[subprocess.Popen[bytes]] = []
+        self.agents: list[subprocess.Popen[bytes]] = []
+        self.logs: list[Path] = []
+
+    def _spawn(self, name: str, *args: str) -> subprocess.Popen[bytes]:
+        log = self.workdir / f"{name}.log"
+        self.logs.append(log)
+        with log.open("wb") as out:
+            p = subprocess.Popen(
+                [sys.executable, "-m", "tpmp", *args],
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                start_new_session=True,
+            )
+        self.procs.append(p)
+        return p
+
+    def __enter__(self) -> LocalSwarm:
+        f = self.files
+        try:
+            self._spawn(
+                "sitl",
+                "sitl",
+                "--config",
+                str(f.sitl),
+                "--base-port",
+                str(f.mavlink_base),
+                "--observer-base-port",
+                str(f.observer_base),
+            )
+            self.truth = GroundTruth(self.info, f.observer_base, self.on_truth)
+            self.truth.start()
+            for u in self.info.uavs:
+                self.agents.append(
+                    self._spawn(f"agent{u}", "agent", "--config", str(f.swarm), "--id", str(u))
+                )
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        """SIGTERM every child's process group, SIGKILL what is left after 5 s."""
+        for p in self.procs:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGTERM)
+        deadline = time.time() + 5
+        for p in self.procs:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.time()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        truth = getattr(self, "truth", None)
+        if truth is not None:
+            truth.stop()
+
+    def dead_agents(self) -> list[int]:
+        """UAV ids whose agent process has exited."""
+        return [u for u, p in zip(self.info.uavs, self.agents, strict=True) if p.poll() is not None]
+
+    def log_tails(self, chars: int = 1500) -> str:
+        """The end of every child's log, for error messages."""
+        return "\n".join(
+            f"--- {p.name}\n{p.read_text(errors='replace')[-chars:]}"
+            for p in self.logs
+            if p.exists()
+        )

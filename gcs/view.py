@@ -1,0 +1,70 @@
+"""The swarm as the ground station sees it: latest states, routes, targets, alarms.
+
+:class:`SwarmView` folds messages, in the order heard, into the current
+picture; the live status, the demo's progress and its summary all read it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from agent.messages import Alarm, Decision, Event, Message, Routes, State, TargetStatus
+
+__all__ = ["SwarmView"]
+
+
+@dataclass(slots=True)
+class SwarmView:
+    """What is known now, from what was heard."""
+
+    uavs: tuple[int, ...]
+    edges: tuple[tuple[int, int], ...]
+    r_c: float
+    states: dict[int, State] = field(default_factory=dict)
+    heard: dict[int, float] = field(default_factory=dict)
+    routes: dict[int, Routes] = field(default_factory=dict)
+    targets: dict[int, TargetStatus] = field(default_factory=dict)
+    refused: list[TargetStatus] = field(default_factory=list)
+    alarms: list[Alarm] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    epoch: int = 0
+    longest_edge: float = 0.0
+
+    def add(self, t: float, msg: Message) -> None:
+        """Fold one message heard at time ``t``."""
+        if isinstance(msg, State):
+            if msg.uav in self.uavs:
+                self.states[msg.uav] = msg
+                self.heard[msg.uav] = t
+                self.epoch = max(self.epoch, msg.epoch)
+                for length in self.edge_lengths().values():
+                    self.longest_edge = max(self.longest_edge, length)
+        elif isinstance(msg, Routes):
+            self.routes[msg.uav] = msg
+        elif isinstance(msg, TargetStatus):
+            if msg.status == "refused" or msg.target_id is None:
+                self.refused.append(msg)
+            else:
+                old = self.targets.get(msg.target_id)
+                if old is None or old.status != "covered":
+                    self.targets[msg.target_id] = msg
+        elif isinstance(msg, Alarm):
+            self.alarms.append(msg)
+        elif isinstance(msg, Event):
+            self.events.append(msg)
+        elif isinstance(msg, Decision):
+            self.epoch = max(self.epoch, msg.r)
+
+    def edge_lengths(self) -> dict[tuple[int, int], float]:
+        """Length of every Ẽ edge whose ends have both reported, from their reports."""
+        out = {}
+        for a, b in self.edges:
+            sa, sb = self.states.get(a), self.states.get(b)
+            if sa is not None and sb is not None:
+                out[(a, b)] = math.dist((sa.x, sa.y), (sb.x, sb.y))
+        return out
+
+    def count(self, status: str) -> int:
+        """Targets whose latest status is ``status``."""
+        return sum(1 for s in self.targets.values() if s.status == status)
