@@ -60,6 +60,8 @@ class Autopilot:
     takeoff_enters: ClassVar[Mode | None]
     """Mode NAV_TAKEOFF switches to (None: stay in the current mode)."""
     reposition_speed_honoured: ClassVar[bool]
+    extrapolates_targets: ClassVar[bool]
+    """Whether a streamed position target is advanced along its velocity between updates."""
     """Whether DO_REPOSITION param1 (ground speed) is applied."""
     """Modes in which DO_CHANGE_SPEED is accepted."""
     checks_modes_when_disarmed: ClassVar[bool]
@@ -152,6 +154,7 @@ class ArduCopter(Autopilot):
     takeoff_requires = Mode.GUIDED
     takeoff_enters = None
     reposition_speed_honoured = False
+    extrapolates_targets = True
     param_bytewise = False
     sw_version = 0x040500FF
     checks_modes_when_disarmed = False
@@ -173,6 +176,7 @@ class ArduCopter(Autopilot):
         ParamSpec("BATT_LOW_MAH", "batt_low_mah", 0, 0, 100000),
         ParamSpec("BATT_FS_LOW_ACT", "batt_fs_act", 2, 0, 3, is_int=True),
         ParamSpec("DISARM_DELAY", "disarm_delay", 10, 0, 127, is_int=True),
+        ParamSpec("GUID_TIMEOUT", "guided_timeout_s", 3.0, 0.1, 5.0),
     )
 
     def decode_set_mode(self, base_mode: float, p2: float, p3: float) -> int | None:
@@ -248,6 +252,7 @@ class PX4(Autopilot):
     takeoff_requires = None
     takeoff_enters = Mode.TAKEOFF
     reposition_speed_honoured = True
+    extrapolates_targets = False
     param_bytewise = True
     sw_version = 0x010F00FF
     checks_modes_when_disarmed = True

@@ -34,6 +34,8 @@ __all__ = [
     "Wind",
     "fall",
     "sqrt_controller",
+    "stopping_distance",
+    "stopping_point",
     "tilt",
     "track",
 ]
@@ -85,6 +87,26 @@ def sqrt_controller(error: float, gain: float, accel: float) -> float:
     if error <= linear:
         return gain * error
     return math.sqrt(2.0 * accel * (error - linear / 2.0))
+
+
+def stopping_distance(speed: float, gain: float, accel: float) -> float:
+    """Inverse of :func:`sqrt_controller`: where a vehicle at ``speed`` comes to rest."""
+    linear = accel / (gain * gain)
+    if speed <= gain * linear:
+        return speed / gain
+    return speed * speed / (2.0 * accel) + linear / 2.0
+
+
+def stopping_point(body: Body, accel_h: float, accel_z: float) -> tuple[float, float, float]:
+    """The point the controller brakes to from the current velocity (a hold target)."""
+    p, v = body.pos, body.vel
+    speed = math.hypot(v[0], v[1])
+    n, e = p[0], p[1]
+    if speed > 1e-6:
+        d = stopping_distance(speed, POS_GAIN, accel_h * BRAKE_MARGIN)
+        n, e = n + v[0] / speed * d, e + v[1] / speed * d
+    dz = stopping_distance(abs(v[2]), POS_GAIN, accel_z * BRAKE_MARGIN)
+    return n, e, p[2] + math.copysign(dz, v[2])
 
 
 def _wrap_pi(a: float) -> float:

@@ -30,7 +30,7 @@ import numpy as np
 
 from sitl_mock.autopilots import Autopilot
 from sitl_mock.geo import GeoPoint, geo_from_ned, ned_from_geo
-from sitl_mock.kinematics import Body, Limits, Wind, fall, tilt, track
+from sitl_mock.kinematics import Body, Limits, Wind, fall, stopping_point, tilt, track
 from sitl_mock.params import ParamTable
 from sitl_mock.states import FailsafeAction, Fault, LandedState, Mode, Result, Severity
 from sitl_mock.values import (
@@ -111,6 +111,7 @@ class Vehicle:
         self._speed_dn: float | None = None
         self._first_target_pending = False
         self._offboard_sp: Setpoint | None = None
+        self._streamed_at: float | None = None
         self._last_sp_s = -math.inf
         self._landed_since = 0.0
         self._batt_fs_latched = False
@@ -322,6 +323,7 @@ class Vehicle:
         ):
             self._speed_h = speed_m_s
         self.target = Setpoint(n, e, d, yaw_rad=yaw)
+        self._streamed_at = None
         self._taking_off = False
         return ACCEPTED
 
@@ -356,6 +358,7 @@ class Vehicle:
             self.landed = False
         self._start_position_target()
         self.target = self._hold_free_axes(sp)
+        self._streamed_at = self.now
         self._taking_off = False
         return True
 
@@ -545,7 +548,36 @@ class Vehicle:
             return self._rtl_setpoint()
         if self.mode is Mode.AUTO:
             return self._mission_setpoint()
+        if self._streamed_at is not None and self.target is not None:
+            return self._streamed_setpoint(self.target, self.now - self._streamed_at)
         return self.target
+
+    def _streamed_setpoint(self, sp: Setpoint, age_s: float) -> Setpoint:
+        """A streamed target as flown ``age_s`` after it arrived.
+
+        ArduCopter advances a position target along its velocity (so a 10 Hz
+        stream of position + velocity is followed smoothly) and, after
+        GUID_TIMEOUT without a new target, drops the velocity and holds. PX4
+        takes each setpoint as it is and relies on the offboard-loss failsafe.
+        """
+        if sp.vn_m_s is None and sp.ve_m_s is None and sp.vd_m_s is None:
+            return sp
+        if age_s > self.params.si("guided_timeout_s", math.inf):
+            self.target = replace(self._brake_target(), yaw_rad=sp.yaw_rad)
+            self._streamed_at = None
+            return self.target
+        if not self.ap.extrapolates_targets:
+            return sp
+
+        def ahead(pos: float | None, vel: float | None) -> float | None:
+            return pos + vel * age_s if pos is not None and vel is not None else pos
+
+        return replace(
+            sp,
+            north_m=ahead(sp.north_m, sp.vn_m_s),
+            east_m=ahead(sp.east_m, sp.ve_m_s),
+            down_m=ahead(sp.down_m, sp.vd_m_s),
+        )
 
     def _land_setpoint(self) -> Setpoint:
         tgt = self.target or Setpoint(self.k.pos[0], self.k.pos[1])
@@ -674,8 +706,9 @@ class Vehicle:
         self._speed_h = self._speed_up = self._speed_dn = None
         self._first_target_pending = True
         self._taking_off = False
+        self._streamed_at = None
         p = self.k.pos
-        here = None if self.landed else Setpoint(p[0], p[1], p[2])
+        here = None if self.landed else self._brake_target()
         if mode is Mode.OFFBOARD:
             sp = self._offboard_sp
             self.target = self._hold_free_axes(sp) if sp is not None else here
@@ -694,6 +727,11 @@ class Vehicle:
         else:
             self.target = here
 
+    def _brake_target(self) -> Setpoint:
+        """Hold where braking from the current velocity ends (no overshoot back)."""
+        n, e, d = stopping_point(self.k, self.params.si("accel_h"), self.params.si("accel_z"))
+        return Setpoint(n, e, min(d, 0.0))
+
     def _begin_takeoff(self, alt: float) -> None:
         p = self.k.pos
         self.landed = False
@@ -701,6 +739,7 @@ class Vehicle:
         self._taking_off = True
         self._takeoff_alt = alt
         self._first_target_pending = True
+        self._streamed_at = None
         self.target = Setpoint(p[0], p[1], -alt)
 
     def _start_position_target(self) -> None:

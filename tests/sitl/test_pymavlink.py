@@ -179,3 +179,48 @@ def test_malformed_traffic_never_stops_the_vehicle() -> None:
             assert fleet.stats(0)["malformed"] >= 3
         finally:
             c.close()
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+def test_streamed_line_with_feed_forward_is_tracked_closely(flavour: str) -> None:
+    """The agent's pattern: GLOBAL_INT position + velocity along a line at 10 Hz."""
+    base = free_udp_base(1)
+    cfg = FleetConfig(count=1, flavour=flavour, base_port=base, ekf_delay_s=0.0, speedup=2.0,
+                      params=(("COM_OF_LOSS_T", 5.0),) if flavour == "px4" else ())
+    with Fleet(cfg) as fleet:
+        c = Client(base)
+        try:
+            _takeoff(c, flavour, 10.0)
+            wait_until(lambda: fleet.state(0).landed_state == 2, 10)  # IN_AIR
+            start = fleet.state(0)
+            home = start.home
+
+            def reference(t: float) -> tuple[float, float]:
+                """East offset and speed: 1 m/s² up to 5 m/s, then constant."""
+                t = max(t, 0.0)
+                return (0.5 * t * t, t) if t < 5.0 else (12.5 + 5.0 * (t - 5.0), 5.0)
+
+            def send(t: float) -> None:
+                east, speed = reference(t)
+                lat, lon, _ = geo_from_ned(home, start.north_m, start.east_m + east, 0.0)
+                c.mav.set_position_target_global_int_send(
+                    0, c.target, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111000000,
+                    int(lat * 1e7), int(lon * 1e7), 10.0, 0.0, speed, 0.0, 0, 0, 0, 0, 0)
+
+            t0 = fleet.sim_time() + 1.0
+            send(0.0)
+            mode = (1, 4) if flavour == "ardupilot" else (1, 6)
+            assert c.command(176, *mode) == ACCEPTED
+            errors = []
+            while fleet.sim_time() - t0 < 9.0:
+                send(fleet.sim_time() - t0)
+                s = fleet.state(0)
+                if s.time_s - t0 > 2.0:
+                    errors.append(abs(s.east_m - start.east_m - reference(s.time_s - t0)[0]))
+                time.sleep(0.1)
+            mean = sum(errors) / len(errors)
+            assert len(errors) > 20
+            assert mean < 0.6 and max(errors) < 1.5, (mean, max(errors))  # seen: 0.2/0.3, 0.5/0.6
+        finally:
+            c.close()

@@ -129,8 +129,9 @@ def test_goto_accelerates_within_limit_then_cruises_and_stops_without_overshoot(
     assert sim.v.k.pos[0] == pytest.approx(150.0, abs=0.3)
 
 
-def test_feed_forward_tracks_a_moving_setpoint_closely() -> None:
-    sim = Sim(PX4())
+@pytest.mark.parametrize("ap", FLAVOURS, ids=lambda a: a.name)
+def test_feed_forward_tracks_a_moving_setpoint_closely(ap: Autopilot) -> None:
+    sim = Sim(ap)
     sim.run(0.1)
     sim.fly(10.0)
     sim.guided()
@@ -398,3 +399,41 @@ def test_px4_auto_takeoff_mode_via_set_mode() -> None:
     assert sim.v.set_mode(takeoff).result is Result.ACCEPTED
     sim.run_until(lambda: sim.v.snapshot().mode is Mode.HOLD, 20)
     assert -sim.v.k.pos[2] == pytest.approx(4.0, abs=0.2)
+
+
+def test_arducopter_advances_streamed_targets_and_times_out() -> None:
+    sim = Sim(ArduCopter())
+    sim.run(0.1)
+    sim.fly(10.0)
+    start = sim.v.k.pos[0]
+    assert sim.v.position_target(Setpoint(start, sim.v.k.pos[1], -10.0, 3.0, 0.0, 0.0))
+    sim.run(2.9)
+    assert sim.v.k.pos[0] - start > 6.5  # the target moved on at 3 m/s
+    sim.run(0.6)  # GUID_TIMEOUT = 3 s: velocity dropped, holds
+    north = sim.v.k.pos[0]
+    sim.run(8.0)
+    assert abs(sim.v.k.vel[0]) < 0.05
+    assert sim.v.k.pos[0] == pytest.approx(north, abs=2.5)
+    assert sim.v.position_target(Setpoint(vn_m_s=2.0))  # velocity only: same timeout
+    sim.run(2.0)
+    assert sim.v.k.vel[0] == pytest.approx(2.0, abs=0.05)
+    speeds = []
+    for _ in range(int(8.0 / DT)):
+        sim.run(DT)
+        speeds.append(sim.v.k.vel[0])
+    assert abs(speeds[-1]) < 0.02
+    assert min(speeds) > -0.05  # brakes to a stop, no overshoot back
+
+
+def test_px4_takes_each_setpoint_as_it_is() -> None:
+    sim = Sim(PX4())
+    sim.run(0.1)
+    sim.fly(10.0)
+    sim.guided()
+    p = sim.v.k.pos
+    north = p[0]
+    for _ in range(40):  # keep the offboard stream alive with the same setpoint
+        sim.v.position_target(Setpoint(north, p[1], -10.0, 3.0, 0.0, 0.0))
+        sim.run(0.25)
+    # position error + feed-forward balance out a little ahead of the fixed target
+    assert sim.v.k.pos[0] - north == pytest.approx(3.0, abs=0.3)
