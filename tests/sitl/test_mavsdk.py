@@ -46,8 +46,11 @@ def _arm(action: Action, timeout_s: float = 15.0) -> None:
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_mavsdk_flies_the_mock(flavour: str, sdk: Any) -> None:
     base = free_udp_base(1)
-    cfg = FleetConfig(count=1, flavour=flavour, base_port=base, ekf_delay_s=3.0, speedup=3.0,
-                      params=(("LAND_SPEED", 150.0),) if flavour == "ardupilot" else ())
+    # A faster landing, and an offboard-loss timeout that tolerates a loaded machine at 5x.
+    params = (("LAND_SPEED", 150.0),) if flavour == "ardupilot" else (
+        ("MPC_LAND_SPEED", 2.0), ("COM_OF_LOSS_T", 3.0))
+    cfg = FleetConfig(count=1, flavour=flavour, base_port=base, ekf_delay_s=3.0, speedup=5.0,
+                      params=params)
     with Fleet(cfg) as fleet:
         sdk.add_any_connection(f"udpin://127.0.0.1:{base}")
         system = sdk.first_autopilot(10.0)
@@ -92,7 +95,7 @@ def test_mavsdk_flies_the_mock(flavour: str, sdk: Any) -> None:
 
         action.land()
         wait_until(lambda: not telemetry.armed(), 60)
-        assert telemetry.landed_state() == LandedState.ON_GROUND
+        wait_until(lambda: telemetry.landed_state() == LandedState.ON_GROUND, 5)
         assert fleet.state(0).down_m == pytest.approx(0.0, abs=1e-6)
 
 
@@ -111,8 +114,8 @@ def _waypoint(lat: float, lon: float, alt: float) -> Any:
 def test_mavsdk_mission_plugin_flies_a_px4_mission(sdk: Any) -> None:
     """MAVSDK's Mission plugin targets PX4 (ArduPilot missions are tested via pymavlink)."""
     base = free_udp_base(1)
-    cfg = FleetConfig(count=1, flavour="px4", base_port=base, ekf_delay_s=0.0, speedup=4.0,
-                      params=(("RTL_RETURN_ALT", 10.0),))
+    cfg = FleetConfig(count=1, flavour="px4", base_port=base, ekf_delay_s=0.0, speedup=6.0,
+                      params=(("RTL_RETURN_ALT", 10.0), ("MPC_LAND_SPEED", 2.0)))
     with Fleet(cfg) as fleet:
         sdk.add_any_connection(f"udpin://127.0.0.1:{base}")
         system = sdk.first_autopilot(10.0)

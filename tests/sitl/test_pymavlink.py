@@ -36,8 +36,9 @@ def _takeoff(c: Client, flavour: str, alt: float) -> None:
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_pymavlink_flies_both_flavours(flavour: str) -> None:
     base = free_udp_base(1)
+    params = (("COM_OF_LOSS_T", 5.0),) if flavour == "px4" else (("LAND_SPEED", 150.0),)
     cfg = FleetConfig(count=1, flavour=flavour, base_port=base, ekf_delay_s=3.0, speedup=6.0,
-                      params=(("COM_OF_LOSS_T", 5.0),) if flavour == "px4" else ())
+                      params=params)
     with Fleet(cfg) as fleet:
         c = Client(base)
         try:
@@ -191,7 +192,7 @@ def test_streamed_line_with_feed_forward_is_tracked_closely(flavour: str) -> Non
     with Fleet(cfg) as fleet:
         c = Client(base)
         try:
-            _takeoff(c, flavour, 10.0)
+            _takeoff(c, flavour, 6.0)
             wait_until(lambda: fleet.state(0).landed_state == 2, 10)  # IN_AIR
             start = fleet.state(0)
             home = start.home
@@ -206,7 +207,7 @@ def test_streamed_line_with_feed_forward_is_tracked_closely(flavour: str) -> Non
                 lat, lon, _ = geo_from_ned(home, start.north_m, start.east_m + east, 0.0)
                 c.mav.set_position_target_global_int_send(
                     0, c.target, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111000000,
-                    int(lat * 1e7), int(lon * 1e7), 10.0, 0.0, speed, 0.0, 0, 0, 0, 0, 0)
+                    int(lat * 1e7), int(lon * 1e7), 6.0, 0.0, speed, 0.0, 0, 0, 0, 0, 0)
 
             t0 = fleet.sim_time() + 1.0
             send(0.0)
