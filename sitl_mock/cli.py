@@ -84,7 +84,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gps-noise", type=float, help="GPS noise standard deviation, m")
     parser.add_argument("--seed", type=int, help="random seed (vehicle i uses seed + i)")
     parser.add_argument("--config", help="TOML file (positions, params, environment)")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log every refusal")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="log warnings only (default: one INFO line per refusal)")
     actions = parser.add_subparsers(dest="action", metavar="ACTION")
     fault = actions.add_parser("fault", help="inject a fault into a running fleet")
     fault.add_argument("fault", choices=[f.value for f in Fault])
@@ -165,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
     if args.action is not None:
         return _remote(args)
     logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
+        level=logging.WARNING if args.quiet else logging.INFO,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
     try:

@@ -288,3 +288,22 @@ def test_fleet_api_params_and_sim_time() -> None:
         time.sleep(0.2)
         assert fleet.sim_time() - t0 >= 0.9  # 5x faster than the wall clock
         wait_until(lambda: fleet.state(0).time_s > 0.5, 5)
+
+
+@pytest.mark.timeout(30)
+def test_vehicle_answers_whoever_talks_to_it() -> None:
+    """A client may also send first (pymavlink udpout), from any port."""
+    from pymavlink import mavutil
+
+    base = free_udp_base(1)
+    with Fleet(FleetConfig(count=1, base_port=base, ekf_delay_s=0.0)) as fleet:
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{fleet.vehicle_port(0)}",
+                                          source_system=254)
+        try:
+            conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+            conn.mav.command_long_send(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)
+            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+            assert ack is not None and ack.result == ACCEPTED and ack.target_system == 254
+            assert conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
+        finally:
+            conn.close()
