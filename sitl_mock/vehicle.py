@@ -86,8 +86,9 @@ class Vehicle:
         self.params = params
         self.ekf_delay_s = ekf_delay_s
         self.env = environment or Environment()
-        self.rng = rng or np.random.default_rng(self.env.seed)
-        self.wind = Wind(self.env, self.rng)
+        wind_rng, self._gps_rng = (rng or np.random.default_rng(self.env.seed)).spawn(2)
+        # Separate streams: how often telemetry samples the GPS must not change the flight.
+        self.wind = Wind(self.env, wind_rng)
         self.now = 0.0
         self.armed = False
         self.mode = autopilot.boot_mode
@@ -141,7 +142,7 @@ class Vehicle:
         k = self.k
         sigma = self.env.gps_noise_m if self.gps_ok else 0.0
         if sigma > 0.0:
-            dn, de, dd = self.rng.normal(0.0, sigma, 3)
+            dn, de, dd = self._gps_rng.normal(0.0, sigma, 3)
             dd *= 1.5
         else:
             dn = de = dd = 0.0

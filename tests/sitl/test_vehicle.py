@@ -341,22 +341,25 @@ def test_auto_refused_without_mission() -> None:
 
 
 def test_wind_and_gps_noise_are_reproducible_from_a_seed() -> None:
-    def flight(seed: int) -> tuple[float, float]:
+    def flight(seed: int, sample_every: int = 5) -> tuple[float, float]:
         env = Environment(wind_ned_m_s=(2.0, -1.0, 0.0), gust_m_s=1.0, gps_noise_m=0.5, seed=seed)
         ap = PX4()
         v = Vehicle(ap, HOME, ParamTable(ap.param_specs), ekf_delay_s=0.0, environment=env)
-        t = 0.0
-        v.step(DT, DT)
+        t = DT
+        v.step(DT, t)
         v.arm()
         v.takeoff(math.nan)
-        for _ in range(500):
+        for i in range(500):
             t += DT
             v.step(DT, t)
+            if i % sample_every == 0:
+                v.snapshot()  # telemetry
         s = v.snapshot()
         return s.north_m, s.est_north_m
 
     assert flight(1) == flight(1)
-    assert flight(1) != flight(2)
+    assert flight(1)[0] != flight(2)[0]
+    assert flight(1, sample_every=3)[0] == flight(1, sample_every=7)[0]  # sampling-independent
     true_n, est_n = flight(3)
     assert abs(true_n) < 1.0  # the position loop holds against the wind
     assert est_n != true_n
