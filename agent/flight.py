@@ -61,6 +61,47 @@ class Flight:
         self.streaming = False
         self.ready = threading.Event()
         self.failed: str | None = None
+        self._halt = threading.Event()
+        self._streamer = threading.Thread(target=self._stream_loop, name="setpoints", daemon=True)
+        self._recovering = threading.Lock()
+
+    def _stream_loop(self) -> None:
+        """Setpoints at ``setpoint_hz`` on their own thread: planning never starves the stream."""
+        period = 1.0 / self.cfg.timing.setpoint_hz
+        next_t = self.clock()
+        while not self._halt.is_set():
+            if self.link.alive():
+                self.stream(self.clock())
+            next_t = max(next_t + period, self.clock())
+            self._halt.wait(max(0.0, next_t - self.clock()))
+
+    def close(self) -> None:
+        """Stop the setpoint stream."""
+        self._halt.set()
+        if self._streamer.is_alive():
+            self._streamer.join(timeout=1.0)
+
+    def in_setpoint_mode(self) -> bool:
+        """True while the autopilot reports the mode that follows our setpoints."""
+        fl = self.link.flavour
+        return fl is not None and self.link.telemetry.custom_mode == fl.setpoint_mode
+
+    def recover_setpoint_mode(self) -> None:
+        """Ask for the setpoint mode again (in the background); the stream keeps running."""
+
+        def attempt() -> None:
+            with self._recovering:
+                fl = self.link.flavour
+                if fl is None or self.in_setpoint_mode():
+                    return
+                try:
+                    fl.enter_setpoint_mode(self.link, 5.0)
+                    log.warning("UAV %d: back in %s", self.me, fl.mode_name(fl.setpoint_mode))
+                except LinkError as e:
+                    log.error("UAV %d: cannot re-enter the setpoint mode: %s", self.me, e)
+
+        if not self._recovering.locked():
+            threading.Thread(target=attempt, name="mode-recovery", daemon=True).start()
 
     def local(self) -> Point | None:
         """Own position in local metres, or None before the first fix."""
@@ -93,6 +134,7 @@ class Flight:
         assert here is not None
         self.hold_at = here
         self.streaming = True
+        self._streamer.start()
         time.sleep(0.5)  # PX4 wants the stream before OFFBOARD
         flavour.enter_setpoint_mode(self.link, 10.0)
         time.sleep(0.2)  # the first target after takeoff resets ArduCopter's speed: set it after
@@ -117,12 +159,14 @@ class Flight:
         self.leg = leg
 
     def hold(self) -> None:
-        """Brake: hold where the UAV is now."""
-        self.leg = None
-        self.hold_at = self.local()
+        """Brake to a stop: along the current leg on the common profile, else where we are."""
+        if self.leg is not None:
+            self.leg = self.leg.braked(self.clock())
+        else:
+            self.hold_at = self.local()
 
     def stream(self, now: float) -> None:
-        """Send the setpoint for ``now`` (call at ``setpoint_hz``)."""
+        """Send the setpoint for ``now`` (the stream thread calls it at ``setpoint_hz``)."""
         if not self.streaming:
             return
         if self.leg is not None:

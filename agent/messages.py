@@ -260,7 +260,8 @@ class Decision(_Msg, tag="decision", frozen=True):
     """The coordinator closes round ``r``.
 
     ``committed``: fly ``starts`` → ``dests`` departing at ``t_dep`` over the
-    common profile of ``t_move``. ``deferred``: the midway target waits.
+    common profile of ``t_move`` (after the running plan has braked to rest
+    from ``t_brake``, if that is set). ``deferred``: the midway target waits.
     ``given_up`` / ``aborted``: nothing changes, ``reason`` says why. In every
     case ``dests``, ``plan_targets`` and ``waiting`` are the swarm's state after
     the round.
@@ -271,6 +272,8 @@ class Decision(_Msg, tag="decision", frozen=True):
     target_id: int
     t_dep: float = 0.0
     t_move: float = 0.0
+    t_brake: float = 0.0
+    """When non-zero, the plan this one replaces brakes to rest from this time, then it departs."""
     starts: list[XY] = []
     dests: list[XY] = []
     plan_targets: list[XY] = []
@@ -279,7 +282,7 @@ class Decision(_Msg, tag="decision", frozen=True):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _finite(self.t_dep, self.t_move)
+        _finite(self.t_dep, self.t_move, self.t_brake)
         _finite_xy(self.starts)
         _finite_xy(self.dests)
         _finite_xy(self.plan_targets)
@@ -304,11 +307,11 @@ class Event(_Msg, tag="event", frozen=True):
 
 
 class Alarm(_Msg, tag="alarm", frozen=True):
-    """A safety alarm: an edge past the guard band, a lost neighbour, a lost autopilot."""
+    """A safety alarm: an edge past the guard band, a lost neighbour or autopilot, a failsafe."""
 
     t: float
     uav: int
-    kind: Literal["edge", "neighbour_lost", "link_lost"]
+    kind: Literal["edge", "neighbour_lost", "link_lost", "mode_lost"]
     peer: int | None = None
     length: float = 0.0
 

@@ -34,6 +34,12 @@ log = logging.getLogger("tpmp.agent")
 ROUTES_PERIOD_S = 5.0
 """How often the routing table is republished."""
 
+MODE_GRACE_S = 0.5
+"""How long the autopilot may be out of the setpoint mode (a report in flight) before we act."""
+
+MODE_ALARM_REPEAT_S = 5.0
+"""While the setpoint mode stays lost, the alarm (and a recovery attempt) repeats this often."""
+
 
 class Node:
     """Runs one agent until :meth:`stop` (or a fatal error)."""
@@ -73,22 +79,24 @@ class Node:
             log.error("%s", e)
             bus.close()
             return 1
+        flight = Flight(self.cfg, self.me, link, clock=self.clock)
         try:
-            return self._loop(bus, link)
+            return self._loop(bus, link, flight)
         finally:
+            flight.close()
             link.close()
             bus.close()
 
-    def _loop(self, bus: ZenohBus, link: MavlinkLink) -> int:
+    def _loop(self, bus: ZenohBus, link: MavlinkLink, flight: Flight) -> int:
         cfg, me = self.cfg, self.me
         proto = SwarmProtocol(cfg, me, now=self.clock())
-        flight = Flight(cfg, me, link, clock=self.clock)
         safety = SafetyMonitor(cfg.topology, me, r_c=cfg.r_c, guard_m=cfg.guard_m)
         starter = threading.Thread(target=flight.startup, name="startup", daemon=True)
         starter.start()
         period = 1.0 / cfg.timing.setpoint_hz
         next_tick = next_state = next_routes = self.clock()
         link_was_ok = True
+        mode_lost_since: float | None = None
         while not self._stop.is_set():
             # Messages are handled the moment they arrive; the periodic work runs every period.
             try:
@@ -147,8 +155,16 @@ class Node:
             if now >= next_routes:
                 next_routes = now + ROUTES_PERIOD_S
                 bus.publish(proto.routes())
-            if link_was_ok:
-                flight.stream(now)
+            if flight.ready.is_set() and proto.phase in (Phase.READY, Phase.HOLD):
+                if flight.in_setpoint_mode():
+                    mode_lost_since = None
+                elif mode_lost_since is None:
+                    mode_lost_since = now
+                elif now - mode_lost_since > MODE_GRACE_S:
+                    # PX4's offboard-loss failsafe, say: the vehicle holds by itself, so we all must
+                    self._execute(proto.mode_lost(now), bus, flight)
+                    flight.recover_setpoint_mode()
+                    mode_lost_since = now + MODE_ALARM_REPEAT_S - MODE_GRACE_S
         return 0
 
     def _handle(

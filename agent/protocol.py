@@ -70,7 +70,7 @@ from agent.messages import (
 from agent.tpub import TpubRunner
 from planner import Point, Topology, coverage, kma_bid
 from planner.kma import anchors
-from planner.ulmc import Profile
+from planner.ulmc import Braked, Profile
 
 __all__ = [
     "Action",
@@ -105,17 +105,37 @@ class Send:
 
 @dataclass(frozen=True, slots=True)
 class Leg:
-    """A committed straight leg on the common profile."""
+    """A committed straight leg on the common profile.
+
+    ``before`` is the previous leg, braked to rest, flown until this one
+    departs: a plan replaced mid-flight first stops, everyone together, so
+    that no autopilot is asked for a jump in velocity.
+    """
 
     start: Point
     dest: Point
-    profile: Profile
+    profile: Profile | Braked
+    before: Leg | None = None
 
     def setpoint(self, t: float) -> tuple[Point, Point]:
         """Position and velocity (m, m/s, ENU) the UAV should have at time ``t``."""
+        if self.before is not None and t < self.profile.t_dep:
+            return self.before.setpoint(t)
         s, rate = self.profile.progress(t)
         dx, dy = self.dest[0] - self.start[0], self.dest[1] - self.start[1]
         return (self.start[0] + s * dx, self.start[1] + s * dy), (rate * dx, rate * dy)
+
+    def braked(self, t: float) -> Leg:
+        """This leg stopped from time ``t`` on, along the same line and common profile."""
+        if self.before is not None and t < self.profile.t_dep:
+            return self.before  # already braking into a leg that has not started
+        if isinstance(self.profile, Braked):
+            return (
+                self
+                if self.profile.t_brake <= t
+                else Leg(self.start, self.dest, Braked(self.profile.base, t))
+            )
+        return Leg(self.start, self.dest, Braked(self.profile, t))
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,15 +186,32 @@ class _Committed:
     starts: dict[int, Point]
     t_dep: float
     t_move: float
-    profile: Profile
+    profile: Profile | Braked
     plan_targets: dict[int, Point] = field(default_factory=dict)
     waiting: list[XY] = field(default_factory=list)
+    before: _Committed | None = None
+    t_brake: float = 0.0
+    """The plan this one replaced, braked to rest, flown until ``t_dep``."""
 
     def position(self, uav: int, t: float) -> Point:
         """Where ``uav`` is on the committed plan at time ``t``."""
+        if self.before is not None and t < self.t_dep:
+            return self.before.position(uav, t)
         s, _ = self.profile.progress(t)
         a, b = self.starts[uav], self.dests[uav]
         return (a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]))
+
+    def braked(self, t_brake: float) -> _Committed:
+        """This plan stopped from ``t_brake`` on (its own braking segment is over by then)."""
+        base = self.profile.base if isinstance(self.profile, Braked) else self.profile
+        return _Committed(
+            self.r, self.dests, self.starts, self.t_dep, self.t_move, Braked(base, t_brake)
+        )
+
+    def leg(self, uav: int) -> Leg:
+        """The leg ``uav`` flies."""
+        before = self.before.leg(uav) if self.before is not None else None
+        return Leg(self.starts[uav], self.dests[uav], self.profile, before)
 
     def running(self, t: float) -> bool:
         return t < self.profile.t_end
@@ -265,6 +302,9 @@ class SwarmProtocol:
         self.next_target_id = 1_000_000 + 1_000 * me
         self._last_retransmit = now
         self._last_decision: Decision | None = None
+        self._decided_at = 0.0
+        self._decision_sent_at = 0.0
+        _ = self.topo.hop_matrix  # computed now, not in the middle of the first round
         self.position: Point = config.formation[me]
         self.link_ok = True
         self.r_plan = config.r_c - config.margin_m
@@ -419,9 +459,9 @@ class SwarmProtocol:
             return self._on_command(msg, now)
         if isinstance(msg, Alarm):
             self._known(msg.uav, "alarm")
-            if msg.uav != self.me and msg.kind == "edge":
-                self.alarms[(msg.uav, "edge")] = now
-                return self._hold(now, f"edge alarm from UAV {msg.uav}")
+            if msg.uav != self.me and msg.kind in ("edge", "mode_lost"):
+                self.alarms[(msg.uav, msg.kind)] = now
+                return self._hold(now, f"{msg.kind.replace('_', ' ')} alarm from UAV {msg.uav}")
             return []
         return []  # Event, Routes, SubmitReply, TargetSubmit: nothing for us to do
 
@@ -569,8 +609,8 @@ class SwarmProtocol:
         depart = now + self.cfg.timing.departure_lead_s
         # Alg. 3's minimum move time, from wherever on the running leg we will depart:
         # the distance to dest is convex along that leg, so its ends bound it.
-        here = self.committed.position(self.me, depart)
-        far = max(math.dist(here, dest), math.dist(self.committed.dests[self.me], dest))
+        c = self.committed
+        far = max(math.dist(c.starts[self.me], dest), math.dist(c.dests[self.me], dest))
         covers = [
             tid for tid, x, y in p.start.plan_targets if math.dist((x, y), dest) <= self.cfg.r_s
         ]
@@ -591,9 +631,25 @@ class SwarmProtocol:
         starts = _xy(m.starts)
         if set(dests) != set(self.topo.ids) or set(starts) != set(self.topo.ids):
             raise RemoteProtocolError(f"decision {m.r} does not list every UAV")
+        c = self.committed
         profile = Profile(m.t_dep, m.t_move * self.cfg.v_max, self.cfg.v_max, self.cfg.a_max)
+        if (m.t_dep, m.t_move, starts, dests) == (c.t_dep, c.t_move, c.starts, c.dests):
+            before = c.before  # the same plan, repeated by a decision that changed nothing
+        elif m.t_brake > 0:
+            before = c.braked(m.t_brake)  # the running plan stops, then this one starts
+        else:
+            before = None
         self.committed = _Committed(
-            m.r, dests, starts, m.t_dep, m.t_move, profile, _xy(m.plan_targets), list(m.waiting)
+            m.r,
+            dests,
+            starts,
+            m.t_dep,
+            m.t_move,
+            profile,
+            _xy(m.plan_targets),
+            list(m.waiting),
+            before,
+            m.t_brake,
         )
         self.next_round = max(self.next_round, m.r + 1)
         if self.part is not None and self.part.start.r <= m.r:
@@ -602,7 +658,8 @@ class SwarmProtocol:
             self.pending.remove(m.target_id)
         if self.is_coordinator:
             self._last_decision = m
-        leg = Leg(starts[self.me], dests[self.me], profile)
+            self._decided_at = now
+        leg = self.committed.leg(self.me)
         if leg == self.leg:
             return []
         # Every decision carries the running plan, so a missed commit is caught up here.
@@ -700,10 +757,20 @@ class SwarmProtocol:
             lost = [tid for tid, _, _ in s.plan_targets if tid not in covered]
             if lost:
                 return self._decide_deferred(now, f"target {lost[0]} would no longer be covered")
-        t_dep = max(b.t_dep for b in rd.ulmc.values())
+        c = self.committed
+        t_go = max(b.t_dep for b in rd.ulmc.values())
         t_move = max(b.t_move for b in rd.ulmc.values())
         dests = {u: (b.x, b.y) for u, b in rd.ulmc.items()}
-        starts = {u: self.committed.position(u, t_dep) for u in self.topo.ids}
+        t_brake = 0.0
+        if c.running(t_go):
+            # Stop the running plan (together, on its common profile), then start this one.
+            t_brake = max(t_go, c.t_dep)
+            stop = c.braked(t_brake)
+            t_dep = stop.profile.t_end
+            starts = {u: stop.position(u, t_dep) for u in self.topo.ids}
+        else:
+            t_dep = t_go
+            starts = {u: c.position(u, t_dep) for u in self.topo.ids}
         plan_targets = dict(_xy(s.plan_targets)) if s.kind == "midway" else {}
         plan_targets[s.target_id] = tau
         waiting = [w for w in self.committed.waiting if w[0] != s.target_id]
@@ -713,6 +780,7 @@ class SwarmProtocol:
             target_id=s.target_id,
             t_dep=t_dep,
             t_move=t_move,
+            t_brake=t_brake,
             starts=_pack(starts),
             dests=_pack(dests),
             plan_targets=_pack(plan_targets),
@@ -800,8 +868,12 @@ class SwarmProtocol:
                 return self._abort(now, f"TP3 did not finish within {tm.tp3_timeout_s:g} s")
             if rd.repeat is not None and now - self._last_retransmit >= tm.retransmit_s:
                 out.append(Publish(rd.repeat))
-        if self._last_decision is not None and now - self._last_retransmit >= tm.retransmit_s:
-            out.append(Publish(self._last_decision))  # the swarm's state, for anyone who missed it
+        if self._last_decision is not None:
+            # The swarm's state, for anyone who missed it: often at first, then now and then.
+            gap = tm.retransmit_s if now - self._decided_at < 3.0 else 2.0
+            if now - self._decision_sent_at >= gap:
+                self._decision_sent_at = now
+                out.append(Publish(self._last_decision))
         out += self._report_covered(now)
         return out + self._coordinate(now)
 
@@ -878,6 +950,13 @@ class SwarmProtocol:
         self.alarms[(self.me, "edge")] = now
         alarm = Alarm(t=now, uav=self.me, kind="edge", peer=peer, length=length)
         hold = self._hold(now, f"edge ({self.me}, {peer}) is {length:.1f} m")
+        return self._loopback([Publish(alarm), *hold], now)
+
+    def mode_lost(self, now: float) -> list[Action]:
+        """The autopilot left the setpoint mode by itself (a failsafe): alarm the swarm and hold."""
+        self.alarms[(self.me, "mode_lost")] = now
+        alarm = Alarm(t=now, uav=self.me, kind="mode_lost")
+        hold = self._hold(now, "the autopilot left the setpoint mode")
         return self._loopback([Publish(alarm), *hold], now)
 
     def _on_command(self, m: Command, now: float) -> list[Action]:

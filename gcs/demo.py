@@ -123,6 +123,10 @@ def _fly(
             rec.write(t, key, msg, raw)
             if msg is not None:
                 view.add(t, msg)
+        if view.alarms:
+            a = view.alarms[0]
+            why = f"{a.kind} alarm from UAV {a.uav} ({a.length:.1f} m)"
+            raise GcsError(f"the swarm holds: {why}\n{swarm.log_tails()}")
         dead = swarm.dead_agents()
         if dead:
             raise GcsError(f"agent(s) {dead} exited\n{swarm.log_tails()}")

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from planner.errors import InfeasibleError
 from planner.geometry import Point
 
-__all__ = ["MotionPlan", "Profile", "UlmcBid", "ulmc", "ulmc_bid"]
+__all__ = ["Braked", "MotionPlan", "Profile", "UlmcBid", "ulmc", "ulmc_bid"]
 
 
 @dataclass(frozen=True, slots=True, order=True)
@@ -191,3 +191,61 @@ class Profile:
             rest = self.duration - tau
             x, v = d - 0.5 * a * rest * rest, a * rest
         return (min(1.0, x / d), v / d)
+
+
+@dataclass(frozen=True, slots=True)
+class Braked:
+    """A :class:`Profile` that brakes to a stop at time ``t_brake``, at the profile's acceleration.
+
+    Every UAV on the plan brakes together along its own line, so the common
+    ``s`` stays common and Theorem 4 still holds. Used to stop a plan before
+    a new one starts (parallel coverage, holds): both join at rest.
+
+    Examples
+    --------
+    >>> b = Braked(Profile(0.0, 100.0, 10.0, 2.0), 7.5)  # cruising at 10 m/s at 7.5 s
+    >>> b.s_stop, b.t_end, b.progress(20.0)
+    (0.75, 12.5, (0.75, 0.0))
+    >>> Braked(Profile(0.0, 100.0, 10.0, 2.0), 20.0).s_stop  # already arrived
+    1.0
+    """
+
+    base: Profile
+    t_brake: float
+
+    @property
+    def _start(self) -> tuple[float, float]:
+        return self.base.progress(self.t_brake)
+
+    @property
+    def s_stop(self) -> float:
+        """Where on the path every UAV comes to rest."""
+        s, rate = self._start
+        if rate <= 0:
+            return s
+        a_s = self.base.a / self.base.length
+        return min(1.0, s + rate * rate / (2 * a_s))
+
+    @property
+    def t_end(self) -> float:
+        """When every UAV is at rest."""
+        s, rate = self._start
+        if rate <= 0:
+            return min(self.t_brake, self.base.t_end)
+        return self.t_brake + rate / (self.base.a / self.base.length)
+
+    @property
+    def t_dep(self) -> float:
+        """The departure of the braked plan."""
+        return self.base.t_dep
+
+    def progress(self, t: float) -> tuple[float, float]:
+        """``(s, ds/dt)`` at time ``t``."""
+        if t <= self.t_brake:
+            return self.base.progress(t)
+        s0, rate = self._start
+        if rate <= 0 or t >= self.t_end:
+            return (self.s_stop, 0.0)
+        a_s = self.base.a / self.base.length
+        dt = t - self.t_brake
+        return (min(1.0, s0 + rate * dt - 0.5 * a_s * dt * dt), rate - a_s * dt)

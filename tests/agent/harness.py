@@ -99,7 +99,8 @@ class Harness:
         for a in actions:
             if isinstance(a, Publish):
                 self.published.append(a.msg)
-                if isinstance(a.msg, Decision) and src == self.coordinator:
+                is_new = isinstance(a.msg, Decision) and all(d.r != a.msg.r for d in self.decisions)
+                if is_new and src == self.coordinator:  # repeats are not new decisions
                     self.decisions.append(a.msg)
                 for dst in self.protos:
                     if dst != src:

@@ -129,3 +129,30 @@ def test_a_uav_without_its_autopilot_stops_planning() -> None:
     for _ in range(200):
         h.step()
     assert not any(d.outcome == "committed" for d in h.decisions)
+
+
+def test_a_midway_plan_first_brakes_the_running_one_to_rest() -> None:
+    h = line(5, 65.0)
+    h.submit(500.0, 40.0)
+    h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
+    first = h.decisions[-1]
+    while h.now < first.t_dep + 3.0:  # cruising
+        h.step()
+    h.submit(450.0, -60.0)
+    h.run_until(lambda: len(h.decisions) > 1, timeout_s=10)
+    fold = h.decisions[-1]
+    if fold.outcome != "committed":
+        pytest.skip(f"the second target was {fold.outcome}: no fold to look at")  # pragma: no cover
+    assert fold.t_brake > 0 and fold.t_dep > fold.t_brake
+    h.run_until(lambda: all(p.committed.r == fold.r for p in h.protos.values()), 2)
+    legs = {u: p.leg for u, p in h.protos.items()}
+    assert all(leg.before is not None for leg in legs.values())
+    t = fold.t_brake - 1.0
+    while t < fold.t_dep + 5.0:
+        at = {u: leg.setpoint(t)[0] for u, leg in legs.items()}
+        assert not h.cfg.topology.violations(at, h.cfg.r_c), t
+        t += 0.05
+    for leg in legs.values():  # at rest where one plan hands over to the next
+        (p0, v0), (p1, v1) = leg.setpoint(fold.t_dep - 1e-6), leg.setpoint(fold.t_dep)
+        assert max(map(abs, v0 + v1)) < 1e-3
+        assert abs(p0[0] - p1[0]) < 1e-3 and abs(p0[1] - p1[1]) < 1e-3

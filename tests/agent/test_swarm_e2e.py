@@ -75,3 +75,16 @@ def test_swarm_covers_targets_keeps_the_topology_and_survives_garbage(tmp_path: 
         print(f"longest edge in ground truth: {longest:.2f} m (r_c = {sw.cfg.r_c:g} m)")
         assert longest <= sw.cfg.r_c, f"an edge reached {longest:.2f} m in ground truth"
         assert not sw.events("hold")
+
+
+def test_ardupilot_flavour_swarm(tmp_path: Path) -> None:
+    """The same agents fly ArduCopter's conventions (GUIDED, relative takeoff, speed reset)."""
+    rng = np.random.default_rng(11)
+    with Swarm(five_uavs(11), tmp_path, flavour="ardupilot") as sw:
+        sw.wait(sw.ready, 90, "every agent in formation")
+        ids = [sw.submit(*rng.uniform(-120, 120, 2)).target_id for _ in range(2)]
+        sw.wait(lambda: set(ids) <= set(sw.statuses("covered")), 200, "every target covered")
+        modes = {m.mode for m in sw.received if type(m).__name__ == "State"}
+        assert "GUIDED" in modes
+        longest = max(length for _, length in sw.truth.edge_lengths())
+        assert longest <= sw.cfg.r_c, f"an edge reached {longest:.2f} m in ground truth"

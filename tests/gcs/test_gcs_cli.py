@@ -1,0 +1,108 @@
+"""`tpmp gcs` and `tpmp demo` as processes against real swarms on the mock autopilot."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from experiments.scenario import Scenario, UavSpec
+from gcs.local import LocalSwarm
+from gcs.session import Session, SwarmInfo
+from tests.planner.swarms import random_swarm
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+
+
+def tpmp(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "tpmp", *args], capture_output=True, text=True, timeout=timeout
+    )
+
+
+def four_uavs() -> Scenario:
+    topo, pos = random_swarm(4, 21, spread=0.8)
+    uavs = tuple(UavSpec(u, round(pos[u][0], 2), round(pos[u][1], 2)) for u in topo.ids)
+    return Scenario(50.0, 70.0, 8.0, uavs, topo.edges, ())
+
+
+def test_gcs_commands_against_a_live_swarm(tmp_path: Path) -> None:
+    with LocalSwarm(four_uavs(), tmp_path / "swarm", area_half_m=300.0) as sw:
+        swarm = str(sw.files.swarm)
+        info = SwarmInfo.load(swarm)
+        with Session(info, connect_timeout_s=30) as s:
+            s.wait_for_swarm()
+            deadline = time.time() + 90
+            ready: set[int] = set()
+            while len(ready) < 4 and time.time() < deadline:
+                ready |= {
+                    m.uav
+                    for _, _, m, _ in s.drain(0.2)
+                    if type(m).__name__ == "State" and m.phase == "ready"
+                }
+            assert len(ready) == 4, sw.log_tails()
+
+        r = tpmp("gcs", "--swarm", swarm, "status", "--once")
+        assert r.returncode == 0, r.stdout + r.stderr
+        for u in info.uavs:
+            assert f"│ {u} " in r.stdout
+        assert "ready" in r.stdout
+
+        r = tpmp("gcs", "--swarm", swarm, "target", "5000", "0")
+        assert r.returncode == 1
+        assert "refused" in r.stdout and "outside the operating area" in r.stdout
+
+        rec = tmp_path / "rec.jsonl"
+        recorder = subprocess.Popen(
+            [sys.executable, "-m", "tpmp", "gcs", "--swarm", swarm, "record", str(rec)]
+        )
+        time.sleep(3)
+        r = tpmp("gcs", "--swarm", swarm, "target", "60", "-60", "--timeout", "150", timeout=200)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert "accepted: target" in r.stdout and "covered: target" in r.stdout
+
+        r = tpmp("gcs", "--swarm", swarm, "routes")
+        assert r.returncode == 0, r.stdout
+        assert r.stdout.count("via") == 4 * 3
+
+        recorder.terminate()
+        recorder.wait(timeout=10)
+        lines = rec.read_text().splitlines()
+        assert len(lines) > 100
+        assert any(json.loads(line)["key"].endswith("/targets") for line in lines)
+        png = tmp_path / "rec.png"
+        r = tpmp("gcs", "--swarm", swarm, "plot", str(rec), "--out", str(png))
+        assert r.returncode == 0, r.stderr
+        assert png.stat().st_size > 10_000
+
+
+def test_gcs_bad_input(tmp_path: Path) -> None:
+    r = tpmp("gcs", "--swarm", str(tmp_path / "none.toml"), "status", "--once")
+    assert r.returncode == 2 and "cannot read" in r.stderr
+    cfg = Path("config/demo.toml").read_text().replace("tcp/127.0.0.1:745", "tcp/127.0.0.1:1745")
+    (tmp_path / "ghost.toml").write_text(cfg)
+    r = tpmp("gcs", "--swarm", str(tmp_path / "ghost.toml"), "status", "--once")
+    assert r.returncode == 2 and "no agent of swarm 'demo' answers" in r.stderr
+    (tmp_path / "bad.json").write_text("{nope")
+    r = tpmp(
+        "gcs", "--swarm", "config/demo.toml", "plot", str(tmp_path / "bad.json"), "--out", "x.png"
+    )
+    assert r.returncode == 2 and "not a recording line" in r.stderr
+
+
+def test_demo_five_uavs_five_targets(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    r = tpmp("demo", "--uavs", "5", "--targets", "5", "--seed", "2", "--out", str(out), timeout=400)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["covered"] == 5 and summary["violations"] == 0
+    assert summary["longest_edge_m"] <= 70.0 and summary["truth_rate_hz"] >= 10
+    assert (out / "demo.png").stat().st_size > 10_000
+    assert "demo done" in r.stdout
+    # nothing left behind
+    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+    assert left.stdout.strip() == ""
