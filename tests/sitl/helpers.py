@@ -64,8 +64,12 @@ class Client:
         """Close the socket."""
         self.conn.close()
 
-    def wait(self, msg_type: str | list[str], cond: Callable[[Any], bool] | None = None,
-             timeout_s: float = 5.0) -> Any:
+    def wait(
+        self,
+        msg_type: str | list[str],
+        cond: Callable[[Any], bool] | None = None,
+        timeout_s: float = 5.0,
+    ) -> Any:
         """Next message of ``msg_type`` satisfying ``cond``; AssertionError on timeout."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -91,8 +95,16 @@ class Client:
         ack = self.wait("COMMAND_ACK", lambda m: m.command == command, timeout_s)
         return int(ack.result)
 
-    def command_int(self, command: int, frame: int, params: tuple[float, float, float, float],
-                    x: int, y: int, z: float, timeout_s: float = 2.0) -> int:
+    def command_int(
+        self,
+        command: int,
+        frame: int,
+        params: tuple[float, float, float, float],
+        x: int,
+        y: int,
+        z: float,
+        timeout_s: float = 2.0,
+    ) -> int:
         """COMMAND_INT; returns the COMMAND_ACK result (backlog drained first)."""
         self.drain()
         self.mav.command_int_send(self.target, 1, frame, command, 0, 0, *params, x, y, z)

@@ -18,13 +18,40 @@ def _parse(*argv: str) -> argparse.Namespace:
 
 def test_flags_build_the_fleet_config() -> None:
     key = "ab" * 32
-    args = _parse("--count", "4", "--flavour", "ardupilot", "--home=-35.1,149.2,600",
-                  "--base-port", "15000", "--observer-base-port", "16000", "--speedup", "2.5",
-                  "--ekf-delay", "0", "--telemetry-hz", "20", "--signing-key", key,
-                  "--allow-unsigned", "", "--wind", "1,2,0", "--gps-noise", "0.5", "--seed", "9")
+    args = _parse(
+        "--count",
+        "4",
+        "--flavour",
+        "ardupilot",
+        "--home=-35.1,149.2,600",
+        "--base-port",
+        "15000",
+        "--observer-base-port",
+        "16000",
+        "--speedup",
+        "2.5",
+        "--ekf-delay",
+        "0",
+        "--telemetry-hz",
+        "20",
+        "--signing-key",
+        key,
+        "--allow-unsigned",
+        "",
+        "--wind",
+        "1,2,0",
+        "--gps-noise",
+        "0.5",
+        "--seed",
+        "9",
+    )
     cfg = cli._config(args)
     assert (cfg.count, cfg.flavour, cfg.base_port, cfg.observer_base_port) == (
-        4, "ardupilot", 15000, 16000)
+        4,
+        "ardupilot",
+        15000,
+        16000,
+    )
     assert (cfg.home.lat_deg, cfg.home.lon_deg, cfg.home.alt_m) == (-35.1, 149.2, 600.0)
     assert (cfg.speedup, cfg.ekf_delay_s, cfg.telemetry_hz) == (2.5, 0.0, 20.0)
     assert cfg.signing is not None and cfg.signing.key == bytes.fromhex(key)
@@ -35,14 +62,17 @@ def test_flags_build_the_fleet_config() -> None:
 
 def test_flags_override_the_config_file(tmp_path: Path) -> None:
     path = tmp_path / "f.toml"
-    path.write_text('flavour = "px4"\nspeedup = 3\n[[vehicle]]\nnorth_m = 1\neast_m = 1\n'
-                    "[[vehicle]]\nnorth_m = 2\neast_m = 2\n")
+    path.write_text(
+        'flavour = "px4"\nspeedup = 3\n[[vehicle]]\nnorth_m = 1\neast_m = 1\n'
+        "[[vehicle]]\nnorth_m = 2\neast_m = 2\n"
+    )
     cfg = cli._config(_parse("--config", str(path), "--speedup", "1.5"))
     assert (cfg.count, cfg.speedup, cfg.positions) == (2, 1.5, ((1.0, 1.0), (2.0, 2.0)))
 
 
-@pytest.mark.parametrize("argv", [("--home", "1,2"), ("--wind", "1,nan,0"),
-                                  ("--allow-unsigned", "x")])
+@pytest.mark.parametrize(
+    "argv", [("--home", "1,2"), ("--wind", "1,nan,0"), ("--allow-unsigned", "x")]
+)
 def test_bad_flags_are_rejected(argv: tuple[str, ...]) -> None:
     with pytest.raises(SystemExit):
         _parse(*argv)

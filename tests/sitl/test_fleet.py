@@ -43,8 +43,10 @@ def test_ten_vehicles_reach_their_targets_within_acceleration_limits() -> None:
                 s = fleet.state(i)
                 north, east = s.north_m + 10.0 + 5.0 * i, s.east_m - 3.0 * i
                 lat, lon, alt = geo_from_ned(s.home, north, east, -5.0)
-                assert c.command_int(192, 0, (-1, 0, 0, math.nan), int(lat * 1e7),
-                                     int(lon * 1e7), alt) == ACCEPTED
+                assert (
+                    c.command_int(192, 0, (-1, 0, 0, math.nan), int(lat * 1e7), int(lon * 1e7), alt)
+                    == ACCEPTED
+                )
                 targets.append((north, east))
             samples: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
 
@@ -109,8 +111,14 @@ def test_link_loss_silences_the_vehicle_for_its_duration() -> None:
 @pytest.mark.timeout(90)
 def test_low_battery_triggers_rtl_and_lands_home() -> None:
     base = free_udp_base(1)
-    cfg = FleetConfig(count=1, flavour="ardupilot", base_port=base, ekf_delay_s=0.0,
-                      speedup=8.0, params=(("RTL_ALT", 1000.0), ("LAND_SPEED", 150.0)))
+    cfg = FleetConfig(
+        count=1,
+        flavour="ardupilot",
+        base_port=base,
+        ekf_delay_s=0.0,
+        speedup=8.0,
+        params=(("RTL_ALT", 1000.0), ("LAND_SPEED", 150.0)),
+    )
     with Fleet(cfg) as fleet:
         c = Client(base)
         try:
@@ -118,8 +126,10 @@ def test_low_battery_triggers_rtl_and_lands_home() -> None:
             wait_until(lambda: -fleet.state(0).down_m > 5.8, 20)
             s = fleet.state(0)
             lat, lon, alt = geo_from_ned(s.home, 30.0, 20.0, -6.0)
-            assert c.command_int(192, 0, (-1, 0, 0, math.nan), int(lat * 1e7),
-                                 int(lon * 1e7), alt) == ACCEPTED
+            assert (
+                c.command_int(192, 0, (-1, 0, 0, math.nan), int(lat * 1e7), int(lon * 1e7), alt)
+                == ACCEPTED
+            )
             wait_until(lambda: fleet.state(0).north_m > 29.0, 20)
             c.drain()
             fleet.inject(0, Fault.LOW_BATTERY)
@@ -185,8 +195,14 @@ def test_toml_config_positions_and_example_file(tmp_path: Path) -> None:
 
 
 def _tpmp(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "tpmp", *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=30, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "tpmp", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
 
 
 @pytest.mark.timeout(60)
@@ -194,10 +210,29 @@ def test_cli_serves_a_fleet_and_injects_faults_from_outside() -> None:
     base = free_udp_base(3)
     control = free_udp_base(1)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tpmp", "sitl", "--count", "3", "--flavour", "ardupilot",
-         "--base-port", str(base), "--control-port", str(control), "--speedup", "2",
-         "--ekf-delay", "0", "--home=-35.36,149.16,584"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "tpmp",
+            "sitl",
+            "--count",
+            "3",
+            "--flavour",
+            "ardupilot",
+            "--base-port",
+            str(base),
+            "--control-port",
+            str(control),
+            "--speedup",
+            "2",
+            "--ekf-delay",
+            "0",
+            "--home=-35.36,149.16,584",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         c = Client(base + 2)
@@ -208,8 +243,7 @@ def test_cli_serves_a_fleet_and_injects_faults_from_outside() -> None:
             status = wait_until(lambda: _status(control), 10)
             assert [v["sysid"] for v in status["vehicles"]] == [1, 2, 3]
             assert status["vehicles"][0]["lat_deg"] == pytest.approx(-35.36)
-            done = _tpmp("sitl", "fault", "--control-port", str(control), "--vehicle", "2",
-                         "kill")
+            done = _tpmp("sitl", "fault", "--control-port", str(control), "--vehicle", "2", "kill")
             assert done.returncode == 0, done.stderr
             c.drain()
             time.sleep(0.2)
@@ -218,8 +252,17 @@ def test_cli_serves_a_fleet_and_injects_faults_from_outside() -> None:
                 c.wait("HEARTBEAT", timeout_s=2.0)
             c1 = Client(base + 1)
             try:
-                done = _tpmp("sitl", "fault", "--control-port", str(control), "--vehicle", "1",
-                             "link-loss", "--duration", "1000")
+                done = _tpmp(
+                    "sitl",
+                    "fault",
+                    "--control-port",
+                    str(control),
+                    "--vehicle",
+                    "1",
+                    "link-loss",
+                    "--duration",
+                    "1000",
+                )
                 assert done.returncode == 0, done.stderr
                 time.sleep(0.2)
                 c1.drain()
@@ -297,8 +340,9 @@ def test_vehicle_answers_whoever_talks_to_it() -> None:
 
     base = free_udp_base(1)
     with Fleet(FleetConfig(count=1, base_port=base, ekf_delay_s=0.0)) as fleet:
-        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{fleet.vehicle_port(0)}",
-                                          source_system=254)
+        conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{fleet.vehicle_port(0)}", source_system=254
+        )
         try:
             conn.mav.heartbeat_send(6, 8, 0, 0, 4)
             conn.mav.command_long_send(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)
@@ -307,3 +351,26 @@ def test_vehicle_answers_whoever_talks_to_it() -> None:
             assert conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
         finally:
             conn.close()
+
+
+class FakeClock:
+    """A clock the test advances by hand."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+@pytest.mark.timeout(30)
+def test_runner_follows_an_injected_clock_and_speedup() -> None:
+    clock = FakeClock()
+    base = free_udp_base(2)
+    with Fleet(FleetConfig(count=2, base_port=base, speedup=3.0), clock=clock) as fleet:
+        time.sleep(0.2)
+        assert fleet.sim_time() == 0.0
+        assert fleet.state(0).time_s == 0.0  # frozen clock: no simulated time passes
+        clock.t += 2.0
+        wait_until(lambda: fleet.state(1).time_s == pytest.approx(6.0), 5)
+        assert fleet.sim_time() == pytest.approx(6.0)

@@ -47,16 +47,21 @@ def _arm(action: Action, timeout_s: float = 15.0) -> None:
 def test_mavsdk_flies_the_mock(flavour: str, sdk: Any) -> None:
     base = free_udp_base(1)
     # A faster landing, and an offboard-loss timeout that tolerates a loaded machine at 5x.
-    params = (("LAND_SPEED", 150.0),) if flavour == "ardupilot" else (
-        ("MPC_LAND_SPEED", 2.0), ("COM_OF_LOSS_T", 3.0))
-    cfg = FleetConfig(count=1, flavour=flavour, base_port=base, ekf_delay_s=3.0, speedup=5.0,
-                      params=params)
+    params = (
+        (("LAND_SPEED", 150.0),)
+        if flavour == "ardupilot"
+        else (("MPC_LAND_SPEED", 2.0), ("COM_OF_LOSS_T", 3.0))
+    )
+    cfg = FleetConfig(
+        count=1, flavour=flavour, base_port=base, ekf_delay_s=3.0, speedup=5.0, params=params
+    )
     with Fleet(cfg) as fleet:
         sdk.add_any_connection(f"udpin://127.0.0.1:{base}")
         system = sdk.first_autopilot(10.0)
         assert system is not None
         action, telemetry, offboard = Action(system), Telemetry(system), Offboard(system)
         home = fleet.state(0).home
+
         def known_position() -> Any:
             pos = telemetry.position()
             return None if math.isnan(pos.latitude_deg) else pos
@@ -102,11 +107,20 @@ def test_mavsdk_flies_the_mock(flavour: str, sdk: Any) -> None:
 def _waypoint(lat: float, lon: float, alt: float) -> Any:
     nan = math.nan
     return MissionItem(
-        latitude_deg=lat, longitude_deg=lon, relative_altitude_m=alt, speed_m_s=6.0,
-        is_fly_through=True, gimbal_pitch_deg=nan, gimbal_yaw_deg=nan,
-        camera_action=MissionItem.CameraAction.NONE, loiter_time_s=nan,
-        camera_photo_interval_s=nan, acceptance_radius_m=1.0, yaw_deg=nan,
-        camera_photo_distance_m=nan, vehicle_action=MissionItem.VehicleAction.NONE,
+        latitude_deg=lat,
+        longitude_deg=lon,
+        relative_altitude_m=alt,
+        speed_m_s=6.0,
+        is_fly_through=True,
+        gimbal_pitch_deg=nan,
+        gimbal_yaw_deg=nan,
+        camera_action=MissionItem.CameraAction.NONE,
+        loiter_time_s=nan,
+        camera_photo_interval_s=nan,
+        acceptance_radius_m=1.0,
+        yaw_deg=nan,
+        camera_photo_distance_m=nan,
+        vehicle_action=MissionItem.VehicleAction.NONE,
     )
 
 
@@ -114,8 +128,14 @@ def _waypoint(lat: float, lon: float, alt: float) -> Any:
 def test_mavsdk_mission_plugin_flies_a_px4_mission(sdk: Any) -> None:
     """MAVSDK's Mission plugin targets PX4 (ArduPilot missions are tested via pymavlink)."""
     base = free_udp_base(1)
-    cfg = FleetConfig(count=1, flavour="px4", base_port=base, ekf_delay_s=0.0, speedup=6.0,
-                      params=(("RTL_RETURN_ALT", 10.0), ("MPC_LAND_SPEED", 2.0)))
+    cfg = FleetConfig(
+        count=1,
+        flavour="px4",
+        base_port=base,
+        ekf_delay_s=0.0,
+        speedup=6.0,
+        params=(("RTL_RETURN_ALT", 10.0), ("MPC_LAND_SPEED", 2.0)),
+    )
     with Fleet(cfg) as fleet:
         sdk.add_any_connection(f"udpin://127.0.0.1:{base}")
         system = sdk.first_autopilot(10.0)
@@ -124,10 +144,12 @@ def test_mavsdk_mission_plugin_flies_a_px4_mission(sdk: Any) -> None:
         home = fleet.state(0).home
         deg_n = 1.0 / 111_195.0
         deg_e = deg_n / math.cos(math.radians(home.lat_deg))
-        plan = MissionPlan([
-            _waypoint(home.lat_deg + 15 * deg_n, home.lon_deg, 8.0),
-            _waypoint(home.lat_deg + 15 * deg_n, home.lon_deg + 15 * deg_e, 8.0),
-        ])
+        plan = MissionPlan(
+            [
+                _waypoint(home.lat_deg + 15 * deg_n, home.lon_deg, 8.0),
+                _waypoint(home.lat_deg + 15 * deg_n, home.lon_deg + 15 * deg_e, 8.0),
+            ]
+        )
         mission.set_return_to_launch_after_mission(True)
         mission.upload_mission(plan)
         _arm(action)

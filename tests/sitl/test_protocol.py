@@ -92,8 +92,17 @@ def test_px4_set_mode_uses_main_and_sub_mode() -> None:
 
 def test_streams_cover_the_telemetry_mavsdk_needs(h: Harness) -> None:
     types = {m.get_type() for m in h.step(5.5)}
-    assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "SYS_STATUS",
-            "BATTERY_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE", "HOME_POSITION"} <= types
+    assert {
+        "HEARTBEAT",
+        "GLOBAL_POSITION_INT",
+        "LOCAL_POSITION_NED",
+        "ATTITUDE",
+        "SYS_STATUS",
+        "BATTERY_STATUS",
+        "GPS_RAW_INT",
+        "EXTENDED_SYS_STATE",
+        "HOME_POSITION",
+    } <= types
 
 
 def test_set_message_interval_changes_rates(h: Harness) -> None:
@@ -143,7 +152,11 @@ def test_timesync_is_answered(h: Harness) -> None:
 def test_ping_requests_are_echoed(h: Harness) -> None:
     (reply,) = h.send(mavlink.MAVLink_ping_message(42, 7, 0, 0))
     assert (reply.time_usec, reply.seq, reply.target_system, reply.target_component) == (
-        42, 7, 255, 190)
+        42,
+        7,
+        255,
+        190,
+    )
     assert h.send(mavlink.MAVLink_ping_message(42, 7, 255, 190)) == []  # a response: ignored
 
 
@@ -204,9 +217,23 @@ def test_reposition_only_as_command_int_on_ardupilot() -> None:
     _fly(h)
     lat, lon, alt = geo_from_ned(HOME, 30.0, 0.0, -10.0)
     assert h.command(192, -1, 1, 0, 0, lat, lon, alt) == UNSUPPORTED
-    replies = h.send(mavlink.MAVLink_command_int_message(
-        1, 1, mavlink.MAV_FRAME_GLOBAL, 192, 0, 0, -1, 1, 0, 0,
-        int(lat * 1e7), int(lon * 1e7), alt))
+    replies = h.send(
+        mavlink.MAVLink_command_int_message(
+            1,
+            1,
+            mavlink.MAV_FRAME_GLOBAL,
+            192,
+            0,
+            0,
+            -1,
+            1,
+            0,
+            0,
+            int(lat * 1e7),
+            int(lon * 1e7),
+            alt,
+        )
+    )
     assert replies[0].result == ACCEPTED
     h.step(15.0)
     assert h.vehicle.k.pos[0] == pytest.approx(30.0, abs=0.5)
@@ -219,9 +246,25 @@ def test_reposition_denied_outside_guided_without_change_mode_flag() -> None:
     lat, lon, _ = geo_from_ned(HOME, 30.0, 0.0, -10.0)
 
     def reposition(flags: float) -> int:
-        return int(h.send(mavlink.MAVLink_command_int_message(
-            1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 192, 0, 0, -1, flags, 0, 0,
-            int(lat * 1e7), int(lon * 1e7), 10.0))[0].result)
+        return int(
+            h.send(
+                mavlink.MAVLink_command_int_message(
+                    1,
+                    1,
+                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    192,
+                    0,
+                    0,
+                    -1,
+                    flags,
+                    0,
+                    0,
+                    int(lat * 1e7),
+                    int(lon * 1e7),
+                    10.0,
+                )
+            )[0].result
+        )
 
     assert reposition(0) == DENIED
     assert reposition(1) == ACCEPTED
@@ -232,29 +275,69 @@ def test_position_targets_follow_type_mask_and_frames(h: Harness) -> None:
     _fly(h)
     ap = h.vehicle.ap
     if ap.name == "px4":
-        h.send(mavlink.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, 1, 0b110111111000, 0, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0))
+        h.send(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, 1, 0b110111111000, 0, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
         assert h.command(176, 1, 6) == ACCEPTED
     # velocity only (position ignored) in LOCAL_NED
     mask = 0b110111000111
     for _ in range(30):
-        h.send(mavlink.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, 1, mask, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0))
+        h.send(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, 1, mask, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
         h.step(0.1)
     assert h.vehicle.k.vel[0] == pytest.approx(3.0, abs=0.05)
     # global position + velocity feed-forward, relative altitude
     lat, lon, _ = geo_from_ned(HOME, 5.0, 5.0, 0.0)
     for _ in range(100):
-        h.send(mavlink.MAVLink_set_position_target_global_int_message(
-            0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111000000,
-            int(lat * 1e7), int(lon * 1e7), 12.0, 0, 0, 0, 0, 0, 0, 0, 0))
+        h.send(
+            mavlink.MAVLink_set_position_target_global_int_message(
+                0,
+                1,
+                1,
+                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                0b110111000000,
+                int(lat * 1e7),
+                int(lon * 1e7),
+                12.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
         h.step(0.1)
     p = h.vehicle.k.pos
     assert (p[0], p[1], -p[2]) == pytest.approx((5.0, 5.0, 12.0), abs=0.2)
     # body-offset frame: 4 m forward of the vehicle (yaw 0 = north)
-    h.send(mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mavlink.MAV_FRAME_BODY_OFFSET_NED, 0b110111111000, 4.0, 0, 0,
-        0, 0, 0, 0, 0, 0, 0, 0))
+    h.send(
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            0,
+            1,
+            1,
+            mavlink.MAV_FRAME_BODY_OFFSET_NED,
+            0b110111111000,
+            4.0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+    )
     assert h.vehicle.target is not None
     assert h.vehicle.target.north_m == pytest.approx(p[0] + 4.0, abs=1e-6)
     assert h.vehicle.target.east_m == pytest.approx(p[1], abs=1e-6)
@@ -262,12 +345,21 @@ def test_position_targets_follow_type_mask_and_frames(h: Harness) -> None:
 
 def test_bad_position_targets_are_dropped_and_counted(h: Harness) -> None:
     _fly(h)
-    h.send(mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, 1, 0b110111111000, math.nan, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0))
-    h.send(mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, 42, 0b110111111000, 0, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0))
-    h.send(mavlink.MAVLink_set_position_target_global_int_message(
-        0, 1, 1, 6, 0b110111111000, 950_000_000, 0, 10.0, 0, 0, 0, 0, 0, 0, 0, 0))
+    h.send(
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0b110111111000, math.nan, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
+    h.send(
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 42, 0b110111111000, 0, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
+    h.send(
+        mavlink.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, 6, 0b110111111000, 950_000_000, 0, 10.0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     assert h.proto.stats["bad_setpoint"] == 3
 
 
@@ -275,8 +367,11 @@ def test_set_position_target_ignored_outside_guided_silently() -> None:
     h = Harness(ArduCopter())
     _fly(h)
     assert h.command(176, 1, 5) == ACCEPTED  # LOITER
-    replies = h.send(mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, 1, 0b110111111000, 30, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0))
+    replies = h.send(
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0b110111111000, 30, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     assert replies == []
     assert h.proto.stats["ignored_setpoint"] == 1
 
@@ -296,8 +391,21 @@ def _upload(h: Harness, items: Sequence[tuple[int, int, float, float, float]]) -
         cmd, frame, north, east, alt = items[reply.seq]
         lat, lon, _ = geo_from_ned(HOME, north, east, 0.0)
         item = mavlink.MAVLink_mission_item_int_message(
-            1, 1, reply.seq, frame, cmd, 0, 1, 0, 0, 0, math.nan, int(lat * 1e7),
-            int(lon * 1e7), alt)
+            1,
+            1,
+            reply.seq,
+            frame,
+            cmd,
+            0,
+            1,
+            0,
+            0,
+            0,
+            math.nan,
+            int(lat * 1e7),
+            int(lon * 1e7),
+            alt,
+        )
         replies = h.send(item)
         if reply.seq == 1 and seen.count("MISSION_REQUEST_INT") == 2:
             replies = h.send(item)  # a duplicate (lost ack) is answered by re-asking
@@ -339,8 +447,9 @@ def test_mission_refusals(h: Harness) -> None:
     (ack,) = h.send(mavlink.MAVLink_mission_count_message(1, 1, 10_000))
     assert ack.type == mavlink.MAV_MISSION_NO_SPACE
     h.send(mavlink.MAVLink_mission_count_message(1, 1, 1))
-    (ack,) = h.send(mavlink.MAVLink_mission_item_int_message(
-        1, 1, 0, 99, 16, 0, 1, 0, 0, 0, 0, 0, 0, 0))
+    (ack,) = h.send(
+        mavlink.MAVLink_mission_item_int_message(1, 1, 0, 99, 16, 0, 1, 0, 0, 0, 0, 0, 0, 0)
+    )
     assert ack.type == mavlink.MAV_MISSION_UNSUPPORTED_FRAME
     (ack,) = h.send(mavlink.MAVLink_mission_clear_all_message(1, 1))
     assert ack.type == mavlink.MAV_MISSION_ACCEPTED
@@ -372,8 +481,9 @@ def test_legacy_mission_item_and_set_current(h: Harness) -> None:
     h.send(mavlink.MAVLink_mission_count_message(1, 1, 2))
     lat, lon, _ = geo_from_ned(HOME, 10.0, 0.0, 0.0)
     for seq in range(2):
-        (reply,) = h.send(mavlink.MAVLink_mission_item_message(
-            1, 1, seq, 3, 16, 0, 1, 0, 0, 0, 0, lat, lon, 5.0))
+        (reply,) = h.send(
+            mavlink.MAVLink_mission_item_message(1, 1, seq, 3, 16, 0, 1, 0, 0, 0, 0, lat, lon, 5.0)
+        )
     assert reply.get_type() == "MISSION_ACK" and reply.type == mavlink.MAV_MISSION_ACCEPTED
     assert h.vehicle.mission[1].x == pytest.approx(lat * 1e7, abs=50)  # float32 in MISSION_ITEM
     assert h.command(224, 1) == ACCEPTED  # DO_SET_MISSION_CURRENT

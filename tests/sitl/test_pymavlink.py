@@ -37,8 +37,9 @@ def _takeoff(c: Client, flavour: str, alt: float) -> None:
 def test_pymavlink_flies_both_flavours(flavour: str) -> None:
     base = free_udp_base(1)
     params = (("COM_OF_LOSS_T", 5.0),) if flavour == "px4" else (("LAND_SPEED", 150.0),)
-    cfg = FleetConfig(count=1, flavour=flavour, base_port=base, ekf_delay_s=3.0, speedup=6.0,
-                      params=params)
+    cfg = FleetConfig(
+        count=1, flavour=flavour, base_port=base, ekf_delay_s=3.0, speedup=6.0, params=params
+    )
     with Fleet(cfg) as fleet:
         c = Client(base)
         try:
@@ -47,8 +48,14 @@ def test_pymavlink_flies_both_flavours(flavour: str) -> None:
             home = fleet.state(0).home
             # DO_REPOSITION as COMMAND_INT with the change-mode flag, AMSL altitude
             lat, lon, alt = geo_from_ned(home, 40.0, 0.0, -8.0)
-            result = c.command_int(192, mavlink.MAV_FRAME_GLOBAL, (-1, 1, 0, math.nan),
-                                   int(lat * 1e7), int(lon * 1e7), alt)
+            result = c.command_int(
+                192,
+                mavlink.MAV_FRAME_GLOBAL,
+                (-1, 1, 0, math.nan),
+                int(lat * 1e7),
+                int(lon * 1e7),
+                alt,
+            )
             assert result == ACCEPTED
             assert c.command(178, 1, 4.0, -1, 0) == ACCEPTED
             assert c.command(178, 1, 500.0, -1, 0) == DENIED
@@ -61,8 +68,23 @@ def test_pymavlink_flies_both_flavours(flavour: str) -> None:
 
             def target() -> None:
                 c.mav.set_position_target_global_int_send(
-                    0, c.target, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111000000,
-                    int(lat2 * 1e7), int(lon2 * 1e7), 10.0, 0, 0, 0, 0, 0, 0, 0, 0)
+                    0,
+                    c.target,
+                    1,
+                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    0b110111000000,
+                    int(lat2 * 1e7),
+                    int(lon2 * 1e7),
+                    10.0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
 
             target()
             assert c.command(176, *setpoint_mode) == ACCEPTED
@@ -82,8 +104,14 @@ def test_pymavlink_flies_both_flavours(flavour: str) -> None:
 @pytest.mark.timeout(60)
 def test_signed_client_flies_and_unsigned_client_is_refused() -> None:
     base = free_udp_base(2)
-    cfg = FleetConfig(count=2, flavour="ardupilot", base_port=base, ekf_delay_s=0.5,
-                      speedup=4.0, signing=SigningConfig(KEY))
+    cfg = FleetConfig(
+        count=2,
+        flavour="ardupilot",
+        base_port=base,
+        ekf_delay_s=0.5,
+        speedup=4.0,
+        signing=SigningConfig(KEY),
+    )
     with Fleet(cfg) as fleet:
         signed = Client(base, key=KEY)
         unsigned = Client(base + 1)
@@ -107,8 +135,9 @@ def test_signed_client_flies_and_unsigned_client_is_refused() -> None:
 def test_observer_port_receives_telemetry_read_only() -> None:
     base = free_udp_base(2)
     observer_base = free_udp_base(2)
-    cfg = FleetConfig(count=2, base_port=base, observer_base_port=observer_base,
-                      ekf_delay_s=0.0, speedup=2.0)
+    cfg = FleetConfig(
+        count=2, base_port=base, observer_base_port=observer_base, ekf_delay_s=0.0, speedup=2.0
+    )
     with Fleet(cfg):
         observer = Client(observer_base + 1)
         try:
@@ -123,8 +152,9 @@ def test_observer_port_receives_telemetry_read_only() -> None:
 def test_mission_upload_and_auto_flight(flavour: str) -> None:
     base = free_udp_base(1)
     rtl_alt = ("RTL_ALT", 1000.0) if flavour == "ardupilot" else ("RTL_RETURN_ALT", 10.0)
-    cfg = FleetConfig(count=1, flavour=flavour, base_port=base, ekf_delay_s=0.0, speedup=8.0,
-                      params=(rtl_alt,))
+    cfg = FleetConfig(
+        count=1, flavour=flavour, base_port=base, ekf_delay_s=0.0, speedup=8.0, params=(rtl_alt,)
+    )
     with Fleet(cfg) as fleet:
         c = Client(base)
         try:
@@ -141,9 +171,22 @@ def test_mission_upload_and_auto_flight(flavour: str) -> None:
                 cmd, north, east, alt = items[msg.seq]
                 lat, lon, _ = geo_from_ned(home, north, east, 0.0)
                 x, y = (int(lat * 1e7), int(lon * 1e7)) if north or east else (0, 0)
-                c.mav.mission_item_int_send(c.target, 1, msg.seq,
-                                            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 0,
-                                            1, 0, 0, 0, math.nan, x, y, alt)
+                c.mav.mission_item_int_send(
+                    c.target,
+                    1,
+                    msg.seq,
+                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    cmd,
+                    0,
+                    1,
+                    0,
+                    0,
+                    0,
+                    math.nan,
+                    x,
+                    y,
+                    alt,
+                )
             c.arm()
             assert c.command(300) == ACCEPTED  # MISSION_START
             first = 1 if flavour == "ardupilot" else 0
@@ -170,8 +213,13 @@ def test_malformed_traffic_never_stops_the_vehicle() -> None:
         c = Client(base)
         try:
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
-                for junk in (b"", b"\xfd", b"\xfd\xff\x00" + bytes(300), bytes(range(256)),
-                             b"\xfe\x05" + bytes(20)):
+                for junk in (
+                    b"",
+                    b"\xfd",
+                    b"\xfd\xff\x00" + bytes(300),
+                    bytes(range(256)),
+                    b"\xfe\x05" + bytes(20),
+                ):
                     raw.sendto(junk, ("127.0.0.1", fleet.vehicle_port(0)))
             c.mav.command_long_send(c.target, 1, 400, 0, math.nan, 0, 0, 0, 0, 0, 0)
             assert c.wait("COMMAND_ACK").result == DENIED
@@ -187,8 +235,14 @@ def test_malformed_traffic_never_stops_the_vehicle() -> None:
 def test_streamed_line_with_feed_forward_is_tracked_closely(flavour: str) -> None:
     """The agent's pattern: GLOBAL_INT position + velocity along a line at 10 Hz."""
     base = free_udp_base(1)
-    cfg = FleetConfig(count=1, flavour=flavour, base_port=base, ekf_delay_s=0.0, speedup=2.0,
-                      params=(("COM_OF_LOSS_T", 5.0),) if flavour == "px4" else ())
+    cfg = FleetConfig(
+        count=1,
+        flavour=flavour,
+        base_port=base,
+        ekf_delay_s=0.0,
+        speedup=2.0,
+        params=(("COM_OF_LOSS_T", 5.0),) if flavour == "px4" else (),
+    )
     with Fleet(cfg) as fleet:
         c = Client(base)
         try:
@@ -206,8 +260,23 @@ def test_streamed_line_with_feed_forward_is_tracked_closely(flavour: str) -> Non
                 east, speed = reference(t)
                 lat, lon, _ = geo_from_ned(home, start.north_m, start.east_m + east, 0.0)
                 c.mav.set_position_target_global_int_send(
-                    0, c.target, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111000000,
-                    int(lat * 1e7), int(lon * 1e7), 6.0, 0.0, speed, 0.0, 0, 0, 0, 0, 0)
+                    0,
+                    c.target,
+                    1,
+                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    0b110111000000,
+                    int(lat * 1e7),
+                    int(lon * 1e7),
+                    6.0,
+                    0.0,
+                    speed,
+                    0.0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
 
             t0 = fleet.sim_time() + 1.0
             send(0.0)

@@ -299,8 +299,9 @@ def test_link_loss_is_temporary_and_kill_is_not() -> None:
     assert not sim.v.link_up()
 
 
-def _item(seq: int, command: int, north: float = 0.0, east: float = 0.0, alt: float = 10.0,
-          frame: int = 6) -> MissionItem:
+def _item(
+    seq: int, command: int, north: float = 0.0, east: float = 0.0, alt: float = 10.0, frame: int = 6
+) -> MissionItem:
     lat, lon, _ = geo_from_ned(HOME, north, east, 0.0)
     x, y = (int(lat * 1e7), int(lon * 1e7)) if (north or east) else (0, 0)
     return MissionItem(seq, frame, command, x=x, y=y, z=alt)
