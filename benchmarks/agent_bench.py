@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from agent.messages import Decision, RootElected, RoundStart, Tp3Done
 from experiments.scenario import generate
+from planner.ulmc import Profile
 from tests.agent.swarm_proc import Swarm
 
 TICK = os.sysconf("SC_CLK_TCK")
@@ -47,13 +48,14 @@ def bench(k: int, n_targets: int, seed: int) -> dict[str, float]:
     """Measure one swarm size."""
     sc = generate(k, 0, seed)
     rng = np.random.default_rng(seed)
-    with tempfile.TemporaryDirectory() as tmp, Swarm(sc, Path(tmp)) as sw:
+    logs = Path(tempfile.gettempdir()) / f"tpmp-agent-bench-{k}"
+    with Swarm(sc, logs) as sw:
         sw.wait(sw.ready, 60 + 3 * k, f"{k} agents in formation")
         pids = [p.pid for p in sw.agents]
         cpu0, t0 = [_cpu_s(p) for p in pids], time.time()
         lat, stages = [], []
         for _ in tqdm(range(n_targets), desc=f"K={k}", leave=False):
-            x, y = rng.uniform(-250, 250, 2)
+            x, y = rng.uniform(-150, 150, 2)
             sent = time.time()
             reply = sw.submit(x, y)
             seen: dict[type, float] = {}
@@ -68,6 +70,8 @@ def bench(k: int, n_targets: int, seed: int) -> dict[str, float]:
                     if r is not None and getattr(m, "r", None) == r:
                         seen.setdefault(type(m), at)
                 done = len(sw.received)
+            if Decision not in seen:
+                raise RuntimeError(f"K={k}: no decision within 60 s; logs in {logs}")
             lat.append((seen[Decision] - sent) * 1e3)
             stages.append(
                 [
@@ -77,7 +81,12 @@ def bench(k: int, n_targets: int, seed: int) -> dict[str, float]:
                 ]
             )
             # let the plan finish so the next round starts from a standing swarm
-            time.sleep(min(30.0, 2.0 + 1.5 * float(np.hypot(x, y)) / sw.cfg.v_max))
+            d = next(m for m in sw.received if isinstance(m, Decision) and m.r == r)
+            t_end = (
+                d.t_dep
+                + Profile(d.t_dep, d.t_move * sw.cfg.v_max, sw.cfg.v_max, sw.cfg.a_max).duration
+            )
+            time.sleep(max(0.0, t_end - time.time()) + 3.0)
             sw.received.clear()
             sw.received_at.clear()
         span = time.time() - t0

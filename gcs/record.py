@@ -9,6 +9,7 @@ adds ground truth lines with key ``truth`` and ``msg`` = ``{"uav", "x", "y"}``.
 from __future__ import annotations
 
 import json
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -21,7 +22,7 @@ __all__ = ["Recorder", "read"]
 
 
 class Recorder:
-    """Appends lines to a recording file."""
+    """Appends lines to a recording file; safe to call from several threads."""
 
     def __init__(self, path: str | Path) -> None:
         try:
@@ -29,6 +30,12 @@ class Recorder:
         except OSError as e:
             raise GcsError(f"{path}: cannot write: {e.strerror}") from None
         self.lines = 0
+        self._lock = threading.Lock()
+
+    def _put(self, line: str) -> None:
+        with self._lock:
+            self.f.write(line + "\n")
+            self.lines += 1
 
     def write(self, t: float, key: str, msg: Message | None, raw: bytes = b"") -> None:
         """Record one message (or an undecodable payload)."""
@@ -36,8 +43,7 @@ class Recorder:
             line = f'{{"t":{t!r},"key":{json.dumps(key)},"msg":{encode(msg).decode()}}}'
         else:
             line = json.dumps({"t": t, "key": key, "raw": raw.decode("latin-1")})
-        self.f.write(line + "\n")
-        self.lines += 1
+        self._put(line)
 
     def truth(self, t: float, uav: int, x: float, y: float) -> None:
         """Record one ground-truth position."""
@@ -48,7 +54,8 @@ class Recorder:
 
     def close(self) -> None:
         """Flush and close."""
-        self.f.close()
+        with self._lock:
+            self.f.close()
 
 
 def read(path: str | Path) -> Iterator[tuple[float, str, Any]]:
@@ -58,7 +65,15 @@ def read(path: str | Path) -> Iterator[tuple[float, str, Any]]:
     except OSError as e:
         raise GcsError(f"{path}: cannot read: {e.strerror}") from None
     with f:
-        for n, line in enumerate(f, 1):
+        n = 0
+        while True:
+            n += 1
+            try:
+                line = f.readline()
+            except UnicodeDecodeError:
+                raise GcsError(f"{path}:{n}: not UTF-8 text") from None
+            if not line:
+                return
             try:
                 d = json.loads(line)
                 t, key = float(d["t"]), str(d["key"])
