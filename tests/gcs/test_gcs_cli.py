@@ -67,7 +67,7 @@ def test_gcs_commands_against_a_live_swarm(tmp_path: Path) -> None:
 
         r = tpmp("gcs", "--swarm", swarm, "routes")
         assert r.returncode == 0, r.stdout
-        assert r.stdout.count("via") == 4 * 3
+        assert r.stdout.count("(UAV ") == 4 * 3  # every UAV has a route to the 3 others
 
         recorder.terminate()
         recorder.wait(timeout=10)
