@@ -441,3 +441,15 @@ def test_px4_takes_each_setpoint_as_it_is() -> None:
         sim.run(0.25)
     # position error + feed-forward balance out a little ahead of the fixed target
     assert sim.v.k.pos[0] - north == pytest.approx(3.0, abs=0.3)
+
+
+def test_natural_drain_reaches_the_low_threshold_and_returns() -> None:
+    sim = Sim(ArduCopter(), BATT_CAPACITY=100, RTL_ALT=1000)  # ~20 s of hover
+    sim.run(0.1)
+    sim.fly(5.0)
+    t = sim.run_until(lambda: sim.v.mode is Mode.RTL, 30)
+    soc = sim.v.soc
+    assert 5.0 < t < 25.0
+    assert 13.2 + 3.6 * soc - 0.01 * sim.v.current_a < 14.0  # BATT_LOW_VOLT crossed
+    texts = [e.text for e in sim.v.drain_events() if isinstance(e, StatusText)]
+    assert "Battery 1 is low" in texts
