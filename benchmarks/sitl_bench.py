@@ -111,9 +111,26 @@ def run_case(n: int, load: str, seconds: float) -> tuple[float, float, float]:
     base = _free_base(n)
     sinks = Sinks(base, n)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tpmp", "sitl", "--count", str(n), "--base-port", str(base),
-         "--telemetry-hz", "10", "--ekf-delay", "0", "--flavour", "px4"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        [
+            sys.executable,
+            "-m",
+            "tpmp",
+            "sitl",
+            "--count",
+            str(n),
+            "--base-port",
+            str(base),
+            "--telemetry-hz",
+            "10",
+            "--ekf-delay",
+            "0",
+            "--flavour",
+            "px4",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
     )
     try:
         deadline = time.monotonic() + 30

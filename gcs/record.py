@@ -47,10 +47,7 @@ class Recorder:
 
     def truth(self, t: float, uav: int, x: float, y: float) -> None:
         """Record one ground-truth position."""
-        self.f.write(
-            json.dumps({"t": t, "key": "truth", "msg": {"uav": uav, "x": x, "y": y}}) + "\n"
-        )
-        self.lines += 1
+        self._put(json.dumps({"t": t, "key": "truth", "msg": {"uav": uav, "x": x, "y": y}}))
 
     def close(self) -> None:
         """Flush and close."""
