@@ -156,3 +156,15 @@ def test_a_midway_plan_first_brakes_the_running_one_to_rest() -> None:
         (p0, v0), (p1, v1) = leg.setpoint(fold.t_dep - 1e-6), leg.setpoint(fold.t_dep)
         assert max(map(abs, v0 + v1)) < 1e-3
         assert abs(p0[0] - p1[0]) < 1e-3 and abs(p0[1] - p1[1]) < 1e-3
+
+
+def test_a_braked_leg_stops_on_its_line_without_a_jump() -> None:
+    from agent.protocol import Leg
+    from planner.ulmc import Profile
+
+    leg = Leg((0.0, 0.0), (100.0, 0.0), Profile(0.0, 100.0, 10.0, 2.0))
+    stop = leg.braked(7.5)
+    assert stop.setpoint(7.5) == leg.setpoint(7.5)  # same place, same velocity when braking starts
+    (x, y), v = stop.setpoint(30.0)
+    assert (x, y) == (75.0, 0.0) and v == (0.0, 0.0)
+    assert stop.braked(9.0) is stop  # braking again changes nothing
