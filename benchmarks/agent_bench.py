@@ -1,33 +1,48 @@
 """Agent benchmark: target-to-commit latency, CPU and memory per agent, for K agents.
 
-    python -m benchmarks.agent_bench [--sizes 5 10 25 50] [--targets 8]
+    python -m benchmarks.agent_bench [--full 5 10] [--ideal 5 10 25 50] [--targets 5]
 
-For each K: one ``tpmp sitl --count K`` and K ``tpmp agent`` processes on
-loopback. Once the swarm is in formation, targets are submitted one at a
-time from a ground-station session; latency is from the submission to the
-arrival of the round's decision at the ground station, which is one Zenoh
-hop, as it is for every agent (every agent commits its leg on that message).
-The coordinator's stage times split it into KMA (bids in), TP3 (root done)
-and ULMC (bids in, decision out). CPU share (of one core) and resident memory
-of every agent process are read from /proc over the measuring window.
+Two set-ups, both real processes on loopback:
+
+* ``full``: ``tpmp sitl`` and K ``tpmp agent`` processes, the whole agent
+  (Zenoh, MAVLink link, setpoint stream at 20 Hz, safety monitor).
+* ``ideal``: K protocol agents with ideal airframes
+  (``python -m benchmarks.zenoh_swarm``): the same protocol and Zenoh bus, no
+  autopilot. On two cores, the full stack stops keeping its autopilots' 20 Hz
+  streams (and PX4's offboard-loss failsafe trips) somewhere above 10 agents,
+  so the larger swarms are measured this way.
+
+Targets are submitted one at a time from a ground-station session; latency is
+from the submission to the arrival of the round's decision at the ground
+station: one Zenoh hop, as for every agent (each commits its leg on that
+message). The coordinator's messages split it: KMA (round opened → root
+elected), TP3 (→ root done) and ULMC (→ decision). CPU share (of one core) and
+resident memory of every agent process are read from /proc over the window.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from agent.messages import Decision, RootElected, RoundStart, Tp3Done
+from agent.messages import Decision, RootElected, RoundStart, State, TargetSubmit, Tp3Done
 from experiments.scenario import generate
+from experiments.swarmfiles import write_swarm_files
+from gcs.local import LocalSwarm, free_port_base
+from gcs.session import Session, SwarmInfo
 from planner.ulmc import Profile
-from tests.agent.swarm_proc import Swarm
 
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -44,59 +59,115 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def bench(k: int, n_targets: int, seed: int) -> dict[str, float]:
-    """Measure one swarm size."""
-    sc = generate(k, 0, seed)
+class _IdealSwarm:
+    """K protocol agents with ideal airframes, one process each."""
+
+    def __init__(self, k: int, seed: int, workdir: Path) -> None:
+        import socket
+
+        self.files = write_swarm_files(
+            generate(k, 0, seed),
+            workdir,
+            name=f"b{k}",
+            mavlink_base=free_port_base(k),
+            zenoh_base=free_port_base(k, socket.SOCK_STREAM),
+            v_max=12.0,
+            a_max=2.0,
+        )
+        self.info = SwarmInfo.load(self.files.swarm)
+        self.agents: list[subprocess.Popen[bytes]] = []
+
+    def __enter__(self) -> _IdealSwarm:
+        for u in self.info.uavs:
+            self.agents.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "benchmarks.zenoh_swarm",
+                        "--config",
+                        str(self.files.swarm),
+                        "--id",
+                        str(u),
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
+            )
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for p in self.agents:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in self.agents:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def bench(k: int, n_targets: int, seed: int, mode: str) -> dict[str, Any]:
+    """Measure one swarm size in one set-up."""
     rng = np.random.default_rng(seed)
-    logs = Path(tempfile.gettempdir()) / f"tpmp-agent-bench-{k}"
-    with Swarm(sc, logs) as sw:
-        sw.wait(sw.ready, 60 + 3 * k, f"{k} agents in formation")
-        pids = [p.pid for p in sw.agents]
+    work = Path(tempfile.gettempdir()) / f"tpmp-agent-bench-{mode}-{k}"
+    swarm: Any = (
+        LocalSwarm(generate(k, 0, seed), work, v_max=12.0, a_max=2.0)
+        if mode == "full"
+        else _IdealSwarm(k, seed, work)
+    )
+    with swarm, Session(swarm.info, connect_timeout_s=60) as s:
+        ready: set[int] = set()
+        deadline = time.time() + 60 + 4 * k
+        while len(ready) < k:
+            if time.time() > deadline:
+                raise RuntimeError(f"K={k} {mode}: only {len(ready)} agents ready; logs in {work}")
+            ready |= {
+                m.uav for _, _, m, _ in s.drain(0.2) if isinstance(m, State) and m.phase == "ready"
+            }
+        time.sleep(2.0)
+        pids = [p.pid for p in swarm.agents]
         cpu0, t0 = [_cpu_s(p) for p in pids], time.time()
         lat, stages = [], []
-        for _ in tqdm(range(n_targets), desc=f"K={k}", leave=False):
+        for _ in tqdm(range(n_targets), desc=f"{mode} K={k}", leave=False):
             x, y = rng.uniform(-150, 150, 2)
+            s.drain()
             sent = time.time()
-            reply = sw.submit(x, y)
+            reply = s.submit(TargetSubmit(x=float(x), y=float(y)))
             seen: dict[type, float] = {}
+            decision: Decision | None = None
             r = None
-            deadline = time.time() + 60
-            done = 0
-            while Decision not in seen and time.time() < deadline:
-                sw.pump(0.01)
-                for m, at in zip(sw.received[done:], sw.received_at[done:], strict=True):
+            end = time.time() + 60
+            while decision is None and time.time() < end:
+                for at, _, m, _ in s.drain(0.01):
                     if isinstance(m, RoundStart) and m.target_id == reply.target_id:
                         r = m.r
                     if r is not None and getattr(m, "r", None) == r:
                         seen.setdefault(type(m), at)
-                done = len(sw.received)
-            if Decision not in seen:
-                raise RuntimeError(f"K={k}: no decision within 60 s; logs in {logs}")
+                        if isinstance(m, Decision):
+                            decision = m
+            if decision is None:
+                raise RuntimeError(f"K={k} {mode}: no decision within 60 s; logs in {work}")
             lat.append((seen[Decision] - sent) * 1e3)
             stages.append(
                 [
-                    (seen.get(RootElected, np.nan) - seen[RoundStart]) * 1e3,
+                    (seen.get(RootElected, np.nan) - seen.get(RoundStart, np.nan)) * 1e3,
                     (seen.get(Tp3Done, np.nan) - seen.get(RootElected, np.nan)) * 1e3,
                     (seen[Decision] - seen.get(Tp3Done, np.nan)) * 1e3,
                 ]
             )
-            # let the plan finish so the next round starts from a standing swarm
-            d = next(m for m in sw.received if isinstance(m, Decision) and m.r == r)
-            t_end = (
-                d.t_dep
-                + Profile(d.t_dep, d.t_move * sw.cfg.v_max, sw.cfg.v_max, sw.cfg.a_max).duration
-            )
-            time.sleep(max(0.0, t_end - time.time()) + 3.0)
-            sw.received.clear()
-            sw.received_at.clear()
+            prof = Profile(decision.t_dep, decision.t_move * 12.0, 12.0, 2.0)
+            time.sleep(max(0.0, prof.t_end - time.time()) + 2.0)  # the next round starts at rest
         span = time.time() - t0
         cpu = [(_cpu_s(p) - c) / span for p, c in zip(pids, cpu0, strict=True)]
         rss = [_rss_mb(p) for p in pids]
     st = np.nanmedian(np.array(stages), axis=0)
     return {
+        "mode": mode,
         "K": k,
         "latency_median_ms": statistics.median(lat),
-        "latency_p95_ms": float(np.percentile(lat, 95)),
+        "latency_max_ms": max(lat),
         "kma_ms": float(st[0]),
         "tp3_ms": float(st[1]),
         "ulmc_ms": float(st[2]),
@@ -108,19 +179,22 @@ def bench(k: int, n_targets: int, seed: int) -> dict[str, float]:
 def main() -> None:
     """Run and print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 25, 50])
-    ap.add_argument("--targets", type=int, default=8)
+    ap.add_argument("--full", type=int, nargs="*", default=[5, 10])
+    ap.add_argument("--ideal", type=int, nargs="*", default=[5, 10, 25, 50])
+    ap.add_argument("--targets", type=int, default=5)
     ap.add_argument("--seed", type=int, default=3)
     args = ap.parse_args()
-    rows = [bench(k, args.targets, args.seed) for k in args.sizes]
-    print("target -> every agent committed (decision at the ground station, one hop)")
+    rows = [bench(k, args.targets, args.seed, "full") for k in args.full]
+    rows += [bench(k, args.targets, args.seed, "ideal") for k in args.ideal]
+    print(f"target -> every agent committed ({args.targets} targets per row)")
     print(
-        f"{'K':>4} {'median ms':>10} {'p95 ms':>8} {'KMA ms':>7} {'TP3 ms':>7} {'ULMC ms':>8} "
-        f"{'CPU/agent':>10} {'RSS MB/agent':>13}"
+        f"{'set-up':>6} {'K':>4} {'median ms':>10} {'max ms':>8} {'KMA ms':>7} {'TP3 ms':>7} "
+        f"{'ULMC ms':>8} {'CPU/agent':>10} {'RSS MB/agent':>13}"
     )
     for r in rows:
         print(
-            f"{r['K']:>4} {r['latency_median_ms']:>10.1f} {r['latency_p95_ms']:>8.1f} "
+            f"{r['mode']:>6} {r['K']:>4} {r['latency_median_ms']:>10.1f} "
+            f"{r['latency_max_ms']:>8.1f} "
             f"{r['kma_ms']:>7.1f} {r['tp3_ms']:>7.1f} {r['ulmc_ms']:>8.1f} "
             f"{100 * r['cpu_per_agent']:>9.1f}% {r['rss_mb_per_agent']:>13.0f}"
         )

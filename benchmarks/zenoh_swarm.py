@@ -1,10 +1,13 @@
-"""K protocol agents on real Zenoh sessions in one process, with ideal airframes.
+"""Protocol agents on real Zenoh sessions with ideal airframes: in one process, or one each.
 
 Each agent is a :class:`~agent.protocol.SwarmProtocol` behind its own
 :class:`~agent.zenoh_bus.ZenohBus` (its own session, its own TCP endpoint on
 loopback, multicast off) and its own thread; the airframe is ideal — it is
-exactly where its committed leg says. Used by the Zenoh equivalence tests and
-by the agent latency benchmark, where the autopilot is not what is measured.
+exactly where its committed leg says. Used by the Zenoh equivalence tests
+(:class:`ZenohSwarm`, all in one process) and by the agent benchmark for
+swarms too large to fly on the mock on two cores, one process per agent::
+
+    python -m benchmarks.zenoh_swarm --config swarm.toml --id 3
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ __all__ = ["ZenohSwarm"]
 
 
 class _Agent(threading.Thread):
-    def __init__(self, cfg: SwarmConfig, me: int, swarm: ZenohSwarm) -> None:
+    def __init__(self, cfg: SwarmConfig, me: int, swarm: ZenohSwarm | None) -> None:
         super().__init__(daemon=True, name=f"agent-{me}")
         self.cfg = cfg
         self.me = me
@@ -82,7 +85,7 @@ class _Agent(threading.Thread):
         for a in actions:
             if isinstance(a, Publish):
                 self.bus.publish(a.msg)
-                if isinstance(a.msg, Decision):
+                if isinstance(a.msg, Decision) and self.swarm is not None:
                     self.swarm.record(self.me, a.msg)
             elif isinstance(a, Send):
                 self.bus.send(a.uav, a.msg)
@@ -165,3 +168,26 @@ class ZenohSwarm:
                 return max(a.committed_at[r] for a in self.agents)
             time.sleep(0.002)
         raise TimeoutError(f"decision {r} did not reach every agent")
+
+
+def main() -> None:
+    """Run one protocol agent with an ideal airframe until SIGTERM."""
+    import argparse
+    import signal
+
+    from agent.config import load
+
+    ap = argparse.ArgumentParser(description="one protocol agent with an ideal airframe")
+    ap.add_argument("--config", required=True)
+    ap.add_argument("--id", type=int, required=True)
+    args = ap.parse_args()
+    agent = _Agent(load(args.config), args.id, None)
+    signal.signal(signal.SIGTERM, lambda *_: agent.halt.set())
+    agent.start()
+    while agent.is_alive():
+        agent.join(timeout=0.5)
+    agent.bus.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -179,6 +179,7 @@ class LocalSwarm:
                 str(f.mavlink_base),
                 "--observer-base-port",
                 str(f.observer_base),
+                "-q",  # refusals are warnings only: a log line per ignored setpoint costs CPU
             )
             self.truth = GroundTruth(self.info, f.observer_base, self.on_truth)
             self.truth.start()
