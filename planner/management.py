@@ -306,7 +306,16 @@ def recover(
             inside = set(members)
             sub = Topology(members, [e for e in edges if e[0] in inside])
             try:
-                res = tp3(sub, {u: pos[u] for u in members}, aim, m, {}, r_c=r_c, r_s=MIN_STEP)
+                res = tp3(
+                    sub,
+                    {u: pos[u] for u in members},
+                    aim,
+                    m,
+                    {},
+                    r_c=r_c,
+                    r_s=MIN_STEP,
+                    margin=SLACK,  # edges TP3 moves end within r_c in floating point
+                )
             except TerminationError as exc:
                 raise TerminationError(
                     f"recovery of UAV {failed}, step {steps}: UAV {m}'s group cannot follow "
