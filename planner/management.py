@@ -573,7 +573,16 @@ def _solve(old: Topology, new: Topology, pos: dict[int, Point], r: float) -> dic
     problem.solve()
     if problem.status not in ("optimal", "optimal_inaccurate") or X.value is None:
         raise InfeasibleError(f"the reconfiguration solver ended with status {problem.status}")
-    sol = np.asarray(X.value) + c
+    sol = np.asarray(X.value)
+    # Interior-point solutions can sit a hair outside the cone (status
+    # "optimal_inaccurate" on long stretched chains); scaling about the centroid
+    # scales every edge alike, so this brings the longest back to r at a cost of
+    # that same relative hair in the objective.
+    longest = float(np.max(np.hypot(*(sol[A] - sol[B]).T))) if edges else 0.0
+    if longest > r:
+        mid = sol.mean(axis=0)
+        sol = mid + (sol - mid) * (r / longest)
+    sol = sol + c
     return {u: (float(sol[index[u], 0]), float(sol[index[u], 1])) for u in ids}
 
 
