@@ -642,6 +642,8 @@ def reconfigure(
 
     >>> reconfigure(old, old, pos, r_c=70.0, v_max=20.0).plans
     ()
+    >>> reconfigure(Topology([], []), Topology([], []), {}, r_c=70.0, v_max=20.0).method
+    'switch'
     """
     if old.ids != new.ids:
         raise TopologyError(
