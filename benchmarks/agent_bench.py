@@ -184,19 +184,24 @@ def main() -> None:
     ap.add_argument("--targets", type=int, default=5)
     ap.add_argument("--seed", type=int, default=3)
     args = ap.parse_args()
-    rows = [bench(k, args.targets, args.seed, "full") for k in args.full]
-    rows += [bench(k, args.targets, args.seed, "ideal") for k in args.ideal]
-    print(f"target -> every agent committed ({args.targets} targets per row)")
+    print(f"target -> every agent committed ({args.targets} targets per row)", flush=True)
     print(
         f"{'set-up':>6} {'K':>4} {'median ms':>10} {'max ms':>8} {'KMA ms':>7} {'TP3 ms':>7} "
         f"{'ULMC ms':>8} {'CPU/agent':>10} {'RSS MB/agent':>13}"
     )
-    for r in rows:
+    runs = [("full", k) for k in args.full] + [("ideal", k) for k in args.ideal]
+    for mode, k in runs:
+        try:
+            r = bench(k, args.targets, args.seed, mode)
+        except RuntimeError as e:  # a size this machine cannot carry: say so, go on
+            print(f"{mode:>6} {k:>4} failed: {str(e).splitlines()[0]}", flush=True)
+            continue
         print(
             f"{r['mode']:>6} {r['K']:>4} {r['latency_median_ms']:>10.1f} "
             f"{r['latency_max_ms']:>8.1f} "
             f"{r['kma_ms']:>7.1f} {r['tp3_ms']:>7.1f} {r['ulmc_ms']:>8.1f} "
-            f"{100 * r['cpu_per_agent']:>9.1f}% {r['rss_mb_per_agent']:>13.0f}"
+            f"{100 * r['cpu_per_agent']:>9.1f}% {r['rss_mb_per_agent']:>13.0f}",
+            flush=True,
         )
 
 

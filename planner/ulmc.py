@@ -229,7 +229,7 @@ class Braked:
     @property
     def t_end(self) -> float:
         """When every UAV is at rest."""
-        s, rate = self._start
+        _, rate = self._start
         if rate <= 0:
             return min(self.t_brake, self.base.t_end)
         return self.t_brake + rate / (self.base.a / self.base.length)
