@@ -112,6 +112,8 @@ class Node:
             now = self.clock()
             next_tick = max(next_tick + period, now)
             actions = []
+            for st in bus.take_states():
+                actions += self._handle(proto, flight, bus, ("msg", st), now)
             if flight.failed is not None and proto.phase == Phase.STARTING:
                 log.error("UAV %d could not start: %s", me, flight.failed)
                 bus.publish(

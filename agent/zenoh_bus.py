@@ -10,6 +10,11 @@ thread. Inbound items are tuples:
 * ``("submit", TargetSubmit, reply)`` — a submission to the coordinator, with a
   callable that sends the :class:`~agent.messages.SubmitReply` back.
 
+Peers' ``state`` messages do not queue: only the latest of each UAV matters,
+so they are kept aside and taken with :meth:`ZenohBus.take_states` once per
+tick. That keeps the K² state traffic of a large swarm from delaying the round
+messages behind it.
+
 Presence rides on liveliness tokens and state is republished periodically,
 because a one-shot put right after opening a session is often lost.
 """
@@ -19,6 +24,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import threading
 from typing import Any
 
 import zenoh
@@ -93,6 +99,8 @@ class ZenohBus:
         self.keys = Keys(cfg.name)
         self.me = me
         self.inbox = inbox
+        self._states: dict[int, State] = {}
+        self._states_lock = threading.Lock()
         try:
             self.session = zenoh.open(zenoh_config(cfg, me))
         except zenoh.ZError as e:
@@ -118,9 +126,22 @@ class ZenohBus:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         try:
-            self.inbox.put(("msg", decode(sample.payload.to_bytes())))
+            msg = decode(sample.payload.to_bytes())
         except RemoteProtocolError as e:
             self.inbox.put(("bad", f"{sample.key_expr}: {e}"))
+            return
+        if isinstance(msg, State):
+            with self._states_lock:
+                self._states[msg.uav] = msg
+        else:
+            self.inbox.put(("msg", msg))
+
+    def take_states(self) -> list[State]:
+        """The latest state of every peer heard since the last call."""
+        with self._states_lock:
+            out = list(self._states.values())
+            self._states.clear()
+        return out
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         tail = str(sample.key_expr).rsplit("/", 1)[-1]

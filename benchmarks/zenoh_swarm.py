@@ -40,26 +40,26 @@ class _Agent(threading.Thread):
         self.committed_at: dict[int, float] = {}
 
     def run(self) -> None:
-        next_state = 0.0
+        # The agent's own loop shape (agent.node): messages on arrival, periodic work at 20 Hz.
+        period = 1.0 / self.cfg.timing.setpoint_hz
+        next_tick = next_state = time.time()
         while not self.halt.is_set():
-            now = time.time()
-            actions: list[Any] = []
             try:
-                item = self.inbox.get(timeout=0.005)
+                item = self.inbox.get(timeout=max(0.0, next_tick - time.time()))
             except queue.Empty:
                 item = None
-            while item is not None:
-                actions += self._handle(item, time.time())
-                try:
-                    item = self.inbox.get_nowait()
-                except queue.Empty:
-                    item = None
+            if item is not None:
+                self._execute(self._handle(item, time.time()))
+                if time.time() < next_tick:
+                    continue
             now = time.time()
+            next_tick = max(next_tick + period, now)
+            for st in self.bus.take_states():
+                self._execute(self._handle(("msg", st), now))
             leg = self.proto.leg
             if leg is not None:
                 self.proto.telemetry(*leg.setpoint(now)[0], now)
-            actions += self.proto.tick(now)
-            self._execute(actions)
+            self._execute(self.proto.tick(now))
             self.bus.serve_submissions(self.proto.is_coordinator)
             if now >= next_state:
                 next_state = now + self.cfg.timing.state_period_s

@@ -43,6 +43,9 @@ class Swarm(LocalSwarm):
 
     def pump(self, timeout_s: float = 0.1) -> None:
         """Collect what the swarm published."""
+        for st in self.bus.take_states():
+            self.received.append(st)
+            self.received_at.append(time.time())
         try:
             item = self.inbox.get(timeout=timeout_s)
         except queue.Empty:
