@@ -51,19 +51,26 @@ def main(sizes: Sequence[int], seeds: int, *, speed: float = 20.0, inner_only: b
     totals: dict[str, list[float]] = {c: [0.0, 0.0] for c in COLUMNS}
     for size in sizes:
         rows = [run(size, s, speed=speed, inner_only=inner_only) for s in range(seeds)]
-        means = {c: (np.mean([r[c][0] for r in rows]), np.mean([r[c][1] for r in rows]))
-                 for c in COLUMNS}
+        means = {
+            c: (np.mean([r[c][0] for r in rows]), np.mean([r[c][1] for r in rows])) for c in COLUMNS
+        }
         for c in COLUMNS:
             totals[c][0] += float(means[c][0])
             totals[c][1] += float(means[c][1])
-        print(f"{size:>4}  " + "  ".join(f"{means[c][0]:>20.1f} {means[c][1]:>20.2f}"
-                                         for c in COLUMNS))
+        print(
+            f"{size:>4}  "
+            + "  ".join(f"{means[c][0]:>20.1f} {means[c][1]:>20.2f}" for c in COLUMNS)
+        )
     for ours in ("tpmp", "tpmp-direct"):
         for base in ("c3run-relinked", "c3run-connected"):
-            d = [100 * (1 - totals[ours][i] / totals[base][i]) if totals[base][i] else float("nan")
-                 for i in (0, 1)]
-            print(f"{ours} vs {base}: distance {-d[0]:+.1f} %, delay {-d[1]:+.1f} % "
-                  "(mean over sizes; paper: -50.4 %, -8.3 %)")
+            d = [
+                100 * (1 - totals[ours][i] / totals[base][i]) if totals[base][i] else float("nan")
+                for i in (0, 1)
+            ]
+            print(
+                f"{ours} vs {base}: distance {-d[0]:+.1f} %, delay {-d[1]:+.1f} % "
+                "(mean over sizes; paper: -50.4 %, -8.3 %)"
+            )
     print(f"({time.perf_counter() - t0:.1f} s)")
 
 
