@@ -168,3 +168,20 @@ def test_a_braked_leg_stops_on_its_line_without_a_jump() -> None:
     (x, y), v = stop.setpoint(30.0)
     assert (x, y) == (75.0, 0.0) and v == (0.0, 0.0)
     assert stop.braked(9.0) is stop  # braking again changes nothing
+
+
+def test_the_next_lowest_id_takes_over_as_coordinator() -> None:
+    from agent.messages import TargetSubmit
+
+    h = line()
+    h.silent.add(0)
+    for u in (1, 2, 3):
+        h.handle(u, h.protos[u].peer_lost(0, h.now))
+    assert all(h.protos[u].coordinator == 1 for u in (1, 2, 3))
+    reply, actions = h.protos[1].submit(TargetSubmit(x=100.0, y=0.0), h.now)
+    assert reply.accepted  # kept, not lost: planned once the swarm is whole again
+    h.handle(1, actions)
+    for _ in range(50):
+        h.step()
+    assert not h.decisions  # UAV 1 lost a neighbour and holds: no round without recovery
+    assert any(isinstance(a, Hold) for a in h.holds[1])
