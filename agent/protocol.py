@@ -539,8 +539,8 @@ class SwarmProtocol:
         self.next_round = max(self.next_round, m.r + 1)
         if m.target_id not in self.targets:
             self.targets[m.target_id] = _Target(m.target_id, m.tx, m.ty, len(self.targets) + 1, now)
-        if m.target_id in self.pending:
-            self.pending.remove(m.target_id)
+        # The target stays pending here until the decision: should the coordinator die
+        # mid-round, its successor still has it.
         existing = _xy(m.existing)
         cov = coverage(base, existing, self.cfg.r_s)
         tau = (m.tx, m.ty)

@@ -185,3 +185,16 @@ def test_the_next_lowest_id_takes_over_as_coordinator() -> None:
         h.step()
     assert not h.decisions  # UAV 1 lost a neighbour and holds: no round without recovery
     assert any(isinstance(a, Hold) for a in h.holds[1])
+
+
+def test_a_round_cut_short_by_the_coordinators_loss_keeps_its_target() -> None:
+    h = line()
+    reply = h.submit(300.0, 0.0)
+    h.run_until(lambda: h.protos[1].part is not None, timeout_s=5)  # the round has started
+    h.silent.add(0)  # and the coordinator dies
+    for _ in range(5):
+        h.step()
+    assert not h.decisions
+    for u in (1, 2, 3):
+        h.handle(u, h.protos[u].peer_lost(0, h.now))
+    assert reply.target_id in h.protos[1].pending
