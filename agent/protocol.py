@@ -223,7 +223,6 @@ class _Target:
     x: float
     y: float
     seq: int
-    t: float
 
 
 @dataclass(slots=True)
@@ -295,7 +294,6 @@ class SwarmProtocol:
         self.round: _Round | None = None  # when coordinator
         self.part: _Part | None = None
         self.leg = Leg(f[me], f[me], still)
-        self.alarms: dict[tuple[int, str], float] = {}
         self.held = False
         self.seq = 0
         self.next_round = 1
@@ -348,7 +346,6 @@ class SwarmProtocol:
         self.states.pop(uav, None)
         out: list[Action] = []
         if uav in self.topo.neighbors(self.me):
-            self.alarms[(uav, "neighbour_lost")] = now
             out.append(Publish(Alarm(t=now, uav=self.me, kind="neighbour_lost", peer=uav)))
             out += self._hold(now, f"neighbour {uav} lost")
         if self.round is not None and self.is_coordinator:
@@ -460,7 +457,6 @@ class SwarmProtocol:
         if isinstance(msg, Alarm):
             self._known(msg.uav, "alarm")
             if msg.uav != self.me and msg.kind in ("edge", "mode_lost"):
-                self.alarms[(msg.uav, msg.kind)] = now
                 return self._hold(now, f"{msg.kind.replace('_', ' ')} alarm from UAV {msg.uav}")
             return []
         return []  # Event, Routes, SubmitReply, TargetSubmit: nothing for us to do
@@ -497,7 +493,7 @@ class SwarmProtocol:
                 self.next_target_id += 1
             tid = self.next_target_id
         self.seq = max([self.seq] + [t.seq for t in self.targets.values()]) + 1
-        self.targets[tid] = _Target(tid, p[0], p[1], self.seq, now)
+        self.targets[tid] = _Target(tid, p[0], p[1], self.seq)
         self.pending.append(tid)
         status = TargetStatus(target_id=tid, status="accepted", t=now, x=p[0], y=p[1])
         out: list[Action] = [Publish(status), Log("info", f"target {tid} accepted as #{self.seq}")]
@@ -518,7 +514,7 @@ class SwarmProtocol:
             and msg.target_id not in self.targets
         ):
             seq = max([0] + [t.seq for t in self.targets.values()]) + 1
-            self.targets[msg.target_id] = _Target(msg.target_id, msg.x, msg.y, seq, msg.t)
+            self.targets[msg.target_id] = _Target(msg.target_id, msg.x, msg.y, seq)
             self.pending.append(msg.target_id)
         elif msg.status == "covered" and msg.target_id is not None:
             self.covered_reported.add(msg.target_id)
@@ -538,7 +534,7 @@ class SwarmProtocol:
             raise RemoteProtocolError(f"round {m.r}: base does not list every UAV")
         self.next_round = max(self.next_round, m.r + 1)
         if m.target_id not in self.targets:
-            self.targets[m.target_id] = _Target(m.target_id, m.tx, m.ty, len(self.targets) + 1, now)
+            self.targets[m.target_id] = _Target(m.target_id, m.tx, m.ty, len(self.targets) + 1)
         # The target stays pending here until the decision: should the coordinator die
         # mid-round, its successor still has it.
         existing = _xy(m.existing)
@@ -681,6 +677,12 @@ class SwarmProtocol:
             for uav in self.topo.ids
         )
 
+    def _new_round(self) -> int:
+        """The next round number: after every round seen and every decision applied."""
+        r = max(self.next_round, self.committed.r + 1)
+        self.next_round = r + 1
+        return r
+
     def _coordinate(self, now: float) -> list[Action]:
         """Open the next round if the swarm is ready and none is open."""
         if not self.is_coordinator or self.round is not None or not self._ready(now):
@@ -700,8 +702,7 @@ class SwarmProtocol:
         base = c.dests
         existing = {k: (v.x, v.y) for k, v in self.targets.items() if v.seq < t.seq}
         plan_targets = {} if kind == "start" else c.plan_targets
-        r = max(self.next_round, c.r + 1)
-        self.next_round = r + 1
+        r = self._new_round()
         start = RoundStart(
             r=r,
             after=c.r,
@@ -947,14 +948,12 @@ class SwarmProtocol:
 
     def edge_alarm(self, peer: int, length: float, now: float) -> list[Action]:
         """The safety monitor saw an edge past the guard band: alarm the swarm and hold."""
-        self.alarms[(self.me, "edge")] = now
         alarm = Alarm(t=now, uav=self.me, kind="edge", peer=peer, length=length)
         hold = self._hold(now, f"edge ({self.me}, {peer}) is {length:.1f} m")
         return self._loopback([Publish(alarm), *hold], now)
 
     def mode_lost(self, now: float) -> list[Action]:
         """The autopilot left the setpoint mode by itself (a failsafe): alarm the swarm and hold."""
-        self.alarms[(self.me, "mode_lost")] = now
         alarm = Alarm(t=now, uav=self.me, kind="mode_lost")
         hold = self._hold(now, "the autopilot left the setpoint mode")
         return self._loopback([Publish(alarm), *hold], now)
@@ -979,14 +978,12 @@ class SwarmProtocol:
                 now, "resume_refused", "not every UAV is heard, or an edge is over r_c", "warning"
             )
         self.held = False
-        self.alarms.clear()
         self.phase = Phase.READY
         if not self.is_coordinator:
             return []
         if self.round is not None:
             self.round = None
-        r = max(self.next_round, self.committed.r + 1)
-        self.next_round = r + 1
+        r = self._new_round()
         d = Decision(
             r=r,
             outcome="committed",

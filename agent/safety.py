@@ -33,7 +33,6 @@ class SafetyMonitor:
         self.limit = r_c - guard_m
         self.stale_s = stale_s
         self.repeat_s = repeat_s
-        self.longest: dict[int, float] = {}
         self._last_alarm: dict[int, float] = {}
 
     def check(
@@ -58,7 +57,6 @@ class SafetyMonitor:
             if rep is None or now - rep[1] > self.stale_s:
                 continue
             d = math.dist(own, rep[0])
-            self.longest[v] = max(self.longest.get(v, 0.0), d)
             if d > self.limit and now - self._last_alarm.get(v, -math.inf) >= self.repeat_s:
                 self._last_alarm[v] = now
                 out.append((v, d))

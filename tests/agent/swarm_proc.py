@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import queue
-import socket
 import time
 from pathlib import Path
 from typing import Any
@@ -12,14 +11,9 @@ from agent.config import load
 from agent.messages import Event, Message, TargetStatus, TargetSubmit
 from agent.zenoh_bus import ZenohBus
 from experiments.scenario import Scenario
-from gcs.local import LocalSwarm, free_port_base
+from gcs.local import LocalSwarm
 
-__all__ = ["Swarm", "free_base"]
-
-
-def free_base(n: int, kind: int = socket.SOCK_DGRAM) -> int:
-    """A free port range on loopback (see :func:`gcs.local.free_port_base`)."""
-    return free_port_base(n, kind)
+__all__ = ["Swarm"]
 
 
 class Swarm(LocalSwarm):

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from benchmarks.zenoh_swarm import ZenohSwarm
+from gcs.local import free_port_base
 from tests.planner.swarms import random_swarm
 
 from .harness import swarm_config
-from .swarm_proc import free_base
 from .test_protocol_equivalence import check_round
 
 pytestmark = pytest.mark.timeout(120)
@@ -21,7 +21,7 @@ pytestmark = pytest.mark.timeout(120)
 @pytest.mark.parametrize(("seed", "k"), [(101, 5), (102, 8), (103, 12)])
 def test_zenoh_rounds_equal_the_planner(seed: int, k: int) -> None:
     topo, pos = random_swarm(k, seed, spread=0.9)
-    port = free_base(k, socket.SOCK_STREAM)
+    port = free_port_base(k, socket.SOCK_STREAM)
     cfg = swarm_config(topo, pos, margin=3.0, zenoh_base=port, name=f"zeq{seed}")
     rng = np.random.default_rng(seed)
     outcomes = []
