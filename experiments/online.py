@@ -17,8 +17,24 @@ reported. Phases and metrics follow Definition 3.1:
   given up, with the reason);
 * ``n_i`` counts the targets that appeared *before* target i and are covered at
   the end of its phase; average coverage is ``Σ n_i / |T|``;
-* coverage time is the phase end minus the appearance time (waiting included);
+* coverage time is the phase end minus the appearance time (waiting included,
+  reconfiguration flights excluded as §7.3 excludes them); flight time is the
+  phase end minus the moment the plan that covered it was issued;
+* online coverage of a phase is how many of the targets appeared so far
+  (itself included) are covered at its end (Fig. 12);
 * final coverage is the most targets (appeared or not) covered at any phase end.
+
+TPMP-recfg (``algorithm="recfg"``) is TPMP plus a topology switch: whenever
+``recfg_every`` more targets have been covered, the idle swarm takes an STBA
+deployment over every appeared target (the sink is the latest one) and
+reconfigures Ẽ to its spanning tree (:func:`planner.baselines.recfg`, §5.2),
+flying the legs back to back; targets that appear meanwhile wait. Ẽ is the
+old tree up to the switch and the new one from it (``topologies``).
+
+STBA (``algorithm="stba"``) keeps no topology: when idle, the swarm flies
+(ULMC, straight and simultaneous) to a fresh STBA deployment over every
+appeared target whose sink is the first waiting one; every waiting target the
+deployment covers ends its phase on arrival, the rest wait for the next round.
 """
 
 from __future__ import annotations
@@ -37,15 +53,18 @@ from planner import (
     MotionPlan,
     PlannerError,
     Point,
+    Topology,
     fold_midway,
     plan_target,
     ulmc,
 )
+from planner.baselines import recfg, stba
+from planner.management import Method
 
 __all__ = ["SimulationResult", "simulate"]
 
-ALGORITHMS = ("tpmp", "rand")
-"""Root selection: KMA (TPMP) or uniformly random (the paper's RAND-fixed)."""
+ALGORITHMS = ("tpmp", "rand", "recfg", "stba")
+"""KMA roots (TPMP-fixed), random roots (RAND-fixed), KMA with topology switches, or STBA."""
 
 
 @dataclass(slots=True)
@@ -57,17 +76,22 @@ class _Record:
     reason: str | None = None
     plan_wall_s: float = 0.0
     tpub_steps: int = 0
+    issued: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class SimulationResult:
-    """What ``tpmp plan`` writes: trajectories, per-target outcomes, phases and metrics."""
+    """What ``tpmp plan`` writes: trajectories, per-target outcomes, phases and metrics.
+
+    ``topologies`` lists ``(t, Ẽ)``: the tree in force from ``t`` (at rest) on.
+    """
 
     trajectories: dict[int, list[list[float]]]
     targets: list[dict[str, Any]]
     phases: list[dict[str, Any]]
     metrics: dict[str, float]
     plans: list[MotionPlan] = field(repr=False)
+    topologies: list[tuple[float, Topology]] = field(repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form of the result."""
@@ -76,6 +100,9 @@ class SimulationResult:
             "targets": self.targets,
             "phases": self.phases,
             "metrics": self.metrics,
+            "topologies": [
+                {"t": t, "edges": [list(e) for e in g.edges]} for t, g in self.topologies
+            ],
         }
 
 
@@ -86,15 +113,20 @@ def simulate(
     parallel: bool = True,
     seed: int = 0,
     margin: float = 0.0,
+    recfg_every: int = 10,
+    recfg_method: Method = "shrink",
     clock: Callable[[], float] = time.perf_counter,
 ) -> SimulationResult:
     """Run the online problem on ``scenario`` and return the result.
 
-    ``seed`` drives the random roots of ``algorithm="rand"``; ``clock`` times
-    the planning (injected so that tests can pin it).
+    ``seed`` drives the random roots of ``algorithm="rand"``; ``recfg_every``
+    and ``recfg_method`` shape ``algorithm="recfg"``; ``clock`` times the
+    planning (injected so that tests can pin it).
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; choose from {ALGORITHMS}")
+    if algorithm == "stba":
+        return _simulate_stba(scenario, clock)
     rng = np.random.default_rng(seed)
     topo = scenario.topology
     ids = topo.ids
@@ -113,15 +145,16 @@ def simulate(
     plan: MotionPlan | None = None
     plan_targets: dict[int, Point] = {}
     plans: list[MotionPlan] = []
+    topologies: list[tuple[float, Topology]] = [(0.0, topo)]
+    legs: list[tuple[dict[int, Point], Topology]] = []  # reconfiguration legs still to fly
+    pauses: list[tuple[float, float]] = []  # reconfiguration flights (start, end)
+    in_recfg = False
+    covered_total = 0
+    next_recfg = recfg_every
     now = 0.0
 
     def mark(t: float, positions: dict[int, Point]) -> None:
-        for u, p in positions.items():
-            last = traj[u][-1]
-            if last[0] == t:
-                last[1], last[2] = p[0], p[1]
-            else:
-                traj[u].append([t, p[0], p[1]])
+        _mark(traj, t, positions)
 
     def random_root() -> int | None:
         return int(ids[rng.integers(len(ids))]) if algorithm == "rand" else None
@@ -139,7 +172,7 @@ def simulate(
             rec.phase_end, rec.reason = t, f"given up: {e}"
             return
         rec.plan_wall_s = clock() - t0
-        rec.root, rec.tpub_steps = tp.root, tp.result.steps
+        rec.root, rec.tpub_steps, rec.issued = tp.root, tp.result.steps, t
         mark(t, pos)
         plan = ulmc(pos, tp.result.destinations, v_max=scenario.v_max, t_dep=t)
         plans.append(plan)
@@ -160,7 +193,7 @@ def simulate(
             return False
         here = plan.positions(t)
         mark(t, here)
-        rec.root, rec.tpub_steps = fold.plan.root, fold.plan.result.steps
+        rec.root, rec.tpub_steps, rec.issued = fold.plan.root, fold.plan.result.steps, t
         plan = ulmc(here, fold.plan.result.destinations, v_max=scenario.v_max, t_dep=t)
         plans.append(plan)
         plan_targets[spec.id] = (spec.x, spec.y)
@@ -175,12 +208,50 @@ def simulate(
                 if try_midway(spec, t):
                     waiting.remove(spec)
 
+    def fly_leg(t: float) -> None:
+        """Fly the next reconfiguration leg from rest at ``t``, switching Ẽ first if it changes."""
+        nonlocal plan, plan_targets, topo
+        dest, leg_topo = legs.pop(0)
+        if leg_topo != topo:
+            topo = leg_topo
+            topologies.append((t, topo))
+        mark(t, pos)
+        plan = ulmc(pos, dest, v_max=scenario.v_max, t_dep=t)
+        plans.append(plan)
+        plan_targets = {}
+
+    def start_recfg(t: float) -> bool:
+        """Plan the switch to an STBA deployment's spanning tree; False if it cannot be done."""
+        nonlocal in_recfg
+        latest = max(appeared, key=lambda k: (records[k].spec.t, k))
+        try:
+            _, rec = recfg(
+                topo,
+                pos,
+                appeared,
+                appeared[latest],
+                r_s=scenario.r_s,
+                r_c=scenario.r_c,
+                v_max=scenario.v_max,
+                method=recfg_method,
+            )
+        except PlannerError:
+            return False
+        legs.extend((dict(p.dest), rec.topology_of(k)) for k, p in enumerate(rec.plans))
+        if not legs:
+            return False
+        in_recfg = True
+        pauses.append((t, t))
+        fly_leg(t)
+        return True
+
     def finish(t: float) -> None:
         """The running plan arrives at time ``t``: its targets' phases end."""
-        nonlocal plan, pos
+        nonlocal plan, pos, covered_total
         assert plan is not None
         pos = dict(plan.dest)
         mark(t, pos)
+        covered_total += len(plan_targets)
         for tid, tp in plan_targets.items():
             rec = records[tid]
             rec.phase_end = t
@@ -195,6 +266,16 @@ def simulate(
         if plan is not None and plan.t_end <= next_t:
             now = plan.t_end
             finish(now)
+            if legs:
+                fly_leg(now)
+                continue
+            if in_recfg:
+                in_recfg = False
+                pauses[-1] = (pauses[-1][0], now)
+            elif algorithm == "recfg" and covered_total >= next_recfg:
+                next_recfg = (covered_total // recfg_every + 1) * recfg_every
+                if start_recfg(now):
+                    continue
             begin_next(now)
             continue
         if plan is None and waiting:
@@ -206,10 +287,67 @@ def simulate(
         appeared[spec.id] = (spec.x, spec.y)
         if plan is None:
             start(spec, now)
-        elif not (parallel and try_midway(spec, now)):
+        elif in_recfg or not (parallel and try_midway(spec, now)):
             waiting.append(spec)
 
-    return _result(scenario, specs, records, traj, pos, plans)
+    return _result(scenario, specs, records, traj, pos, plans, topologies, pauses)
+
+
+def _simulate_stba(scenario: Scenario, clock: Callable[[], float]) -> SimulationResult:
+    """The online STBA of the module docstring."""
+    specs = sorted(scenario.targets, key=lambda t: (t.t, t.id))
+    records = {t.id: _Record(t) for t in specs}
+    pos: dict[int, Point] = scenario.positions
+    traj: dict[int, list[list[float]]] = {u: [[0.0, p[0], p[1]]] for u, p in pos.items()}
+    appeared: dict[int, Point] = {}
+    waiting: list[TargetSpec] = []
+    plan: MotionPlan | None = None
+    plan_targets: list[int] = []
+    plans: list[MotionPlan] = []
+    now = 0.0
+    i = 0
+    while i < len(specs) or plan is not None or waiting:
+        next_t = specs[i].t if i < len(specs) else math.inf
+        if plan is not None and plan.t_end <= next_t:
+            now = plan.t_end
+            pos = dict(plan.dest)
+            _mark(traj, now, pos)
+            for tid in plan_targets:
+                tp = appeared[tid]
+                records[tid].phase_end = now
+                records[tid].covered_by = min(
+                    pos, key=lambda u: (math.hypot(tp[0] - pos[u][0], tp[1] - pos[u][1]), u)
+                )
+            plan = None
+        elif plan is None and waiting:
+            sink = waiting[0]
+            t0 = clock()
+            dep = stba(pos, appeared, (sink.x, sink.y), r_s=scenario.r_s, r_c=scenario.r_c)
+            records[sink.id].plan_wall_s = clock() - t0
+            plan_targets = [w.id for w in waiting if w.id in dep.covered or w is sink]
+            waiting = [w for w in waiting if w.id not in plan_targets]
+            for tid in plan_targets:
+                records[tid].issued = now
+            _mark(traj, now, pos)
+            plan = ulmc(pos, dep.positions, v_max=scenario.v_max, t_dep=now)
+            plans.append(plan)
+        else:
+            spec = specs[i]
+            i += 1
+            now = max(now, spec.t)
+            appeared[spec.id] = (spec.x, spec.y)
+            waiting.append(spec)
+    return _result(scenario, specs, records, traj, pos, plans, [], [])
+
+
+def _mark(traj: dict[int, list[list[float]]], t: float, positions: dict[int, Point]) -> None:
+    """Append a breakpoint at ``t`` to every trajectory (or overwrite one already at ``t``)."""
+    for u, p in positions.items():
+        last = traj[u][-1]
+        if last[0] == t:
+            last[1], last[2] = p[0], p[1]
+        else:
+            traj[u].append([t, p[0], p[1]])
 
 
 def _covered_count(positions: dict[int, Point], targets: list[TargetSpec], r_s: float) -> int:
@@ -242,6 +380,8 @@ def _result(
     traj: dict[int, list[list[float]]],
     final: dict[int, Point],
     plans: list[MotionPlan],
+    topologies: list[tuple[float, Topology]],
+    pauses: list[tuple[float, float]],
 ) -> SimulationResult:
     r_s = scenario.r_s
     phases = []
@@ -249,6 +389,7 @@ def _result(
     n_sum = 0
     final_cov = _covered_count(scenario.positions, specs, r_s)
     cover_times = []
+    flight_times = []
     for k, spec in enumerate(specs):
         rec = records[spec.id]
         end = rec.phase_end if rec.phase_end is not None else spec.t
@@ -256,9 +397,12 @@ def _result(
         n_i = _covered_count(at_end, specs[:k], r_s)
         n_sum += n_i
         final_cov = max(final_cov, _covered_count(at_end, specs, r_s))
-        phases.append({"target": spec.id, "phase_end": end, "n_i": n_i})
+        online = _covered_count(at_end, specs[: k + 1], r_s)
+        phases.append({"target": spec.id, "phase_end": end, "n_i": n_i, "online": online})
         if rec.reason is None:
-            cover_times.append(end - spec.t)
+            paused = sum(max(0.0, min(b, end) - max(a, spec.t)) for a, b in pauses)
+            cover_times.append(end - spec.t - paused)
+            flight_times.append(end - (rec.issued if rec.issued is not None else end))
         targets_out.append(
             {
                 "id": spec.id,
@@ -285,11 +429,13 @@ def _result(
         "given_up": float(sum(1 for r in records.values() if r.reason is not None)),
         "average_coverage": n_sum / n if n else 0.0,
         "mean_coverage_time": float(np.mean(cover_times)) if cover_times else 0.0,
+        "mean_flight_time": float(np.mean(flight_times)) if flight_times else 0.0,
         "final_coverage": float(final_cov),
         "plan_wall_ms_median": float(np.median(walls)) if walls else 0.0,
         "plan_wall_ms_p95": float(np.percentile(walls, 95)) if walls else 0.0,
         "plan_wall_ms_mean": float(np.mean(walls)) if walls else 0.0,
         "motion_plans": float(len(plans)),
+        "reconfigurations": float(max(0, len(topologies) - 1)),
         "end_time": t_final,
     }
-    return SimulationResult(traj, targets_out, phases, metrics, plans)
+    return SimulationResult(traj, targets_out, phases, metrics, plans, topologies)
