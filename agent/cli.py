@@ -1,4 +1,4 @@
-"""``tpmp agent --config FILE --id N``: run one UAV's agent (or print its routes)."""
+"""``tpmp agent --config FILE --id N [--join]``: run one UAV's agent (or print its routes)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--id", type=int, required=True, help="this UAV's id")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
+    )
+    p.add_argument(
+        "--join",
+        action="store_true",
+        help="bring this UAV into a running swarm (a reserve, or one that left) as a leaf of Ẽ",
     )
     p.add_argument(
         "--routes", action="store_true", help="print the static routes as `ip route` lines and exit"
@@ -43,13 +48,14 @@ def run(args: argparse.Namespace) -> int:
             print("\n".join(ip_routes(args.config, args.id, args.set)))
             return 0
         cfg = load(args.config, args.set)
-        cfg.uav(args.id)
+        if cfg.uav(args.id).reserve and not args.join:
+            raise ConfigError(f"UAV {args.id} is a reserve: start it with --join")
     except ConfigError as e:
         print(f"tpmp agent: error: {e}", file=sys.stderr)
         return 2
     from agent.node import Node
 
-    node = Node(cfg, args.id)
+    node = Node(cfg, args.id, join=args.join)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: node.stop())
     return node.run()

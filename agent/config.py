@@ -55,6 +55,8 @@ class UavConfig:
     """Zenoh endpoint this agent listens on, e.g. ``tcp/127.0.0.1:7450``."""
     address: str
     """Network address of the airframe, for ``ip route`` lines."""
+    reserve: bool = False
+    """A reserve airframe: not in the initial Ẽ; it joins with ``tpmp agent --join``."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,6 +93,12 @@ class Timing:
     """A round whose TP3 has not finished by then is aborted."""
     arrival_tolerance_m: float = 3.0
     """A UAV within this of its destination counts as arrived."""
+    rest_speed_m_s: float = 0.5
+    """Below this speed a UAV counts as standing still (topology changes wait for it)."""
+    autopilot_fail_s: float = 3.0
+    """An autopilot silent this long counts as failed: the UAV leaves the swarm."""
+    leave_timeout_s: float = 10.0
+    """A leaving UAV waits this long for the swarm's recovery decision, then goes anyway."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,6 +126,8 @@ class SwarmConfig:
     """TP3 plans with ``r_c - margin_m``: room for tracking and GPS error."""
     guard_m: float
     """The safety monitor alarms and holds past ``r_c - guard_m``."""
+    battery_leave: float
+    """A UAV leaves the swarm when its battery falls to this fraction (0 disables)."""
     area: tuple[Point, ...]
     """The operating area: a polygon in local metres."""
     edges: tuple[tuple[int, int], ...]
@@ -130,12 +140,12 @@ class SwarmConfig:
 
     @property
     def topology(self) -> Topology:
-        """Ẽ as a planner topology."""
-        return Topology([u.id for u in self.uavs], self.edges)
+        """The configured Ẽ as a planner topology (reserve airframes are not in it)."""
+        return Topology([u.id for u in self.uavs if not u.reserve], self.edges)
 
     @property
     def formation(self) -> dict[int, Point]:
-        """Initial formation positions by UAV id."""
+        """Initial positions by UAV id: the formation, and each reserve's waiting point."""
         return {u.id: (u.x, u.y) for u in self.uavs}
 
     def uav(self, uav_id: int) -> UavConfig:
@@ -204,13 +214,14 @@ _KNOWN = {
         "a_max",
         "margin_m",
         "guard_m",
+        "battery_leave",
         "area",
         "edges",
         "signing_key_file",
     },
     "zenoh": {"mode", "connect", "multicast_scouting", "lease_ms", "config_file"},
     "timing": set(Timing.__dataclass_fields__),
-    "uav": {"id", "sysid", "mavlink", "x", "y", "zenoh_listen", "address"},
+    "uav": {"id", "sysid", "mavlink", "x", "y", "zenoh_listen", "address", "reserve"},
 }
 
 
@@ -242,6 +253,9 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
     guard = _num(s, "guard_m", "swarm", 1.0)
     if not 0 <= margin < r_c or not 0 <= guard < r_c:
         raise ConfigError("swarm.margin_m and swarm.guard_m must lie in [0, r_c)")
+    battery_leave = _num(s, "battery_leave", "swarm", 0.25)
+    if not 0 <= battery_leave < 1:
+        raise ConfigError("swarm.battery_leave: a fraction in [0, 1)")
     area_raw = _get(s, "area", "swarm", list)
     area = tuple(_point(p, f"swarm.area[{i}]") for i, p in enumerate(area_raw))
     if len(area) < 3 or not Polygon(area).is_valid or Polygon(area).area <= 0:
@@ -294,6 +308,7 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
                 y=_num(u, "y", where),
                 zenoh_listen=_get(u, "zenoh_listen", where, str),
                 address=_get(u, "address", where, str, f"10.42.0.{uid + 1}"),
+                reserve=_get(u, "reserve", where, bool, False),
             )
         )
     if not uavs:
@@ -318,6 +333,7 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
         a_max=_num(s, "a_max", "swarm", 2.0, positive=True),
         margin_m=margin,
         guard_m=guard,
+        battery_leave=battery_leave,
         area=area,
         edges=tuple(edges),
         uavs=tuple(uavs),
@@ -329,6 +345,8 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
         topo = cfg.topology
     except TopologyError as e:
         raise ConfigError(f"swarm.edges: {e}") from None
+    if not topo.ids:
+        raise ConfigError("uav: every UAV is a reserve; the swarm needs members")
     bad = topo.violations(cfg.formation, r_c)
     if bad:
         a, b, d = bad[0]

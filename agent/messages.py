@@ -28,8 +28,11 @@ __all__ = [
     "Event",
     "HelpReply",
     "HelpRequest",
+    "JoinRequest",
     "KmaBid",
+    "Leaving",
     "Message",
+    "Reconfigure",
     "RootElected",
     "RoundStart",
     "Routes",
@@ -86,6 +89,8 @@ class State(_Msg, tag="state", frozen=True):
     dest_x: float = 0.0
     dest_y: float = 0.0
     epoch: int = 0
+    version: int = 0
+    """The topology version this UAV flies under (0: the configured Ẽ)."""
     covered: list[int] = []
     link_ok: bool = True
     coordinator: bool = False
@@ -158,6 +163,8 @@ class RoundStart(_Msg, tag="round", frozen=True):
     base: list[XY]
     existing: list[XY]
     plan_targets: list[XY] = []
+    version: int = 0
+    """The topology version the round plans under."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -262,13 +269,16 @@ class Decision(_Msg, tag="decision", frozen=True):
     ``committed``: fly ``starts`` → ``dests`` departing at ``t_dep`` over the
     common profile of ``t_move`` (after the running plan has braked to rest
     from ``t_brake``, if that is set). ``deferred``: the midway target waits.
-    ``given_up`` / ``aborted``: nothing changes, ``reason`` says why. In every
-    case ``dests``, ``plan_targets`` and ``waiting`` are the swarm's state after
-    the round.
+    ``given_up`` / ``aborted``: nothing changes, ``reason`` says why.
+    ``topology``: Ẽ changes (``change`` says why: a UAV failed, left or joined,
+    or a reconfiguration); the move ``starts`` → ``dests`` keeps the old edges
+    among the remaining UAVs, and the new topology (``members``, ``edges``)
+    holds from ``t_switch`` on. In every case ``dests``, ``plan_targets``,
+    ``waiting`` and the topology are the swarm's state after the round.
     """
 
     r: int
-    outcome: Literal["committed", "deferred", "given_up", "aborted"]
+    outcome: Literal["committed", "deferred", "given_up", "aborted", "topology"]
     target_id: int
     t_dep: float = 0.0
     t_move: float = 0.0
@@ -279,10 +289,19 @@ class Decision(_Msg, tag="decision", frozen=True):
     plan_targets: list[XY] = []
     waiting: list[XY] = []
     reason: str = ""
+    version: int = 0
+    """Topology version after this decision; 0 is the configured Ẽ (then ``members`` is empty)."""
+    members: list[int] = []
+    edges: list[tuple[int, int]] = []
+    t_switch: float = 0.0
+    """When the topology of ``version`` takes over from the previous one."""
+    change: str = ""
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _finite(self.t_dep, self.t_move, self.t_brake)
+        _finite(self.t_dep, self.t_move, self.t_brake, self.t_switch)
+        if self.version > 0 and not self.members:
+            raise ValueError("a topology version without members")
         _finite_xy(self.starts)
         _finite_xy(self.dests)
         _finite_xy(self.plan_targets)
@@ -292,8 +311,60 @@ class Decision(_Msg, tag="decision", frozen=True):
 class Command(_Msg, tag="command", frozen=True):
     """A ground-station command to the whole swarm, or to one UAV."""
 
-    cmd: Literal["hold", "resume", "land", "rtl"]
+    cmd: Literal["hold", "resume", "land", "rtl", "leave"]
     uav: int | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.cmd == "leave" and self.uav is None:
+            raise ValueError("leave needs the UAV's id")
+
+
+class Reconfigure(_Msg, tag="reconfigure", frozen=True):
+    """A ground-station request to switch to a new topology Ẽ' (paper §5.2).
+
+    ``positions``, if given, are where the UAVs go under Ẽ' after the switch.
+    """
+
+    edges: list[tuple[int, int]]
+    method: Literal["shrink", "solver"] = "shrink"
+    positions: list[XY] = []
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _finite_xy(self.positions)
+
+
+class Leaving(_Msg, tag="leaving", frozen=True):
+    """A UAV leaves the swarm (§5.1): its last position and its Ẽ-neighbours' ids and addresses.
+
+    ``reason`` is ``commanded`` (``tpmp gcs leave``), ``battery`` or
+    ``autopilot`` (the autopilot is lost: the UAV cannot follow plans).
+    """
+
+    t: float
+    uav: int
+    x: float
+    y: float
+    reason: Literal["commanded", "battery", "autopilot"]
+    neighbours: list[tuple[int, str]] = []
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _finite(self.t, self.x, self.y)
+
+
+class JoinRequest(_Msg, tag="join", frozen=True):
+    """A UAV outside Ẽ, at rest at ``(x, y)``, asks to join as a leaf (§5)."""
+
+    t: float
+    uav: int
+    x: float
+    y: float
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _finite(self.t, self.x, self.y)
 
 
 class Event(_Msg, tag="event", frozen=True):
@@ -325,6 +396,7 @@ class Routes(_Msg, tag="routes", frozen=True):
 
     uav: int
     table: list[tuple[int, int]]
+    version: int = 0
 
 
 Message = (
@@ -344,6 +416,9 @@ Message = (
     | Event
     | Alarm
     | Routes
+    | Reconfigure
+    | Leaving
+    | JoinRequest
 )
 """Any wire message."""
 

@@ -23,7 +23,7 @@ from agent.errors import LinkError, RemoteProtocolError
 from agent.flight import Flight
 from agent.mavlink_link import MavlinkLink
 from agent.messages import Command, Event
-from agent.protocol import Fly, Hold, Log, Phase, Publish, Send, SwarmProtocol
+from agent.protocol import Depart, Fly, Hold, Log, Phase, Publish, Send, SwarmProtocol
 from agent.safety import SafetyMonitor
 from agent.zenoh_bus import ZenohBus
 
@@ -40,18 +40,28 @@ MODE_GRACE_S = 0.5
 MODE_ALARM_REPEAT_S = 5.0
 """While the setpoint mode stays lost, the alarm (and a recovery attempt) repeats this often."""
 
+DEPART_TIMEOUT_S = 600.0
+"""After leaving the swarm, the agent waits this long at most for its UAV to land."""
+
 
 class Node:
     """Runs one agent until :meth:`stop` (or a fatal error)."""
 
     def __init__(
-        self, cfg: SwarmConfig, me: int, *, clock: Callable[[], float] = time.time
+        self,
+        cfg: SwarmConfig,
+        me: int,
+        *,
+        join: bool = False,
+        clock: Callable[[], float] = time.time,
     ) -> None:
         self.cfg = cfg
         self.me = me
+        self.join = join
         self.clock = clock
         self.uav = cfg.uav(me)
         self._stop = threading.Event()
+        self._departed: Depart | None = None
 
     def stop(self) -> None:
         """Ask the loop to finish."""
@@ -89,14 +99,17 @@ class Node:
 
     def _loop(self, bus: ZenohBus, link: MavlinkLink, flight: Flight) -> int:
         cfg, me = self.cfg, self.me
-        proto = SwarmProtocol(cfg, me, now=self.clock())
-        safety = SafetyMonitor(cfg.topology, me, r_c=cfg.r_c, guard_m=cfg.guard_m)
+        proto = SwarmProtocol(cfg, me, now=self.clock(), join=self.join)
+        safety = SafetyMonitor(r_c=cfg.r_c, guard_m=cfg.guard_m)
         starter = threading.Thread(target=flight.startup, name="startup", daemon=True)
         starter.start()
         period = 1.0 / cfg.timing.setpoint_hz
         next_tick = next_state = next_routes = self.clock()
         link_was_ok = True
+        link_lost_since: float | None = None
         mode_lost_since: float | None = None
+        routes_key: tuple[int, bool] | None = None
+        departed_at: float | None = None
         while not self._stop.is_set():
             # Messages are handled the moment they arrive; the periodic work runs every period.
             try:
@@ -124,17 +137,27 @@ class Node:
                 proto.set_phase(Phase.READY, now)
                 log.info("UAV %d in formation, ready", me)
             here = flight.local()
+            tel = link.telemetry
             if here is not None:
-                proto.telemetry(here[0], here[1], now)
+                proto.telemetry(here[0], here[1], now, tel.ve, tel.vn)
             ok = link.alive()
-            if ok != link_was_ok and link.telemetry.heartbeat_t > 0:
+            if ok != link_was_ok and tel.heartbeat_t > 0:
                 actions += proto.link_lost(now) if not ok else proto.link_restored(now)
                 if not ok:
                     flight.hold()
                 link_was_ok = ok
+                link_lost_since = None if ok else now
+            if (
+                link_lost_since is not None
+                and now - link_lost_since > cfg.timing.autopilot_fail_s
+            ):
+                actions += proto.autopilot_failed(now)
+            if 0 <= tel.battery <= cfg.battery_leave and flight.ready.is_set():
+                actions += proto.leave(now, "battery")
             if here is not None and proto.phase in (Phase.READY, Phase.HOLD):
                 reports = {u: ((s.x, s.y), s.t) for u, s in proto.states.items()}
-                for peer, length in safety.check(here, reports, now):
+                watched = proto.guarded_neighbors(now)
+                for peer, length in safety.check(here, reports, now, watched):
                     actions += proto.edge_alarm(peer, length, now)
             actions += proto.tick(now)
             self._execute(actions, bus, flight)
@@ -154,9 +177,16 @@ class Node:
                         vy=t.vn,
                     )
                 )
-            if now >= next_routes:
-                next_routes = now + ROUTES_PERIOD_S
-                bus.publish(proto.routes())
+            key = (proto.version, now >= proto.t_switch)
+            if now >= next_routes or key != routes_key:
+                next_routes, routes_key = now + ROUTES_PERIOD_S, key
+                bus.publish(proto.routes(now))
+            if self._departed is not None:
+                departed_at = departed_at or now
+                landed = not tel.armed or not link.alive()
+                if landed or now - departed_at > DEPART_TIMEOUT_S:
+                    log.warning("UAV %d: %s; agent stops", me, self._departed.reason)
+                    return 0 if self._departed.fly_home else 3
             if flight.ready.is_set() and proto.phase in (Phase.READY, Phase.HOLD):
                 if flight.in_setpoint_mode():
                     mode_lost_since = None
@@ -218,5 +248,13 @@ class Node:
             elif isinstance(a, Hold):
                 flight.hold()
                 log.warning("hold: %s", a.reason)
+            elif isinstance(a, Depart):
+                self._departed = a
+                log.warning("UAV %d: %s", self.me, a.reason)
+                if a.fly_home:
+                    try:
+                        flight.return_home()
+                    except LinkError as e:
+                        log.error("return to launch: %s", e)
             elif isinstance(a, Log):
                 getattr(log, a.level, log.info)(a.text)

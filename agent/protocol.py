@@ -55,8 +55,11 @@ from agent.messages import (
     Event,
     HelpReply,
     HelpRequest,
+    JoinRequest,
     KmaBid,
+    Leaving,
     Message,
+    Reconfigure,
     RootElected,
     RoundStart,
     Routes,
@@ -68,12 +71,23 @@ from agent.messages import (
     UlmcBid,
 )
 from agent.tpub import TpubRunner
-from planner import Point, Topology, coverage, kma_bid
+from planner import (
+    PlannerError,
+    Point,
+    Topology,
+    TopologyError,
+    coverage,
+    join,
+    kma_bid,
+    reconfigure,
+    recover,
+)
 from planner.kma import anchors
 from planner.ulmc import Braked, Profile
 
 __all__ = [
     "Action",
+    "Depart",
     "Fly",
     "Hold",
     "Leg",
@@ -153,6 +167,14 @@ class Hold:
 
 
 @dataclass(frozen=True, slots=True)
+class Depart:
+    """This UAV is out of the swarm: return home and land (``fly_home``), then stop the agent."""
+
+    reason: str
+    fly_home: bool
+
+
+@dataclass(frozen=True, slots=True)
 class Log:
     """A line for the agent's log."""
 
@@ -160,7 +182,7 @@ class Log:
     text: str
 
 
-Action = Publish | Send | Fly | Hold | Log
+Action = Publish | Send | Fly | Hold | Depart | Log
 """What the protocol asks its adapters to do."""
 
 
@@ -172,6 +194,9 @@ class Phase(Enum):
     HOLD = "hold"  # braked by an alarm or a command; no new rounds
     LANDING = "landing"
     LINK_LOST = "link_lost"
+    JOINING = "joining"  # outside Ẽ, flying to a member and asking to join
+    LEAVING = "leaving"  # announced its departure, waiting for the swarm to recover
+    LEFT = "left"  # out of Ẽ
 
 
 # -- internal state -----------------------------------------------------------------
@@ -273,19 +298,40 @@ class SwarmProtocol:
         This UAV's id.
     now : float
         Swarm clock at creation.
+    join : bool
+        Start outside Ẽ and ask to join it (a reserve, or a UAV that left).
     """
 
-    def __init__(self, config: SwarmConfig, me: int, *, now: float) -> None:
+    def __init__(self, config: SwarmConfig, me: int, *, now: float, join: bool = False) -> None:
         self.cfg = config
         self.topo: Topology = config.topology
-        if me not in self.topo:
+        self.known = frozenset(u.id for u in config.uavs)
+        if me not in self.known:
             raise ValueError(f"UAV {me} is not in the swarm")
+        if me not in self.topo and not join:
+            raise ValueError(f"UAV {me} is a reserve: start it with --join")
         self.me = me
+        self.member = me in self.topo and not join
+        self.joining = join
+        self.version = 0
+        self.prev_topo = self.topo  # in force until t_switch
+        self.t_switch = -math.inf
+        self.gone: dict[int, Point] = {}  # members lost or leaving, and their last positions
+        self.leave_reason: str | None = None
+        self._leave_announced: float | None = None
+        self._leave_msg: Leaving | None = None
+        self._join_aim: Point | None = None
+        self._joining_since: float | None = None
+        self._join_sent = -math.inf
+        self.join_requests: dict[int, Point] = {}
+        self.reconfig: tuple[Topology, dict[int, Point] | None, str] | None = None
+        self.after_switch: dict[int, Point] | None = None
+        self._change_refused_at = -math.inf
         self.phase = Phase.STARTING
         self.alive: set[int] = {me}
         self.states: dict[int, State] = {}
         still = Profile(0.0, 0.0, config.v_max, config.a_max)
-        f = dict(config.formation)
+        f = {u: p for u, p in config.formation.items() if u in self.topo}
         self.committed = _Committed(0, f, dict(f), 0.0, 0.0, still)
         self.targets: dict[int, _Target] = {}
         self.pending: list[int] = []  # accepted targets without a round yet
@@ -293,7 +339,8 @@ class SwarmProtocol:
         self.covered_reported: set[int] = set()
         self.round: _Round | None = None  # when coordinator
         self.part: _Part | None = None
-        self.leg = Leg(f[me], f[me], still)
+        home = config.formation[me]
+        self.leg = Leg(home, home, still)
         self.held = False
         self.seq = 0
         self.next_round = 1
@@ -303,7 +350,8 @@ class SwarmProtocol:
         self._decided_at = 0.0
         self._decision_sent_at = 0.0
         _ = self.topo.hop_matrix  # computed now, not in the middle of the first round
-        self.position: Point = config.formation[me]
+        self.position: Point = home
+        self.velocity: Point = (0.0, 0.0)
         self.link_ok = True
         self.r_plan = config.r_c - config.margin_m
 
@@ -311,17 +359,35 @@ class SwarmProtocol:
 
     @property
     def coordinator(self) -> int:
-        """The coordinator: the lowest live id."""
-        return min(self.alive)
+        """The coordinator: the lowest live id among the members (-1 if none is heard)."""
+        live = [u for u in self.topo.ids if u in self.alive and u not in self.gone]
+        return min(live, default=-1)
 
     @property
     def is_coordinator(self) -> bool:
         """True if this agent coordinates the rounds."""
-        return self.coordinator == self.me
+        return self.member and self.coordinator == self.me
 
-    def routes(self) -> Routes:
-        """This UAV's static routing table over Ẽ."""
-        return Routes(uav=self.me, table=sorted(self.topo.routing_table(self.me).items()))
+    def topology_at(self, now: float) -> Topology:
+        """The topology in force: the previous one until the switch time of a change."""
+        return self.topo if now >= self.t_switch else self.prev_topo
+
+    def guarded_neighbors(self, now: float) -> tuple[int, ...]:
+        """The neighbours whose edges the safety monitor must watch now.
+
+        Before a change's switch, the old edges among the remaining UAVs (the
+        move keeps them); after it, the new ones. Lost or leaving UAVs are out.
+        """
+        topo = self.topology_at(now)
+        if not self.member or self.me not in topo:
+            return ()
+        return tuple(v for v in topo.neighbors(self.me) if v in self.topo and v not in self.gone)
+
+    def routes(self, now: float) -> Routes:
+        """This UAV's static routing table over the topology in force."""
+        topo = self.topology_at(now)
+        table = sorted(topo.routing_table(self.me).items()) if self.me in topo else []
+        return Routes(uav=self.me, table=table, version=self.version)
 
     def _event(self, now: float, code: str, text: str, level: str = "info") -> list[Action]:
         return [
@@ -333,33 +399,44 @@ class SwarmProtocol:
 
     def peer_alive(self, uav: int, now: float) -> list[Action]:
         """A peer's liveliness token appeared."""
-        if uav not in self.topo:
+        if uav not in self.known:
             return self._event(now, "unknown_uav", f"liveliness from unknown UAV {uav}", "warning")
         self.alive.add(uav)
         return []
 
     def peer_lost(self, uav: int, now: float) -> list[Action]:
-        """A peer's liveliness token vanished: hold if it is a neighbour; abort its rounds."""
+        """A peer's liveliness token vanished: a member failed; everyone holds, then recovers."""
         if uav not in self.alive or uav == self.me:
             return []
         self.alive.discard(uav)
-        self.states.pop(uav, None)
+        last = self.states.pop(uav, None)
+        if uav in self.gone or uav not in self.topo:
+            return []
+        here = (last.x, last.y) if last is not None else self.committed.position(uav, now)
         out: list[Action] = []
-        if uav in self.topo.neighbors(self.me):
+        if self.member and uav in self.topology_at(now).neighbors(self.me):
             out.append(Publish(Alarm(t=now, uav=self.me, kind="neighbour_lost", peer=uav)))
-            out += self._hold(now, f"neighbour {uav} lost")
+        return self._loopback(out + self._member_gone(uav, here, now, "lost"), now)
+
+    def _member_gone(self, uav: int, last: Point, now: float, how: str) -> list[Action]:
+        """A member is out (failed or leaving): hold everyone, keep its targets, recover."""
+        self.gone[uav] = last
+        if not self.member:
+            return []
+        out = self._hold(now, f"UAV {uav} {how}; recovering the topology", requeue=True)
         if self.round is not None and self.is_coordinator:
-            out += self._abort(now, f"UAV {uav} was lost during the round")
-        return self._loopback(out, now)
+            out += self._abort(now, f"UAV {uav} {how} during the round", requeue=True)
+        return out
 
     def set_phase(self, phase: Phase, now: float) -> list[Action]:
         """The flight layer reports a new phase."""
         self.phase = phase
         return []
 
-    def telemetry(self, x: float, y: float, now: float) -> None:
-        """Own position from the autopilot (local metres)."""
+    def telemetry(self, x: float, y: float, now: float, vx: float = 0.0, vy: float = 0.0) -> None:
+        """Own position (local metres) and velocity (m/s, ENU) from the autopilot."""
         self.position = (x, y)
+        self.velocity = (vx, vy)
 
     def link_lost(self, now: float) -> list[Action]:
         """The autopilot link is gone: stop planning and tell the swarm."""
@@ -377,7 +454,7 @@ class SwarmProtocol:
 
     def state(self, now: float, **flight: object) -> State:
         """This UAV's state message; the flight layer adds mode, battery, speed."""
-        dest = self.committed.dests[self.me]
+        dest = self.committed.dests.get(self.me, self._join_aim or self.leg.dest)
         cov = coverage({self.me: self.position}, self._target_points(), self.cfg.r_s)[self.me]
         return State(
             uav=self.me,
@@ -388,6 +465,7 @@ class SwarmProtocol:
             dest_x=dest[0],
             dest_y=dest[1],
             epoch=self.committed.r,
+            version=self.version,
             covered=sorted(cov),
             link_ok=self.link_ok,
             coordinator=self.is_coordinator,
@@ -456,13 +534,27 @@ class SwarmProtocol:
             return self._on_command(msg, now)
         if isinstance(msg, Alarm):
             self._known(msg.uav, "alarm")
-            if msg.uav != self.me and msg.kind in ("edge", "mode_lost"):
+            if (
+                msg.uav != self.me
+                and msg.kind in ("edge", "mode_lost")
+                and msg.uav in self.topo
+                and msg.uav not in self.gone
+            ):
                 return self._hold(now, f"{msg.kind.replace('_', ' ')} alarm from UAV {msg.uav}")
             return []
+        if isinstance(msg, Leaving):
+            return self._on_leaving(msg, now)
+        if isinstance(msg, JoinRequest):
+            self._known(msg.uav, "join request")
+            if self.is_coordinator:
+                self.join_requests[msg.uav] = (msg.x, msg.y)
+            return []
+        if isinstance(msg, Reconfigure):
+            return self._on_reconfigure(msg, now)
         return []  # Event, Routes, SubmitReply, TargetSubmit: nothing for us to do
 
     def _known(self, uav: int, what: str) -> None:
-        if uav not in self.topo:
+        if uav not in self.known:
             raise RemoteProtocolError(f"{what} names unknown UAV {uav}")
 
     # -- targets -------------------------------------------------------------------------
@@ -523,12 +615,18 @@ class SwarmProtocol:
     # -- participant: a round ------------------------------------------------------------
 
     def _on_round_start(self, m: RoundStart, now: float) -> list[Action]:
+        if not self.member or self.leave_reason is not None:
+            return []  # outside Ẽ, or on the way out: no part in rounds
         if (self.part is not None and self.part.start.r >= m.r) or m.r <= self.committed.r:
             return []  # a repeat, or already decided
         if self.committed.r < m.after:
             return []  # the decision it builds on has not reached us yet; both are repeated
         if not self.link_ok:
             return []  # without an autopilot we do not plan
+        if m.version != self.version:
+            raise RemoteProtocolError(
+                f"round {m.r} plans under topology version {m.version}, ours is {self.version}"
+            )
         base = _xy(m.base)
         if set(base) != set(self.topo.ids):
             raise RemoteProtocolError(f"round {m.r}: base does not list every UAV")
@@ -623,10 +721,16 @@ class SwarmProtocol:
     def _on_decision(self, m: Decision, now: float) -> list[Action]:
         if m.r <= self.committed.r:
             return []
+        if m.version < self.version:
+            raise RemoteProtocolError(
+                f"decision {m.r} is for topology version {m.version}; ours is {self.version}"
+            )
+        members = set(m.members) if m.version > 0 else set(self.cfg.topology.ids)
         dests = _xy(m.dests)
         starts = _xy(m.starts)
-        if set(dests) != set(self.topo.ids) or set(starts) != set(self.topo.ids):
+        if set(dests) != members or set(starts) != members:
             raise RemoteProtocolError(f"decision {m.r} does not list every UAV")
+        out = self._apply_topology(m, now) if m.version > self.version else []
         c = self.committed
         profile = Profile(m.t_dep, m.t_move * self.cfg.v_max, self.cfg.v_max, self.cfg.a_max)
         if (m.t_dep, m.t_move, starts, dests) == (c.t_dep, c.t_move, c.starts, c.dests):
@@ -655,17 +759,58 @@ class SwarmProtocol:
         if self.is_coordinator:
             self._last_decision = m
             self._decided_at = now
+        if not self.member:
+            return out
         leg = self.committed.leg(self.me)
         if leg == self.leg:
-            return []
+            return out
         # Every decision carries the running plan, so a missed commit is caught up here.
         self.leg = leg
-        return [] if self.held else [Fly(leg)]
+        return out if self.held else [*out, Fly(leg)]
+
+    def _apply_topology(self, m: Decision, now: float) -> list[Action]:
+        """A topology change: new members and edges, in force from ``m.t_switch``."""
+        try:
+            new = Topology(m.members, m.edges)
+        except TopologyError as e:
+            raise RemoteProtocolError(f"decision {m.r}: {e}") from None
+        _ = new.hop_matrix  # now, not in the next round
+        self.prev_topo, self.topo = self.topo, new
+        self.version, self.t_switch = m.version, m.t_switch
+        self.gone = {u: p for u, p in self.gone.items() if u in new}
+        self.join_requests = {u: p for u, p in self.join_requests.items() if u not in new}
+        for u in list(self.states):
+            if u not in new and u not in self.alive:
+                del self.states[u]
+        text = f"topology version {m.version}: {m.change}; {len(new)} UAVs, edges {list(new.edges)}"
+        out = self._event(now, "topology", text)
+        was_member = self.member
+        self.member = self.me in new
+        if self.member:
+            self.held = False  # a change is decided at rest and flown by everyone
+            if self.phase in (Phase.HOLD, Phase.JOINING):
+                self.phase = Phase.READY
+            if not was_member:
+                self.joining = False
+                self._join_aim = None
+                out += self._event(now, "joined", f"UAV {self.me} joined Ẽ")
+            return out
+        if was_member and self.leave_reason is not None:
+            self.phase = Phase.LEFT
+            why = f"left the swarm ({self.leave_reason})"
+            return [*out, Depart(why, fly_home=self.leave_reason != "autopilot")]
+        if was_member:
+            self.phase = Phase.LEFT
+            out += self._event(now, "removed", "taken out of Ẽ by the swarm; holding", "error")
+            return [*out, Hold("removed from the swarm")]
+        return out
 
     # -- coordinator -----------------------------------------------------------------------
 
     def _ready(self, now: float) -> bool:
-        if len(self.alive) != len(self.topo) or self.held or self.phase != Phase.READY:
+        if self.held or self.phase != Phase.READY or self.gone or now < self.t_switch:
+            return False
+        if any(u not in self.alive for u in self.topo.ids):
             return False
         return all(
             uav == self.me
@@ -684,10 +829,25 @@ class SwarmProtocol:
         return r
 
     def _coordinate(self, now: float) -> list[Action]:
-        """Open the next round if the swarm is ready and none is open."""
-        if not self.is_coordinator or self.round is not None or not self._ready(now):
+        """Open the next round if the swarm is ready and none is open.
+
+        Topology changes come first, each decided with the swarm at rest:
+        recovery from a lost or leaving UAV, the move after a reconfiguration's
+        switch, a requested reconfiguration, then arrivals; targets after them.
+        """
+        if not self.is_coordinator or self.round is not None:
+            return []
+        if self.gone:
+            return self._coord_recover(now)
+        if not self._ready(now):
             return []
         c = self.committed
+        if not c.running(now) and (self.after_switch or self.reconfig or self.join_requests):
+            if self.after_switch is not None:
+                return self._coord_move(now)
+            if self.reconfig is not None:
+                return self._coord_reconfigure(now)
+            return self._coord_join(now)
         if self.fold_backlog:
             tid, kind = self.fold_backlog.pop(0), "midway"
         elif c.waiting and not c.running(now):
@@ -713,6 +873,7 @@ class SwarmProtocol:
             base=_pack(base),
             existing=_pack(existing),
             plan_targets=_pack(plan_targets),
+            version=self.version,
         )
         self.round = _Round(start, now, phase_since=now, repeat=start)
         return [Publish(start)]
@@ -786,6 +947,7 @@ class SwarmProtocol:
             dests=_pack(dests),
             plan_targets=_pack(plan_targets),
             waiting=waiting,
+            **self._topology_fields(),  # type: ignore[arg-type]
         )
         return self._close(d, now)
 
@@ -797,6 +959,17 @@ class SwarmProtocol:
             "t_move": c.t_move,
             "starts": _pack(c.starts),
             "dests": _pack(c.dests),
+        }
+
+    def _topology_fields(self) -> dict[str, object]:
+        """The topology in force, as every decision repeats it (empty for the configured one)."""
+        if self.version == 0:
+            return {}
+        return {
+            "version": self.version,
+            "members": list(self.topo.ids),
+            "edges": list(self.topo.edges),
+            "t_switch": self.t_switch,
         }
 
     def _decide_deferred(self, now: float, reason: str) -> list[Action]:
@@ -814,6 +987,7 @@ class SwarmProtocol:
             plan_targets=_pack(self.committed.plan_targets),
             waiting=waiting,
             reason=reason,
+            **self._topology_fields(),  # type: ignore[arg-type]
         )
         st = TargetStatus(
             target_id=s.target_id, status="waiting", t=now, x=s.tx, y=s.ty, reason=reason
@@ -833,6 +1007,7 @@ class SwarmProtocol:
             plan_targets=_pack(self.committed.plan_targets),
             waiting=waiting,
             reason=reason,
+            **self._topology_fields(),  # type: ignore[arg-type]
         )
         st = TargetStatus(
             target_id=s.target_id, status="given_up", t=now, x=s.tx, y=s.ty, reason=reason
@@ -843,8 +1018,30 @@ class SwarmProtocol:
             *self._event(now, outcome, f"target {s.target_id}: {reason}", "warning"),
         ]
 
-    def _abort(self, now: float, reason: str) -> list[Action]:
-        return self._decide_given_up(now, f"plan abandoned: {reason}", "aborted")
+    def _abort(self, now: float, reason: str, *, requeue: bool = False) -> list[Action]:
+        """Close the open round with nothing applied; ``requeue`` keeps its target waiting."""
+        if not requeue:
+            return self._decide_given_up(now, f"plan abandoned: {reason}", "aborted")
+        rd = self.round
+        assert rd is not None
+        s = rd.start
+        waiting = list(self.committed.waiting)
+        if all(w[0] != s.target_id for w in waiting):
+            waiting.append((s.target_id, s.tx, s.ty))
+        d = Decision(
+            r=s.r,
+            outcome="aborted",
+            target_id=s.target_id,
+            **self._plan_fields(),  # type: ignore[arg-type]
+            plan_targets=_pack(self.committed.plan_targets),
+            waiting=waiting,
+            reason=f"plan abandoned: {reason}; the target waits",
+            **self._topology_fields(),  # type: ignore[arg-type]
+        )
+        st = TargetStatus(
+            target_id=s.target_id, status="waiting", t=now, x=s.tx, y=s.ty, reason=reason
+        )
+        return [*self._close(d, now), Publish(st)]
 
     def _close(self, d: Decision, now: float) -> list[Action]:
         self.round = None
@@ -860,7 +1057,11 @@ class SwarmProtocol:
                 missing = [u for u in self.topo.ids if u not in rd.kma]
             elif rd.phase == "ulmc":
                 missing = [u for u in self.topo.ids if u not in rd.ulmc]
-            blind = [u for u, st in self.states.items() if not st.link_ok]
+            blind = [
+                u
+                for u, st in self.states.items()
+                if not st.link_ok and u in self.topo and u not in self.gone
+            ]
             if blind or not self.link_ok:
                 return self._abort(now, f"UAV(s) {blind or [self.me]} lost their autopilot")
             if missing and now - rd.phase_since > tm.bid_timeout_s:
@@ -909,6 +1110,319 @@ class SwarmProtocol:
             out.append(Publish(st))
         return out
 
+    # -- coordinator: topology changes (paper §5) -------------------------------------------
+
+    def _at_rest(self, now: float) -> dict[int, Point] | None:
+        """Every remaining member's reported position, if all are heard and standing still."""
+        tm = self.cfg.timing
+        if now < self.t_switch or math.hypot(*self.velocity) > tm.rest_speed_m_s:
+            return None
+        out: dict[int, Point] = {self.me: self.position}
+        for u in self.topo.ids:
+            if u == self.me or u in self.gone:
+                continue
+            st = self.states.get(u)
+            if (
+                st is None
+                or now - st.t > 1.0
+                or not st.link_ok
+                or st.version != self.version
+                or math.hypot(st.vx, st.vy) > tm.rest_speed_m_s
+            ):
+                return None
+            out[u] = (st.x, st.y)
+        return out
+
+    def _range_for(self, topo: Topology, pos: dict[int, Point]) -> float:
+        """The range to plan a change with: r_c - margin, or the longest edge flown if longer."""
+        longest = max(
+            (
+                math.dist(pos[a], pos[b])
+                for a, b in topo.edges
+                if a in pos and b in pos and a not in self.gone and b not in self.gone
+            ),
+            default=0.0,
+        )
+        return min(self.cfg.r_c, max(self.r_plan, longest + 1e-6))
+
+    def _change(
+        self,
+        now: float,
+        new: Topology,
+        starts: dict[int, Point],
+        dests: dict[int, Point],
+        change: str,
+        reason: str = "",
+    ) -> list[Action]:
+        """Decide a topology change: fly starts -> dests under the old edges, then switch."""
+        longest = max((math.dist(starts[u], dests[u]) for u in new.ids), default=0.0)
+        t_dep = now + self.cfg.timing.departure_lead_s
+        t_move = longest / self.cfg.v_max
+        t_switch = Profile(t_dep, longest, self.cfg.v_max, self.cfg.a_max).t_end
+        plan_targets = {} if longest > 0 else dict(self.committed.plan_targets)
+        d = Decision(
+            r=self._new_round(),
+            outcome="topology",
+            target_id=-1,
+            t_dep=t_dep,
+            t_move=t_move,
+            starts=_pack(starts),
+            dests=_pack(dests),
+            plan_targets=_pack(plan_targets),
+            waiting=self._requeued() if longest > 0 else list(self.committed.waiting),
+            reason=reason,
+            version=self.version + 1,
+            members=list(new.ids),
+            edges=list(new.edges),
+            t_switch=t_switch,
+            change=change,
+        )
+        return self._close(d, now)
+
+    def _refuse_change(self, now: float, code: str, text: str) -> list[Action]:
+        """A change that cannot be made now: say so (at most every few seconds) and hold on."""
+        if now - self._change_refused_at < 5.0:
+            return []
+        self._change_refused_at = now
+        return self._event(now, code, text, "error")
+
+    def _coord_recover(self, now: float) -> list[Action]:
+        """Alg. 5 for the lowest-id gone UAV, from the positions where everyone braked."""
+        pos = self._at_rest(now)
+        if pos is None:
+            return []
+        u = min(self.gone)
+        full = {**pos, **self.gone}
+        r = self._range_for(self.topo, full)
+        try:
+            rec = recover(self.topo, full, u, r_c=r, v_max=self.cfg.v_max, last=self.gone[u])
+        except PlannerError as e:
+            return self._refuse_change(now, "recovery_failed", f"recovery of UAV {u}: {e}")
+        starts = {v: full[v] for v in rec.topology.ids}
+        # another lost UAV cannot fly: it stays where it was (its edges are not watched)
+        dests = {v: (full[v] if v in self.gone else p) for v, p in rec.positions.items()}
+        links = ", ".join(f"({a}, {b})" for a, b in rec.links) or "none"
+        return self._change(
+            now,
+            rec.topology,
+            starts,
+            dests,
+            f"UAV {u} left",
+            f"hub {rec.hub}, links {links}, {rec.steps} steps of Alg. 5",
+        )
+
+    def _coord_join(self, now: float) -> list[Action]:
+        """Admit the lowest-id UAV asking to join, as a leaf of the nearest member (§5)."""
+        pos = self._at_rest(now)
+        if pos is None:
+            return []
+        u = min(self.join_requests)
+        p = self.join_requests.pop(u)
+        if u in self.topo:
+            return self._event(now, "join_refused", f"UAV {u} is already a member", "warning")
+        dests = dict(self.committed.dests)
+        try:
+            arrival = join(self.topo, dests, u, p, r_c=self.r_plan)
+        except PlannerError as e:
+            return self._event(now, "join_refused", f"UAV {u}: {e}", "warning")
+        assert arrival.parent is not None
+        if math.dist(pos[arrival.parent], p) > self.r_plan:
+            return self._event(
+                now, "join_refused", f"UAV {u}: its parent {arrival.parent} is out of range"
+            )
+        dests[u] = p
+        return self._change(
+            now, arrival.topology, dests, dests, f"UAV {u} joined", f"leaf of {arrival.parent}"
+        )
+
+    def _on_reconfigure(self, m: Reconfigure, now: float) -> list[Action]:
+        """A request for a new topology Ẽ': checked now, carried out at rest."""
+        if not self.is_coordinator:
+            return []
+        try:
+            new = Topology(self.topo.ids, m.edges)
+        except TopologyError as e:
+            why = f"not a tree over the UAVs: {e}"
+            return self._event(now, "reconfigure_refused", why, "warning")
+        targets = _xy(m.positions) if m.positions else None
+        if targets is not None:
+            if set(targets) != set(self.topo.ids):
+                return self._event(
+                    now, "reconfigure_refused", "positions must list every UAV", "warning"
+                )
+            outside = [u for u, p in targets.items() if not self.cfg.in_area(p)]
+            bad = new.violations(targets, self.r_plan)
+            if outside or bad:
+                why = (
+                    f"positions of {outside} lie outside the operating area"
+                    if outside
+                    else f"edge ({bad[0][0]}, {bad[0][1]}) is {bad[0][2]:.1f} m at the positions, "
+                    f"over r_c - margin = {self.r_plan:g} m"
+                )
+                return self._event(now, "reconfigure_refused", why, "warning")
+        self.reconfig = (new, targets, m.method)
+        text = f"to edges {list(new.edges)} by {m.method}" + (
+            ", then to the given positions" if targets else ""
+        )
+        return self._event(now, "reconfigure_accepted", text)
+
+    def _coord_reconfigure(self, now: float) -> list[Action]:
+        """§5.2: move where Ẽ and Ẽ' both hold (shrink or solver), switch; the targets after."""
+        pos = self._at_rest(now)
+        if pos is None or self.reconfig is None:
+            return []
+        new, targets, method = self.reconfig
+        self.reconfig = None
+        try:
+            rc = reconfigure(
+                self.topo,
+                new,
+                pos,
+                r_c=self._range_for(self.topo, pos),
+                v_max=self.cfg.v_max,
+                method=method,  # type: ignore[arg-type]
+            )
+        except PlannerError as e:
+            return self._event(now, "reconfigure_refused", f"{method}: {e}", "error")
+        self.after_switch = targets
+        return self._change(
+            now,
+            new,
+            pos,
+            rc.at_switch,
+            f"reconfiguration ({rc.method})",
+            f"L1 distance {rc.objective:.1f} m to the switch",
+        )
+
+    def _coord_move(self, now: float) -> list[Action]:
+        """After a reconfiguration's switch, fly to the requested positions under Ẽ'."""
+        pos = self._at_rest(now)
+        if pos is None or self.after_switch is None:
+            return []
+        dests, self.after_switch = self.after_switch, None
+        longest = max(math.dist(pos[u], dests[u]) for u in self.topo.ids)
+        d = Decision(
+            r=self._new_round(),
+            outcome="committed",
+            target_id=-1,
+            t_dep=now + self.cfg.timing.departure_lead_s,
+            t_move=longest / self.cfg.v_max,
+            starts=_pack(pos),
+            dests=_pack(dests),
+            plan_targets=[],
+            waiting=self._requeued(),
+            reason="reconfiguration: to the given positions",
+            **self._topology_fields(),  # type: ignore[arg-type]
+        )
+        return self._close(d, now)
+
+    # -- leaving and joining ---------------------------------------------------------------
+
+    def leave(self, now: float, reason: str) -> list[Action]:
+        """This UAV is to leave (``commanded``, ``battery``, ``autopilot``); announced when safe.
+
+        A commanded leave waits for the running plan and round to end; the
+        others go at once. The announcement repeats until the swarm's
+        recovery decision takes this UAV out, or ``leave_timeout_s``.
+        """
+        if not self.member or self.leave_reason is not None:
+            return []
+        self.leave_reason = reason
+        return self._event(now, "leaving", f"UAV {self.me} leaves the swarm ({reason})", "warning")
+
+    def autopilot_failed(self, now: float) -> list[Action]:
+        """The autopilot has been silent for ``autopilot_fail_s``: leave the swarm."""
+        return self.leave(now, "autopilot")
+
+    def _leaving_tick(self, now: float) -> list[Action]:
+        if self.phase == Phase.LEFT or self.leave_reason is None:
+            return []
+        if self._leave_announced is None:
+            if self.leave_reason == "commanded" and (
+                self.part is not None or self.committed.running(now) or self.round is not None
+            ):
+                return []
+            neighbours = self.topology_at(now).neighbors(self.me)
+            self._leave_msg = Leaving(
+                t=now,
+                uav=self.me,
+                x=self.position[0],
+                y=self.position[1],
+                reason=self.leave_reason,  # type: ignore[arg-type]
+                neighbours=[(v, self.cfg.uav(v).address) for v in neighbours],
+            )
+            self._leave_announced = now
+            out: list[Action] = []
+            if self.leave_reason != "autopilot":
+                out.append(Hold("leaving: stay at the announced position"))
+            self.held = True
+            self.phase = Phase.LEAVING
+            self.gone[self.me] = self.position
+            self.part = None
+            self.round = None  # a coordinator that leaves hands over: its successor aborts nothing
+            return [*out, Publish(self._leave_msg)]
+        if now - self._leave_announced > self.cfg.timing.leave_timeout_s:
+            self.phase = Phase.LEFT
+            why = f"no recovery decision within {self.cfg.timing.leave_timeout_s:g} s; leaving"
+            return [
+                *self._event(now, "left", why, "warning"),
+                Depart(f"left the swarm ({self.leave_reason})", self.leave_reason != "autopilot"),
+            ]
+        if now - self._last_retransmit >= self.cfg.timing.retransmit_s and self._leave_msg:
+            return [Publish(self._leave_msg)]
+        return []
+
+    def _on_leaving(self, m: Leaving, now: float) -> list[Action]:
+        self._known(m.uav, "leaving")
+        if m.uav == self.me or m.uav in self.gone or m.uav not in self.topo:
+            return []
+        return self._member_gone(m.uav, (m.x, m.y), now, f"leaves ({m.reason})")
+
+    def _rendezvous(self) -> Point | None:
+        """Where a joining UAV waits: half the planning range from the nearest member."""
+        dests = self.committed.dests
+        if not dests:
+            return None
+        here = self.position
+        nearest = min(dests, key=lambda u: (math.dist(dests[u], here), u))
+        p = dests[nearest]
+        d = math.dist(p, here)
+        reach = 0.5 * self.r_plan
+        if d <= reach:
+            return here
+        return (p[0] + reach * (here[0] - p[0]) / d, p[1] + reach * (here[1] - p[1]) / d)
+
+    def _joining_tick(self, now: float) -> list[Action]:
+        if self.member or not self.joining or self.phase not in (Phase.READY, Phase.JOINING):
+            return []
+        if self.phase == Phase.READY:
+            self.phase = Phase.JOINING  # in the air, at the waiting point
+            self._joining_since = now
+            return []
+        assert self._joining_since is not None
+        if now - self._joining_since < 2.5 and self.committed.r == 0:
+            return []  # the coordinator repeats its decision every 2 s: learn the swarm first
+        aim = self._rendezvous()
+        if aim is None:
+            return []
+        out: list[Action] = []
+        if self._join_aim is None or math.dist(aim, self._join_aim) > 1.0:
+            self._join_aim = aim
+            d = math.dist(self.position, aim)
+            if d > 0.5:
+                v = self.cfg.v_max
+                self.leg = Leg(self.position, aim, Profile(now + 0.2, d, v, self.cfg.a_max))
+                out.append(Fly(self.leg))
+        tm = self.cfg.timing
+        arrived = math.dist(self.position, self._join_aim) <= tm.arrival_tolerance_m
+        still = math.hypot(*self.velocity) <= tm.rest_speed_m_s
+        if arrived and still and now - self._join_sent >= 4 * tm.retransmit_s:
+            self._join_sent = now
+            out.append(
+                Publish(JoinRequest(t=now, uav=self.me, x=self.position[0], y=self.position[1]))
+            )
+        return out
+
     # -- time ------------------------------------------------------------------------------
 
     def tick(self, now: float) -> list[Action]:
@@ -916,7 +1430,7 @@ class SwarmProtocol:
         return self._loopback(self._tick(now), now)
 
     def _tick(self, now: float) -> list[Action]:
-        out: list[Action] = []
+        out: list[Action] = self._leaving_tick(now) + self._joining_tick(now)
         if self.is_coordinator:
             out += self._coord_tick(now)
         if now - self._last_retransmit >= self.cfg.timing.retransmit_s:
@@ -936,14 +1450,15 @@ class SwarmProtocol:
 
     # -- holds and commands -------------------------------------------------------------
 
-    def _hold(self, now: float, reason: str) -> list[Action]:
-        if self.held:
+    def _hold(self, now: float, reason: str, *, requeue: bool = False) -> list[Action]:
+        if self.held or not self.member:
             return []
         self.held = True
-        self.phase = Phase.HOLD
+        if self.phase == Phase.READY:
+            self.phase = Phase.HOLD
         out: list[Action] = [Hold(reason), *self._event(now, "hold", reason, "warning")]
         if self.round is not None and self.is_coordinator:
-            out += self._abort(now, reason)
+            out += self._abort(now, reason, requeue=requeue)
         return out
 
     def edge_alarm(self, peer: int, length: float, now: float) -> list[Action]:
@@ -966,13 +1481,16 @@ class SwarmProtocol:
             return self._hold(now, "hold commanded")
         if m.cmd == "resume":
             return self._resume(now)
+        if m.cmd == "leave":
+            return self.leave(now, "commanded")
         return self._event(now, "command", f"{m.cmd} is handled by the flight layer")
 
     def _resume(self, now: float) -> list[Action]:
         """Leave a hold: the swarm stands where it braked; that becomes the committed state."""
         if not self.held:
             return []
-        here = {u: (s.x, s.y) for u, s in self.states.items()} | {self.me: self.position}
+        here = {u: (s.x, s.y) for u, s in self.states.items() if u in self.topo}
+        here[self.me] = self.position
         if set(here) != set(self.topo.ids) or self.topo.violations(here, self.cfg.r_c):
             return self._event(
                 now, "resume_refused", "not every UAV is heard, or an edge is over r_c", "warning"
@@ -993,11 +1511,13 @@ class SwarmProtocol:
             starts=_pack(here),
             dests=_pack(here),
             plan_targets=[],
-            waiting=self.committed.waiting
-            + [
-                (t, *p)
-                for t, p in self.committed.plan_targets.items()
-                if t not in self.covered_reported
-            ],
+            waiting=self._requeued(),
+            **self._topology_fields(),  # type: ignore[arg-type]
         )
         return self._close(d, now)
+
+    def _requeued(self) -> list[XY]:
+        """The waiting targets and the running plan's uncovered ones: planned again later."""
+        c = self.committed
+        extra = [(t, *p) for t, p in c.plan_targets.items() if t not in self.covered_reported]
+        return list(c.waiting) + [w for w in extra if all(w[0] != v[0] for v in c.waiting)]

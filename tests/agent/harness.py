@@ -11,7 +11,7 @@ import numpy as np
 
 from agent.config import SwarmConfig, parse
 from agent.messages import Decision, Message, decode, encode
-from agent.protocol import Fly, Hold, Phase, Publish, Send, SwarmProtocol
+from agent.protocol import Depart, Fly, Hold, Leg, Phase, Publish, Send, SwarmProtocol
 from planner import Point, Topology
 
 
@@ -21,9 +21,12 @@ def swarm_config(
     *,
     margin: float = 0.0,
     zenoh_base: int = 17450,
+    reserves: dict[int, Point] | None = None,
     **swarm: Any,
 ) -> SwarmConfig:
     """A swarm configuration around a planner topology (ports are never opened here)."""
+    spare = reserves or {}
+    everyone = {**{u: pos[u] for u in topo.ids}, **spare}
     data = {
         "swarm": {
             "name": "test",
@@ -42,11 +45,12 @@ def swarm_config(
                 "id": u,
                 "sysid": i + 1,
                 "mavlink": f"udpin:127.0.0.1:{14540 + i}",
-                "x": pos[u][0],
-                "y": pos[u][1],
+                "x": p[0],
+                "y": p[1],
                 "zenoh_listen": f"tcp/127.0.0.1:{zenoh_base + i}",
+                "reserve": u in spare,
             }
-            for i, u in enumerate(topo.ids)
+            for i, (u, p) in enumerate(everyone.items())
         ],
     }
     return parse(data)
@@ -58,7 +62,9 @@ class Harness:
     Each message is encoded and decoded on the way (so the wire schema is
     exercised), delayed by a random latency, and dropped with probability
     ``drop``. Time advances in steps of ``dt``; every agent ticks each step and
-    publishes its state every ``state_every`` steps.
+    publishes its state every ten steps. With ``fly``, every UAV is an ideal
+    airframe: it is where its leg's setpoint puts it, and reports that.
+    Reserve UAVs of the configuration are not started: :meth:`start_joiner`.
     """
 
     def __init__(
@@ -70,6 +76,7 @@ class Harness:
         latency: tuple[float, float] = (0.0005, 0.005),
         dt: float = 0.01,
         check: Callable[[Harness], None] | None = None,
+        fly: bool = False,
     ) -> None:
         self.cfg = cfg
         self.rng = np.random.default_rng(seed)
@@ -77,12 +84,17 @@ class Harness:
         self.latency = latency
         self.dt = dt
         self.now = 1000.0
-        self.protos = {u.id: SwarmProtocol(cfg, u.id, now=self.now) for u in cfg.uavs}
+        self.fly = fly
+        self.protos = {
+            u.id: SwarmProtocol(cfg, u.id, now=self.now) for u in cfg.uavs if not u.reserve
+        }
+        self.legs: dict[int, Leg] = {u: p.leg for u, p in self.protos.items()}
+        self.departed: dict[int, Depart] = {}
         self.queue: list[tuple[float, int, int, bytes]] = []
         self._n = itertools.count()
         self.decisions: list[Decision] = []
-        self.flown: dict[int, list[Fly]] = {u: [] for u in self.protos}
-        self.holds: dict[int, list[Hold]] = {u: [] for u in self.protos}
+        self.flown: dict[int, list[Fly]] = {u.id: [] for u in cfg.uavs}
+        self.holds: dict[int, list[Hold]] = {u.id: [] for u in cfg.uavs}
         self.published: list[Message] = []
         self.check = check
         self.silent: set[int] = set()
@@ -109,8 +121,12 @@ class Harness:
                 self._enqueue(a.uav, a.msg)
             elif isinstance(a, Fly):
                 self.flown[src].append(a)
+                self.legs[src] = a.leg
             elif isinstance(a, Hold):
                 self.holds[src].append(a)
+                self.legs[src] = self.legs[src].braked(self.now)
+            elif isinstance(a, Depart):
+                self.departed[src] = a
 
     def _enqueue(self, dst: int, msg: Message) -> None:
         if dst in self.silent or self.drop_if(dst, msg) or self.rng.random() < self.drop:
@@ -120,11 +136,37 @@ class Harness:
 
     @property
     def coordinator(self) -> int:
-        return min(self.protos)
+        """The live agent that coordinates (the lowest id before anyone is lost)."""
+        live = [u for u in sorted(self.protos) if u not in self.silent]
+        return next((u for u in live if self.protos[u].is_coordinator), live[0])
+
+    def position(self, uav: int) -> Point:
+        """Where an ideal airframe is now: on its leg's setpoint."""
+        return self.legs[uav].setpoint(self.now)[0]
+
+    def kill(self, uav: int) -> None:
+        """The UAV's agent dies: it falls silent and its liveliness token drops everywhere."""
+        self.silent.add(uav)
+        for v, p in self.protos.items():
+            if v not in self.silent:
+                self.handle(v, p.peer_lost(uav, self.now))
+
+    def start_joiner(self, uav: int) -> SwarmProtocol:
+        """Start a reserve UAV's agent with ``--join``, in the air at its waiting point."""
+        p = SwarmProtocol(self.cfg, uav, now=self.now, join=True)
+        self.protos[uav] = p
+        self.legs[uav] = p.leg
+        for v, q in self.protos.items():
+            if v not in self.silent:
+                self.handle(v, q.peer_alive(uav, self.now))
+                self.handle(uav, p.peer_alive(v, self.now))
+        p.set_phase(Phase.READY, self.now)
+        return p
 
     def broadcast_states(self) -> None:
         for p in self.protos.values():
-            self.handle(p.me, [Publish(p.state(self.now))])
+            vx, vy = p.velocity
+            self.handle(p.me, [Publish(p.state(self.now, vx=vx, vy=vy))])
 
     def step(self) -> None:
         self.now += self.dt
@@ -135,7 +177,11 @@ class Harness:
         self.rng.shuffle(due)
         for _, _, dst, payload in due:
             self.handle(dst, self.protos[dst].receive(decode(payload), self.now))
-        for p in self.protos.values():
+        if self.fly:
+            for u, p in self.protos.items():
+                (x, y), (vx, vy) = self.legs[u].setpoint(self.now)
+                p.telemetry(x, y, self.now, vx, vy)
+        for p in list(self.protos.values()):
             self.handle(p.me, p.tick(self.now))
         if self.check is not None:
             self.check(self)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from agent.errors import RemoteProtocolError
-from agent.messages import Command, Decision, HelpRequest, KmaBid, State, TargetStatus
-from agent.protocol import Hold, Phase
+from agent.messages import Alarm, Command, Decision, HelpRequest, KmaBid, State, TargetStatus
+from agent.protocol import Hold, Phase, Publish
 from planner import Topology
 
 from .harness import Harness, swarm_config
@@ -62,11 +62,13 @@ def test_an_edge_alarm_holds_the_swarm_and_resume_rebases() -> None:
     )
 
 
-def test_losing_a_neighbour_holds() -> None:
+def test_losing_a_member_holds_everyone_and_its_neighbours_alarm() -> None:
     h = line()
-    out = h.protos[1].peer_lost(2, h.now)
-    assert any(isinstance(a, Hold) for a in out)
-    assert not any(isinstance(a, Hold) for a in h.protos[0].peer_lost(3, h.now))
+    near = h.protos[1].peer_lost(2, h.now)
+    far = h.protos[0].peer_lost(2, h.now)
+    assert any(isinstance(a, Hold) for a in near) and any(isinstance(a, Hold) for a in far)
+    alarms = [a.msg for a in near + far if isinstance(a, Publish) and isinstance(a.msg, Alarm)]
+    assert [(m.uav, m.kind, m.peer) for m in alarms] == [(1, "neighbour_lost", 2)]
 
 
 def test_unknown_ids_and_strangers_are_refused() -> None:
@@ -181,10 +183,11 @@ def test_the_next_lowest_id_takes_over_as_coordinator() -> None:
     reply, actions = h.protos[1].submit(TargetSubmit(x=100.0, y=0.0), h.now)
     assert reply.accepted  # kept, not lost: planned once the swarm is whole again
     h.handle(1, actions)
-    for _ in range(50):
-        h.step()
-    assert not h.decisions  # UAV 1 lost a neighbour and holds: no round without recovery
     assert any(isinstance(a, Hold) for a in h.holds[1])
+    h.run_until(lambda: any(d.target_id == reply.target_id for d in h.decisions), 20)
+    first, then = h.decisions[0], h.decisions[-1]
+    assert (first.outcome, first.change, first.members) == ("topology", "UAV 0 left", [1, 2, 3])
+    assert then.outcome == "committed" and then.version == 1  # planned by the new coordinator
 
 
 def test_a_round_cut_short_by_the_coordinators_loss_keeps_its_target() -> None:
@@ -198,3 +201,5 @@ def test_a_round_cut_short_by_the_coordinators_loss_keeps_its_target() -> None:
     for u in (1, 2, 3):
         h.handle(u, h.protos[u].peer_lost(0, h.now))
     assert reply.target_id in h.protos[1].pending
+    h.run_until(lambda: any(d.target_id == reply.target_id for d in h.decisions), 20)
+    assert h.decisions[-1].outcome == "committed"
