@@ -1,0 +1,71 @@
+"""A tiny §7.4 configuration in real ns-3 (K = 5, 10 s, each protocol); skipped without the extra.
+
+One ``tpmp experiment network`` call in a spawned worker: the calibration at
+three distances, then static, OLSR and AODV on the same motion and traffic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from experiments import network
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        importlib.util.find_spec("ns") is None,
+        reason="ns-3 bindings not installed (pip install -e '.[ns3]')",
+    ),
+]
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("network")
+    p = argparse.ArgumentParser()
+    network.add_arguments(p)
+    args = p.parse_args(
+        ["--sizes", "5", "--duration", "10", "--motions", "tpmp-fixed", "--workers", "1",
+         "--calibration-s", "20", "--calibration-step", "50", "--out", str(d)]
+    )  # fmt: skip
+    assert network.run(args) == 0
+    return d
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_every_protocol_ran_on_the_same_traffic(out: Path) -> None:
+    rows = {r["protocol"]: r for r in _rows(out / "runs.csv")}
+    assert set(rows) == {"static", "olsr", "aodv"}
+    assert len({r["tx"] for r in rows.values()}) == 1
+    assert int(rows["static"]["tx"]) > 0
+    assert all(int(r["rx"]) > 0 for r in rows.values())
+
+
+def test_static_routes_are_the_trees_and_lose_nothing(out: Path) -> None:
+    st = next(r for r in _rows(out / "runs.csv") if r["protocol"] == "static")
+    snapshots = 10 // 2 + 1
+    assert int(st["entries"]) == 5 * 4 * snapshots  # every UAV has a route to every other
+    assert int(st["cyclic"]) == int(st["missing"]) == 0
+    assert float(st["max_next_hop_m"]) <= 70.0 + 1e-6  # next hops are Ẽ neighbours
+    assert float(st["loss"]) == 0.0
+
+
+def test_calibration_loses_more_with_distance(out: Path) -> None:
+    cal = _rows(out / "calibration.csv")
+    assert [float(r["distance_m"]) for r in cal] == [50.0, 100.0, 150.0]
+    loss = [float(r["loss"]) for r in cal]
+    assert loss[0] < 0.01 and loss[1] > loss[0] and loss[2] > 0.9
+
+
+def test_outputs_written(out: Path) -> None:
+    for name in ("calibration.png", "network.png", "distances.png", "summary.csv"):
+        assert (out / name).stat().st_size > 0
