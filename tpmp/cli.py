@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("agent.cli", "run one UAV's agent (Zenoh + MAVLink)"),
     "gcs": ("gcs.cli", "ground station: targets, commands, status, routes, record, plot"),
     "demo": ("gcs.demo", "a local swarm on the mock autopilot, end to end: summary and plot"),
+    "experiment": ("experiments.experiment_cli", "paper reproduction: coverage, recovery, network"),
 }
 """Subcommand name -> (module, one-line help)."""
 
