@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -95,33 +96,59 @@ def table_stats(
     return st
 
 
-def summarize(rows: Sequence[Mapping[str, float | str]], keys: Sequence[str]) -> list[dict]:
-    """Mean loss and delay (and run count) per group of ``keys``, pooled as the paper averages.
+def summarize(rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
+    """Per group of ``keys``: run count, loss, delay, hops, and the pooled Fig. 18 readings.
 
     Loss is the mean of the runs' loss ratios and delay the mean of their mean
-    delays, so each run weighs the same whatever its packet count.
+    delays, so each run weighs the same whatever its packet count. Table
+    readings are pooled over all entries (distances, shares beyond 80/90/100 m)
+    and all checked routes (cyclic and missing shares).
 
     Examples
     --------
-    >>> summarize([{"p": "a", "loss": 0.2, "delay_ms": 10.0},
-    ...            {"p": "a", "loss": 0.4, "delay_ms": 30.0}], ["p"])
-    [{'p': 'a', 'runs': 2, 'loss': 0.3, 'delay_ms': 20.0}]
+    >>> row = {"loss": 0.2, "delay_ms": 10.0, "mean_hops": 2.0, "entries": 4,
+    ...        "mean_next_hop_m": 50.0, "max_next_hop_m": 60.0, "beyond_80m": 0,
+    ...        "beyond_90m": 0, "beyond_100m": 0, "routes_checked": 4, "cyclic": 1,
+    ...        "missing": 0}
+    >>> s = summarize([{**row, "p": "a"}, {**row, "p": "a", "loss": 0.4, "cyclic": 0}], ["p"])
+    >>> s[0]["runs"], s[0]["loss"], s[0]["cyclic"], s[0]["mean_next_hop_m"]
+    (2, 0.3, 0.125, 50.0)
     >>> summarize([], ["p"])
     []
     """
-    groups: dict[tuple, list[Mapping[str, float | str]]] = {}
+    groups: dict[tuple[Any, ...], list[Mapping[str, Any]]] = {}
     for r in rows:
         groups.setdefault(tuple(r[k] for k in keys), []).append(r)
     out = []
     for g, rs in groups.items():
-        loss = [float(r["loss"]) for r in rs]
-        delay = [float(r["delay_ms"]) for r in rs if not math.isnan(float(r["delay_ms"]))]
+        entries = sum(int(r["entries"]) for r in rs) or 1
+        checked = sum(int(r["routes_checked"]) for r in rs) or 1
         out.append(
             {
                 **dict(zip(keys, g, strict=True)),
                 "runs": len(rs),
-                "loss": round(float(np.mean(loss)), 6),
-                "delay_ms": round(float(np.mean(delay)), 6) if delay else math.nan,
+                "loss": _mean(rs, "loss"),
+                "delay_ms": _mean(rs, "delay_ms"),
+                "mean_hops": _mean(rs, "mean_hops"),
+                "mean_next_hop_m": round(
+                    sum(float(r["mean_next_hop_m"]) * int(r["entries"]) for r in rs if r["entries"])
+                    / entries,
+                    3,
+                ),
+                "max_next_hop_m": round(max(float(r["max_next_hop_m"]) for r in rs), 3),
+                **{
+                    f"beyond_{int(t)}m": round(
+                        sum(int(r[f"beyond_{int(t)}m"]) for r in rs) / entries, 6
+                    )
+                    for t in THRESHOLDS_M
+                },
+                "cyclic": round(sum(int(r["cyclic"]) for r in rs) / checked, 6),
+                "missing": round(sum(int(r["missing"]) for r in rs) / checked, 6),
             }
         )
     return out
+
+
+def _mean(rows: Sequence[Mapping[str, Any]], key: str) -> float:
+    vals = [float(r[key]) for r in rows if not math.isnan(float(r[key]))]
+    return round(float(np.mean(vals)), 6) if vals else math.nan

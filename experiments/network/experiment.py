@@ -24,15 +24,26 @@ from typing import Any
 
 import numpy as np
 
-from experiments.network.motion import pair_count, traffic, waypoints
+from experiments.network.analysis import BIN_M
+from experiments.network.motion import packets_offered, pair_count, traffic, waypoints
 
 __all__ = ["MOTIONS", "Job", "add_arguments", "run", "run_job"]
 
-MOTIONS = ("tpmp-fixed", "rand-fixed")
-"""Motion sources: tpmp's online planner with KMA roots, or with random roots (§7.3)."""
+MOTIONS = {"tpmp-fixed": "tpmp", "tpmp-recfg": "recfg", "stba": "stba", "rand-fixed": "rand"}
+"""Motion source -> :func:`experiments.online.simulate`'s algorithm (§7.3)."""
 
-LABELS = {"tpmp-fixed": "TPMP-fixed", "rand-fixed": "RAND-fixed"}
+LABELS = {"tpmp-fixed": "TPMP-fixed", "tpmp-recfg": "TPMP-recfg", "stba": "STBA",
+          "rand-fixed": "RAND-fixed"}  # fmt: skip
 """Paper-style names of the motion sources."""
+
+NO_TOPOLOGY = ("stba",)
+"""Motions that keep no topology, hence have no static routing (§7.4)."""
+
+DEFAULT_MODEL = "log3-friis"
+"""The paper's channel chain (§7.2), used everywhere but the sweep."""
+
+DEFAULT_RATE = 3.5
+"""kbps per flow (§7.4)."""
 
 SWEEP_RATES_KBPS = (0.5, 1.0, 2.0, 4.0)
 """Data rates of Figs. 16-17."""
@@ -51,40 +62,39 @@ class Job:
     protocol: str
     duration_s: float = 100.0
     n_targets: int = 50
-    rate_kbps: float = 3.5
-    model: str = "log3-friis"
+    rate_kbps: float = DEFAULT_RATE
+    model: str = DEFAULT_MODEL
 
     def cost(self) -> float:
         """A rough relative cost (events grow about as K^2.5), to start the longest first."""
         return self.size**2.5 * self.duration_s * (1.5 if self.protocol == "static" else 1.0)
 
 
-def _motion(size: int, seed: int, motion: str, n_targets: int) -> tuple[Any, dict]:
-    """The scenario and per-UAV trajectories of ``motion`` on the seeded scenario."""
+def _motion(size: int, seed: int, motion: str, n_targets: int) -> Any:
+    """The online simulation of ``motion`` on the seeded scenario: trajectories and topologies."""
     from experiments.online import simulate
     from experiments.scenario import generate
 
-    scenario = generate(size, n_targets, seed)
-    algorithm = {"tpmp-fixed": "tpmp", "rand-fixed": "rand"}[motion]
-    return scenario, simulate(scenario, algorithm=algorithm, seed=seed).trajectories
+    return simulate(generate(size, n_targets, seed), algorithm=MOTIONS[motion], seed=seed)
 
 
 def run_job(job: Job) -> dict[str, Any]:
     """Simulate ``job`` and return its CSV row plus the next-hop distance histogram."""
     from experiments.network.analysis import table_stats
-    from experiments.network.sim import Channel, NetworkRun, run_network
+    from experiments.network.sim import PACKET_BYTES, Channel, NetworkRun, run_network
 
-    scenario, traj = _motion(job.size, job.seed, job.motion, job.n_targets)
-    wps = {u: waypoints(tr, job.duration_s) for u, tr in traj.items()}
+    sim = _motion(job.size, job.seed, job.motion, job.n_targets)
+    wps = {u: waypoints(tr, job.duration_s) for u, tr in sim.trajectories.items()}
     ids = sorted(wps)
     flows = traffic(ids, pair_count(len(ids)), job.duration_s, rng=np.random.default_rng(job.seed))
-    tables = scenario.topology.routing_tables() if job.protocol == "static" else None
+    tables = [(t, g.routing_tables()) for t, g in sim.topologies if t < job.duration_s]
     spec = NetworkRun(
         job.protocol, wps, flows, tables,
         duration_s=job.duration_s, data_rate_kbps=job.rate_kbps,
         channel=Channel.matched(job.model), run=job.seed,
     )  # fmt: skip
     st = run_network(spec)
+    offered = packets_offered(flows, job.rate_kbps, PACKET_BYTES)
     ts = table_stats(st.snapshots, wps, on_demand=job.protocol == "aodv")
     row: dict[str, Any] = {
         "size": job.size,
@@ -95,11 +105,14 @@ def run_job(job: Job) -> dict[str, Any]:
         "rate_kbps": job.rate_kbps,
         "duration_s": job.duration_s,
         "flows": len(flows),
+        "switches": len(tables) - 1 if tables else 0,
+        "offered": offered,
         "tx": st.tx_packets,
         "rx": st.rx_packets,
-        "loss": 1.0 - st.rx_packets / st.tx_packets if st.tx_packets else math.nan,
+        "loss": 1.0 - st.rx_packets / offered if offered else math.nan,
         "delay_ms": st.delay_sum_s / st.rx_packets * 1e3 if st.rx_packets else math.nan,
         "mean_hops": 1.0 + st.forwarded / st.rx_packets if st.rx_packets else math.nan,
+        **{f"drop_{k}": n for k, n in st.dropped.items()},
         "entries": ts.entries,
         "mean_next_hop_m": ts.distance_sum_m / ts.entries if ts.entries else math.nan,
         "max_next_hop_m": ts.max_distance_m,
@@ -191,6 +204,7 @@ def _jobs(args: argparse.Namespace) -> list[Job]:
         for s in range(args.seed, args.seed + args.runs)
         for m in args.motions
         for p in args.protocols
+        if not (m in NO_TOPOLOGY and p == "static")
     ]
     if args.sweep:
         jobs += [
@@ -221,7 +235,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--duration", type=float, default=100.0, help="simulated seconds (default 100)")
     p.add_argument("--targets", type=int, default=50, help="targets per scenario (default 50)")
-    p.add_argument("--motions", nargs="+", choices=MOTIONS, default=list(MOTIONS))
+    p.add_argument(
+        "--motions", nargs="+", choices=list(MOTIONS), default=["tpmp-fixed", "tpmp-recfg", "stba"],
+        help="motion sources (default: the paper's TPMP-fixed, TPMP-recfg, STBA)",
+    )  # fmt: skip
     p.add_argument("--protocols", nargs="+", choices=("static", "olsr", "aodv"),
                    default=["static", "olsr", "aodv"])  # fmt: skip
     p.add_argument("--no-calibration", action="store_true", help="skip the Fig. 10b calibration")
@@ -232,15 +249,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration-step", type=float, default=1.0, help="metres (default 1)")
     p.add_argument("--sweep", action="store_true", help="also run Figs. 16-17 at K = 50")
     p.add_argument("--sweep-runs", type=int, default=1, help="seeds for the sweep (default 1)")
+    p.add_argument(
+        "--replot", nargs="+", metavar="DIR",
+        help="simulate nothing: merge runs.csv and distances.csv of earlier --out folders",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the chosen parts, write CSVs and plots under ``--out``, print the summary."""
-    from experiments.network.analysis import BIN_M, summarize
-    from experiments.network.plots import plot_calibration, plot_distances, plot_network, plot_sweep
+    from experiments.network.plots import plot_calibration
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.replot:
+        rows, hist = _read_runs([Path(d) for d in args.replot])
+        _report(out, rows, hist)
+        return 0
     failed = 0
     if not args.no_calibration:
         n = round(100.0 / args.calibration_step)
@@ -253,34 +277,72 @@ def run(args: argparse.Namespace) -> int:
         rows = sorted(cal.rows, key=lambda r: r["distance_m"])
         _write_csv(out / "calibration.csv", rows)
         plot_calibration(rows, out / "calibration.png")
-    jobs = _jobs(args)
     runs = _CsvSink(out / "runs.csv")
-    hist: dict[tuple[int, str, str, str, float], dict[int, int]] = {}
+    hist: dict[tuple, dict[float, int]] = {}
 
     def take(res: dict[str, Any]) -> None:
         r = res["row"]
         runs.add(r)
-        h = hist.setdefault((r["size"], r["motion"], r["protocol"], r["model"], r["rate_kbps"]), {})
+        h = hist.setdefault(tuple(r[k] for k in _HIST_KEYS), {})
         for b, c in res["histogram"].items():
-            h[b] = h.get(b, 0) + c
+            h[b * BIN_M] = h.get(b * BIN_M, 0) + c
 
-    failed += _pool_map(run_job, jobs, args.workers, "network", take)
-    main = [r for r in runs.rows if r["model"] == "log3-friis" and r["rate_kbps"] == 3.5]
+    failed += _pool_map(run_job, _jobs(args), args.workers, "network", take)
+    _report(out, runs.rows, hist)
+    if failed:
+        print(f"tpmp: error: {failed} simulation(s) failed", file=sys.stderr)
+        return 1
+    return 0
+
+
+_HIST_KEYS = ("size", "motion", "protocol", "model", "rate_kbps")
+"""Columns that identify one next-hop distance histogram in ``distances.csv``."""
+
+_NUMERIC = {"size": int, "seed": int, "rate_kbps": float, "duration_s": float}
+"""Columns of ``runs.csv`` that are not floats or strings."""
+
+
+def _read_runs(dirs: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[tuple, dict[float, int]]]:
+    """Rows of ``runs.csv`` and the histograms of ``distances.csv`` from earlier ``--out`` dirs."""
+    rows: list[dict[str, Any]] = []
+    hist: dict[tuple, dict[float, int]] = {}
+    for d in dirs:
+        with (d / "runs.csv").open() as fh:
+            for r in csv.DictReader(fh):
+                rows.append({k: _parse(k, v) for k, v in r.items()})
+        with (d / "distances.csv").open() as fh:
+            for r in csv.DictReader(fh):
+                key = tuple(_parse(k, r[k]) for k in _HIST_KEYS)
+                h = hist.setdefault(key, {})
+                b = float(r["bin_lo_m"])
+                h[b] = h.get(b, 0) + int(r["count"])
+    return rows, hist
+
+
+def _parse(key: str, value: str) -> Any:
+    if key in _NUMERIC:
+        return _NUMERIC[key](value)
+    try:
+        return float(value)
+    except ValueError:
+        return value
+
+
+def _report(out: Path, rows: list[dict[str, Any]], hist: dict[tuple, dict[float, int]]) -> None:
+    """Summaries (per size, over all sizes, the sweep), the histogram CSV and the plots."""
+    from experiments.network.analysis import summarize
+    from experiments.network.plots import plot_distances, plot_network, plot_sweep
+
+    main = [r for r in rows if r["model"] == DEFAULT_MODEL and r["rate_kbps"] == DEFAULT_RATE]
     keys = ["size", "motion", "protocol"]
     summary = sorted(summarize(main, keys), key=lambda r: tuple(r[k] for k in keys))
     _write_csv(out / "summary.csv", summary)
+    overall = sorted(summarize(main, keys[1:]), key=lambda r: (r["motion"], r["protocol"]))
+    _write_csv(out / "overall.csv", overall)
     _write_csv(
         out / "distances.csv",
         (
-            {
-                "size": k[0],
-                "motion": k[1],
-                "protocol": k[2],
-                "model": k[3],
-                "rate_kbps": k[4],
-                "bin_lo_m": b * BIN_M,
-                "count": c,
-            }
+            {**dict(zip(_HIST_KEYS, k, strict=True)), "bin_lo_m": b, "count": c}
             for k, h in sorted(hist.items())
             for b, c in sorted(h.items())
         ),
@@ -288,21 +350,21 @@ def run(args: argparse.Namespace) -> int:
     if main:
         plot_network(summary, out / "network.png")
         plot_distances(
-            {k[1:3]: h for k, h in hist.items() if k[3] == "log3-friis" and k[4] == 3.5},
+            {k: h for k, h in hist.items() if k[3] == DEFAULT_MODEL and k[4] == DEFAULT_RATE},
             out / "distances.png",
         )
-    sweep = [r for r in runs.rows if r["model"] != "log3-friis"]
+    sweep = [r for r in rows if r["model"] != DEFAULT_MODEL]
     if sweep:
         sk = ["model", "rate_kbps", "protocol"]
         sweep_summary = sorted(summarize(sweep, sk), key=lambda r: tuple(r[k] for k in sk))
         _write_csv(out / "sweep.csv", sweep_summary)
         plot_sweep(sweep_summary, out / "sweep.png")
-    for r in summary:
+    for r in [*summary, *({**r, "size": "all"} for r in overall)]:
         label = f"{LABELS[r['motion']]}[{r['protocol'].upper()}]"
-        print(f"K={r['size']:<4} {label:<22} runs {r['runs']:<3} loss {100 * r['loss']:6.2f} %"
-              f"  delay {r['delay_ms']:8.2f} ms")  # fmt: skip
+        print(
+            f"K={r['size']:<4} {label:<22} runs {r['runs']:<3} loss {100 * r['loss']:6.2f} %"
+            f"  delay {r['delay_ms']:8.2f} ms  next hop {r['mean_next_hop_m']:6.1f} m"
+            f"  >80 m {100 * r['beyond_80m']:5.1f} %  cyclic {100 * r['cyclic']:5.2f} %"
+            f"  missing {100 * r['missing']:5.2f} %"
+        )
     print(f"wrote {out}/")
-    if failed:
-        print(f"tpmp: error: {failed} simulation(s) failed", file=sys.stderr)
-        return 1
-    return 0

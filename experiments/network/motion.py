@@ -25,6 +25,7 @@ __all__ = [
     "Flow",
     "Route",
     "Waypoint",
+    "packets_offered",
     "pair_count",
     "position_at",
     "trace_route",
@@ -58,6 +59,25 @@ class Flow:
 def pair_count(n_uavs: int) -> int:
     """Communicating pairs at a time: the paper's 8/16/26/33 for K = 25/50/80/100 is ``K // 3``."""
     return max(1, n_uavs // 3) if n_uavs > 1 else 0
+
+
+def packets_offered(flows: Sequence[Flow], rate_kbps: float, packet_bytes: int) -> int:
+    """Packets the CBR sources emit, the base of the loss ratio.
+
+    One per ``8 * packet_bytes / rate`` seconds, the first one interval after
+    the start (ns-3's OnOff). Loss counts against this, not against what
+    reached IP: with no route, a source's socket refuses the packet before
+    FlowMonitor sees it.
+
+    Examples
+    --------
+    >>> packets_offered([Flow(0, 1, 0.0, 5.0), Flow(1, 0, 5.0, 10.0)], 3.5, 64)
+    68
+    >>> packets_offered([], 3.5, 64)
+    0
+    """
+    interval = 8.0 * packet_bytes / (rate_kbps * 1e3)
+    return sum(int((f.stop_s - f.start_s) / interval + 1e-9) for f in flows)
 
 
 def traffic(

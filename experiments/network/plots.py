@@ -63,22 +63,24 @@ def plot_network(summary: Sequence[Mapping[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-def plot_distances(hist: Mapping[tuple[str, str], Mapping[int, int]], path: Path) -> None:
-    """Fig. 18: share of routing-table entries per node-to-next-hop distance, all sizes pooled."""
+def plot_distances(hist: Mapping[tuple[Any, ...], Mapping[float, int]], path: Path) -> None:
+    """Fig. 18: share of table entries per node-to-next-hop distance, sizes pooled per method.
+
+    ``hist`` maps ``(size, motion, protocol, ...)`` to entry counts per bin start (m).
+    """
     from experiments.network.analysis import BIN_M
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 3.6))
-    pooled: dict[tuple[str, str], dict[int, int]] = {}
+    pooled: dict[tuple[str, str], dict[float, int]] = {}
     for key, h in hist.items():
-        acc = pooled.setdefault(key, {})
+        acc = pooled.setdefault((key[1], key[2]), {})
         for b, c in h.items():
             acc[b] = acc.get(b, 0) + c
     for (m, p), h in sorted(pooled.items()):
         total = sum(h.values()) or 1
         bins = sorted(h)
-        ax.step([b * BIN_M for b in bins], [100 * h[b] / total for b in bins], where="post",
-                label=_label(m, p))  # fmt: skip
+        ax.step(bins, [100 * h[b] / total for b in bins], where="post", label=_label(m, p))
     ax.axvline(70, color="grey", lw=0.6, ls=":")
     ax.set_xlabel("distance to next hop (m)")
     ax.set_ylabel(f"share of entries per {BIN_M:g} m (%)")

@@ -7,7 +7,9 @@ model, which for 802.11b's DSSS rates evaluates the DSSS curves of
 select). Our parameters are in :class:`Channel` and ``docs/interpretations.md``.
 
 Routing is one of ``static`` (host routes from the tables of
-:meth:`planner.Topology.routing_tables`), ``olsr`` or ``aodv``. The run has a
+:meth:`planner.Topology.routing_tables`; when TPMP-recfg switches Ẽ, the
+simulation pauses at the switch and the routes are replaced), ``olsr`` or
+``aodv``. The run has a
 warm-up of ``warmup_s`` at the initial positions with no traffic, so the
 dynamic protocols start converged; then ``duration_s`` of motion and traffic;
 then ``drain_s`` for packets in flight. FlowMonitor counts the application's
@@ -31,6 +33,7 @@ from typing import Any
 from experiments.network.motion import Flow, Waypoint
 
 __all__ = [
+    "DROP_REASONS",
     "PORT",
     "PROTOCOLS",
     "Channel",
@@ -126,8 +129,9 @@ class NetworkRun:
     protocol: str
     waypoints: Mapping[int, Sequence[Waypoint]]
     flows: Sequence[Flow]
-    tables: Mapping[int, Mapping[int, int]] | None = None
-    """Static next hops by UAV and destination; required for ``static``."""
+    tables: Sequence[tuple[float, Mapping[int, Mapping[int, int]]]] = ()
+    """Static next hops by UAV and destination, each set in force from its motion time on;
+    required for ``static``, the first at time 0."""
     duration_s: float = 100.0
     warmup_s: float = 10.0
     drain_s: float = 2.0
@@ -140,8 +144,8 @@ class NetworkRun:
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"unknown protocol {self.protocol!r}; choose from {PROTOCOLS}")
-        if self.protocol == "static" and self.tables is None:
-            raise ValueError("static routing needs the tables")
+        if self.protocol == "static" and (not self.tables or self.tables[0][0] != 0.0):
+            raise ValueError("static routing needs the tables, the first in force at time 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,6 +157,8 @@ class RunStats:
     delay_sum_s: float
     forwarded: int
     """Sum over received packets of their forwarding count (hops - 1)."""
+    dropped: dict[str, int]
+    """Packets dropped at the IP layer, by reason; the rest of the loss is on the air or the MAC."""
     snapshots: list[tuple[float, dict[int, dict[int, int]]]]
     """``(motion time, {uav: {destination: next hop}})`` every ``snapshot_s``."""
     wall_s: float
@@ -285,12 +291,18 @@ def _install_internet(ns: Any, nodes: Any, devices: Any, protocol: str) -> Any:
 def _install_static_routes(
     ns: Any, nodes: Any, ids: Sequence[int], tables: Mapping[int, Mapping[int, int]]
 ) -> None:
-    """Host routes per destination, next hop from Ẽ's tables (interface 1 is the WiFi device)."""
+    """Host routes per destination, next hop from Ẽ's tables (interface 1 is the WiFi device).
+
+    Host routes already there (an earlier Ẽ's) are removed first.
+    """
     index = {u: i for i, u in enumerate(ids)}
     helper = ns.Ipv4StaticRoutingHelper()
     for u in ids:
         ipv4 = nodes.Get(index[u]).GetObject[ns.Ipv4]()
         rt = helper.GetStaticRouting(ipv4)
+        for i in reversed(range(rt.GetNRoutes())):
+            if rt.GetRoute(i).IsHost():
+                rt.RemoveRoute(i)
         for dst, hop in tables[u].items():
             rt.AddHostRouteTo(
                 ns.Ipv4Address(_address(index[dst])), ns.Ipv4Address(_address(index[hop])), 1
@@ -313,11 +325,20 @@ def _install_traffic(
         apps.Stop(ns.Seconds(t0 + f.stop_s))
 
 
-def _collect(ns: Any, fm_helper: Any, monitor: Any) -> tuple[int, int, float, int]:
+_DROP_NAMES = ("no_route", "ttl", "other", "queue", "queue", "other", "route_error")
+"""Our names for ``Ipv4FlowProbe::DropReason`` 0-6: queue and queue-disc are both queue."""
+
+DROP_REASONS = ("no_route", "ttl", "queue", "route_error", "other")
+"""Reasons an IP-layer drop is counted under in :attr:`RunStats.dropped`."""
+
+
+def _collect(ns: Any, fm_helper: Any, monitor: Any) -> tuple[int, int, float, int, dict[str, int]]:
+    """Sent, received, delay sum, forwardings and IP-layer drops of the application's packets."""
     monitor.CheckForLostPackets()
     classifier = ns.DynamicCast[ns.Ipv4FlowClassifier](fm_helper.GetClassifier())
     tx = rx = fwd = 0
     delay = 0.0
+    drops = dict.fromkeys(DROP_REASONS, 0)
     for fid, st in monitor.GetFlowStats():
         if classifier.FindFlow(fid).destinationPort != PORT:
             continue
@@ -325,7 +346,10 @@ def _collect(ns: Any, fm_helper: Any, monitor: Any) -> tuple[int, int, float, in
         rx += int(st.rxPackets)
         fwd += int(st.timesForwarded)
         delay += st.delaySum.GetSeconds()
-    return tx, rx, delay, fwd
+        for reason, n in enumerate(st.packetsDropped):
+            name = _DROP_NAMES[reason] if reason < len(_DROP_NAMES) else "other"
+            drops[name] += int(n)
+    return tx, rx, delay, fwd, drops
 
 
 _HEADER = re.compile(r"^Node:\s*(\d+).*?Time:\s*\+?([0-9.eE+-]+)s")
@@ -375,8 +399,7 @@ def run_network(spec: NetworkRun) -> RunStats:
     _place(ns, nodes, [spec.waypoints[u] for u in ids], spec.warmup_s)
     _install_internet(ns, nodes, devices, spec.protocol)
     if spec.protocol == "static":
-        assert spec.tables is not None
-        _install_static_routes(ns, nodes, ids, spec.tables)
+        _install_static_routes(ns, nodes, ids, spec.tables[0][1])
     _install_traffic(ns, nodes, ids, spec.flows, spec.data_rate_kbps, spec.warmup_s)
     fm_helper = ns.FlowMonitorHelper()
     monitor = fm_helper.InstallAll()
@@ -388,16 +411,23 @@ def run_network(spec: NetworkRun) -> RunStats:
         for k in range(n_snap + 1):
             at = ns.Seconds(spec.warmup_s + k * spec.snapshot_s)
             ns.Ipv4RoutingHelper.PrintRoutingTableAllAt(at, stream, ns.Time.S)
-        ns.Simulator.Stop(ns.Seconds(spec.warmup_s + spec.duration_s + spec.drain_s))
+        switches = spec.tables[1:] if spec.protocol == "static" else ()
+        for t, tables in switches:
+            if t < spec.duration_s:  # run up to the switch, replace the routes, go on
+                ns.Simulator.Stop(ns.Seconds(spec.warmup_s + t) - ns.Simulator.Now())
+                ns.Simulator.Run()
+                _install_static_routes(ns, nodes, ids, tables)
+        end = ns.Seconds(spec.warmup_s + spec.duration_s + spec.drain_s)
+        ns.Simulator.Stop(end - ns.Simulator.Now())
         ns.Simulator.Run()
-        tx, rx, delay, fwd = _collect(ns, fm_helper, monitor)
+        tx, rx, delay, fwd, drops = _collect(ns, fm_helper, monitor)
         ns.Simulator.Destroy()
         del stream
         with open(dump) as fh:
             snaps = parse_tables(fh.read(), ids, offset_s=spec.warmup_s)
     finally:
         os.unlink(dump)
-    return RunStats(tx, rx, delay, fwd, snaps, time.perf_counter() - t_wall)
+    return RunStats(tx, rx, delay, fwd, drops, snaps, time.perf_counter() - t_wall)
 
 
 def run_calibration(
@@ -416,6 +446,6 @@ def run_calibration(
     monitor = fm_helper.InstallAll()
     ns.Simulator.Stop(ns.Seconds(duration_s + 2.0))
     ns.Simulator.Run()
-    tx, rx, _, _ = _collect(ns, fm_helper, monitor)
+    tx, rx, *_ = _collect(ns, fm_helper, monitor)
     ns.Simulator.Destroy()
     return tx, rx

@@ -9,11 +9,16 @@ from __future__ import annotations
 import argparse
 import csv
 import importlib.util
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 import pytest
 
 from experiments import network
+from experiments.network.motion import Flow
+from experiments.network.sim import NetworkRun, run_network
+from planner import Topology
 
 pytestmark = [
     pytest.mark.slow,
@@ -45,8 +50,9 @@ def _rows(path: Path) -> list[dict[str, str]]:
 def test_every_protocol_ran_on_the_same_traffic(out: Path) -> None:
     rows = {r["protocol"]: r for r in _rows(out / "runs.csv")}
     assert set(rows) == {"static", "olsr", "aodv"}
-    assert len({r["tx"] for r in rows.values()}) == 1
-    assert int(rows["static"]["tx"]) > 0
+    assert len({r["offered"] for r in rows.values()}) == 1
+    assert int(rows["static"]["tx"]) == int(rows["static"]["offered"]) > 0  # no source blocked
+    assert all(int(r["tx"]) <= int(r["offered"]) for r in rows.values())
     assert all(int(r["rx"]) > 0 for r in rows.values())
 
 
@@ -69,3 +75,33 @@ def test_calibration_loses_more_with_distance(out: Path) -> None:
 def test_outputs_written(out: Path) -> None:
     for name in ("calibration.png", "network.png", "distances.png", "summary.csv"):
         assert (out / name).stat().st_size > 0
+
+
+def test_replot_merges_earlier_folders(out: Path, tmp_path: Path) -> None:
+    p = argparse.ArgumentParser()
+    network.add_arguments(p)
+    args = p.parse_args(["--replot", str(out), str(out), "--out", str(tmp_path)])
+    assert network.run(args) == 0
+    once = {r["protocol"]: r for r in _rows(out / "summary.csv")}
+    twice = {r["protocol"]: r for r in _rows(tmp_path / "summary.csv")}
+    for proto, r in twice.items():
+        assert int(r["runs"]) == 2 * int(once[proto]["runs"])
+        assert float(r["loss"]) == pytest.approx(float(once[proto]["loss"]))
+    counts = sum(int(r["count"]) for r in _rows(tmp_path / "distances.csv"))
+    assert counts == 2 * sum(int(r["count"]) for r in _rows(out / "distances.csv"))
+
+
+def test_static_routes_follow_a_topology_switch() -> None:
+    """TPMP-recfg's switch: Ẽ = 0-1-2 until 5 s, then 0-2-1; 0 -> 1 goes direct, then via 2."""
+    still = {0: [(0.0, 0.0, 0.0)], 1: [(0.0, 50.0, 0.0)], 2: [(0.0, 25.0, 40.0)]}
+    before = Topology([0, 1, 2], [(0, 1), (1, 2)]).routing_tables()
+    after = Topology([0, 1, 2], [(0, 2), (2, 1)]).routing_tables()
+    spec = NetworkRun(
+        "static", still, [Flow(0, 1, 0.0, 10.0)], [(0.0, before), (5.0, after)], duration_s=10.0
+    )
+    with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+        st = pool.submit(run_network, spec).result()
+    assert st.rx_packets == st.tx_packets == 68
+    assert 30 <= st.forwarded <= 38  # about the half sent after the switch, one relay each
+    tables = dict(st.snapshots)
+    assert tables[4.0][0][1] == 1 and tables[6.0][0][1] == 2
