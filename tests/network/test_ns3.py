@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import csv
 import importlib.util
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
@@ -17,7 +18,13 @@ import pytest
 
 from experiments import network
 from experiments.network.motion import Flow
-from experiments.network.sim import NetworkRun, run_network
+from experiments.network.sim import (
+    CHANNEL_MODELS,
+    Channel,
+    NetworkRun,
+    run_calibration,
+    run_network,
+)
 from planner import Topology
 
 pytestmark = [
@@ -91,7 +98,14 @@ def test_replot_merges_earlier_folders(out: Path, tmp_path: Path) -> None:
     assert counts == 2 * sum(int(r["count"]) for r in _rows(out / "distances.csv"))
 
 
-def test_static_routes_follow_a_topology_switch() -> None:
+@pytest.fixture(scope="module")
+def pool() -> Iterator[ProcessPoolExecutor]:
+    """One spawned ns-3 worker for the direct simulations below."""
+    with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as ex:
+        yield ex
+
+
+def test_static_routes_follow_a_topology_switch(pool: ProcessPoolExecutor) -> None:
     """TPMP-recfg's switch: Ẽ = 0-1-2 until 5 s, then 0-2-1; 0 -> 1 goes direct, then via 2."""
     still = {0: [(0.0, 0.0, 0.0)], 1: [(0.0, 50.0, 0.0)], 2: [(0.0, 25.0, 40.0)]}
     before = Topology([0, 1, 2], [(0, 1), (1, 2)]).routing_tables()
@@ -99,9 +113,20 @@ def test_static_routes_follow_a_topology_switch() -> None:
     spec = NetworkRun(
         "static", still, [Flow(0, 1, 0.0, 10.0)], [(0.0, before), (5.0, after)], duration_s=10.0
     )
-    with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
-        st = pool.submit(run_network, spec).result()
+    st = pool.submit(run_network, spec).result()
     assert st.rx_packets == st.tx_packets == 68
     assert 30 <= st.forwarded <= 38  # about the half sent after the switch, one relay each
     tables = dict(st.snapshots)
     assert tables[4.0][0][1] == 1 and tables[6.0][0][1] == 2
+
+
+@pytest.mark.parametrize("model", CHANNEL_MODELS)
+def test_every_channel_model_carries_a_short_link_and_not_a_long_one(
+    pool: ProcessPoolExecutor, model: str
+) -> None:
+    """Figs. 16-17's models, matched at 80 m: a 60 m link works, a 200 m one does not."""
+    ch = Channel.matched(model)
+    tx, rx = pool.submit(run_calibration, 60.0, 20.0, ch).result()
+    assert rx >= 0.9 * tx > 0
+    tx, rx = pool.submit(run_calibration, 200.0, 20.0, ch).result()
+    assert rx <= 0.1 * tx
