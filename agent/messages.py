@@ -329,6 +329,8 @@ class Reconfigure(_Msg, tag="reconfigure", frozen=True):
     edges: list[tuple[int, int]]
     method: Literal["shrink", "solver"] = "shrink"
     positions: list[XY] = []
+    request: int = 0
+    """Chosen by the sender; repeats of one request are carried out once."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -246,8 +246,7 @@ class Node:
             elif isinstance(a, Fly):
                 flight.fly(a.leg)
             elif isinstance(a, Hold):
-                flight.hold()
-                log.warning("hold: %s", a.reason)
+                flight.hold()  # the protocol's event already logged why
             elif isinstance(a, Depart):
                 self._departed = a
                 log.warning("UAV %d: %s", self.me, a.reason)

@@ -327,6 +327,7 @@ class SwarmProtocol:
         self.reconfig: tuple[Topology, dict[int, Point] | None, str] | None = None
         self.after_switch: dict[int, Point] | None = None
         self._change_refused_at = -math.inf
+        self._requests_seen: set[int] = set()
         self.phase = Phase.STARTING
         self.alive: set[int] = {me}
         self.states: dict[int, State] = {}
@@ -782,7 +783,8 @@ class SwarmProtocol:
         for u in list(self.states):
             if u not in new and u not in self.alive:
                 del self.states[u]
-        text = f"topology version {m.version}: {m.change}; {len(new)} UAVs, edges {list(new.edges)}"
+        what = m.change or "caught up from a later decision"
+        text = f"topology version {m.version}: {what}; {len(new)} UAVs, edges {list(new.edges)}"
         out = self._event(now, "topology", text)
         was_member = self.member
         self.member = self.me in new
@@ -1237,8 +1239,10 @@ class SwarmProtocol:
 
     def _on_reconfigure(self, m: Reconfigure, now: float) -> list[Action]:
         """A request for a new topology Ẽ': checked now, carried out at rest."""
-        if not self.is_coordinator:
+        if not self.is_coordinator or (m.request and m.request in self._requests_seen):
             return []
+        if m.request:
+            self._requests_seen.add(m.request)
         try:
             new = Topology(self.topo.ids, m.edges)
         except TopologyError as e:

@@ -37,8 +37,11 @@ from agent.messages import (
     Command,
     Decision,
     Event,
+    JoinRequest,
     KmaBid,
+    Leaving,
     Message,
+    Reconfigure,
     RootElected,
     RoundStart,
     Routes,
@@ -56,7 +59,7 @@ __all__ = ["ZenohBus", "key_of", "zenoh_config"]
 
 log = logging.getLogger("tpmp.zenoh")
 
-_PLAN = (RoundStart, KmaBid, RootElected, Tp3Done, UlmcBid, Decision)
+_PLAN = (RoundStart, KmaBid, RootElected, Tp3Done, UlmcBid, Decision, Leaving, JoinRequest)
 
 
 def key_of(keys: Keys, msg: Message) -> str:
@@ -71,7 +74,7 @@ def key_of(keys: Keys, msg: Message) -> str:
         return keys.targets
     if isinstance(msg, Event | Alarm):
         return keys.events
-    if isinstance(msg, Command):
+    if isinstance(msg, Command | Reconfigure):
         return keys.command
     raise ValueError(f"{type(msg).__name__} is not broadcast")
 
@@ -110,6 +113,8 @@ class ZenohBus:
         subs = [k.state(), k.plan, k.targets, k.command, k.events]
         if me is not None:
             subs.append(k.inbox(me))
+        else:
+            subs.append(k.routes())  # an observer (tests, benchmarks) hears the routes too
         self._subs = [
             self.session.declare_subscriber(key, self._on_sample, allowed_origin=remote)
             for key in subs

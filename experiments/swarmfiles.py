@@ -9,10 +9,11 @@ ground-truth observers (``observer_base + i``) and Zenoh (agent i listens on
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from experiments.scenario import Scenario
+from experiments.scenario import Scenario, UavSpec
 
 __all__ = ["SwarmFiles", "write_swarm_files"]
 
@@ -47,8 +48,13 @@ def write_swarm_files(
     area_half_m: float = 700.0,
     ekf_delay_s: float = 2.0,
     telemetry_hz: float = 20.0,
+    reserves: Sequence[UavSpec] = (),
 ) -> SwarmFiles:
-    """Write ``swarm.toml`` and ``sitl.toml`` for ``scenario`` into ``out_dir``."""
+    """Write ``swarm.toml`` and ``sitl.toml`` for ``scenario`` into ``out_dir``.
+
+    ``reserves`` are extra airframes outside Ẽ (they join with ``--join``),
+    listed after the members, with their own mock vehicles.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     lat, lon, alt = ORIGIN
     a = area_half_m
@@ -79,10 +85,12 @@ def write_swarm_files(
         f'flavour = "{flavour}"',
         f"ekf_delay_s = {ekf_delay_s}",
         f"telemetry_hz = {telemetry_hz}",
-        f"count = {len(scenario.uavs)}",
+        f"count = {len(scenario.uavs) + len(reserves)}",
         "",
     ]
-    for i, u in enumerate(sorted(scenario.uavs, key=lambda u: u.id)):
+    fleet = [(u, False) for u in sorted(scenario.uavs, key=lambda u: u.id)]
+    fleet += [(u, True) for u in reserves]
+    for i, (u, reserve) in enumerate(fleet):
         lines += [
             "[[uav]]",
             f"id = {u.id}",
@@ -91,6 +99,7 @@ def write_swarm_files(
             f"x = {u.x}",
             f"y = {u.y}",
             f'zenoh_listen = "tcp/127.0.0.1:{zenoh_base + i}"',
+            *(["reserve = true"] if reserve else []),
             "",
         ]
         sitl += ["[[vehicle]]", f"north_m = {u.y}", f"east_m = {u.x}", ""]

@@ -5,16 +5,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import random
 import signal
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from agent.messages import Command, TargetStatus, TargetSubmit
+from agent.messages import Command, Decision, Event, Reconfigure, TargetStatus, TargetSubmit
 from gcs.record import Recorder
 from gcs.session import GcsError, Session, SwarmInfo
 from gcs.view import SwarmView
@@ -54,6 +56,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     c = sub.add_parser("command", help="hold, resume, land or rtl (all UAVs, or --uav)")
     c.add_argument("cmd", choices=["hold", "resume", "land", "rtl"])
     c.add_argument("--uav", type=int)
+    lv = sub.add_parser("leave", help="take one UAV out of the swarm: it flies home and lands")
+    lv.add_argument("uav", type=int)
+    lv.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for recovery")
+    rc = sub.add_parser("reconfigure", help="switch the swarm to a new topology (paper §5.2)")
+    rc.add_argument("--topology", required=True, help="TOML or JSON file with edges = [[a, b], …]")
+    rc.add_argument(
+        "--positions", help="TOML or JSON file with [positions] id = [x, y]: where to go after"
+    )
+    rc.add_argument("--method", choices=["shrink", "solver"], default="shrink")
+    rc.add_argument("--timeout", type=float, default=120.0)
 
 
 def _fail(msg: str) -> int:
@@ -167,7 +179,8 @@ def _targets(session: Session, args: argparse.Namespace) -> int:
 def _status_table(view: SwarmView, now: float) -> Table:
     pending = view.count("accepted") + view.count("waiting")
     tab = Table(
-        title=f"epoch {view.epoch} · targets: {view.count('covered')} covered, {pending} pending, "
+        title=f"epoch {view.epoch} · topology v{view.version} · "
+        f"targets: {view.count('covered')} covered, {pending} pending, "
         f"{view.count('given_up')} given up, {len(view.refused)} refused · "
         f"alarms {len(view.alarms)} · r_c {view.r_c:g} m"
     )
@@ -220,10 +233,10 @@ def _status(session: Session, args: argparse.Namespace) -> int:
             for t, _, msg, _ in session.drain(0.1):
                 if msg is not None:
                     view.add(t, msg)
-            if len(view.states) == len(info.uavs) and time.time() > end - args.wait / 2:
+            if set(view.members) <= set(view.states) and time.time() > end - args.wait / 2:
                 break
         console.print(_status_table(view, time.time()))
-        return 0 if len(view.states) == len(info.uavs) else 1
+        return 0 if set(view.members) <= set(view.states) else 1
     with Live(_status_table(view, time.time()), console=console, refresh_per_second=4) as live:
         while True:
             for t, _, msg, _ in session.drain(0.25):
@@ -269,6 +282,109 @@ def _record(session: Session, args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_doc(path: str) -> dict[str, object]:
+    """A TOML or JSON document (by extension), or :class:`GcsError`."""
+    try:
+        text = Path(path).read_text()
+        doc = json.loads(text) if path.endswith(".json") else tomllib.loads(text)
+    except OSError as e:
+        raise GcsError(f"{path}: cannot read: {e.strerror}") from None
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
+        raise GcsError(f"{path}: cannot parse: {e}") from None
+    if not isinstance(doc, dict):
+        raise GcsError(f"{path}: expected a table")
+    return doc
+
+
+def read_topology(path: str) -> list[tuple[int, int]]:
+    """The ``edges`` of a topology file."""
+    edges = _read_doc(path).get("edges")
+    try:
+        assert isinstance(edges, list)
+        return [(int(a), int(b)) for a, b in edges]
+    except (AssertionError, TypeError, ValueError):
+        raise GcsError(f"{path}: expected edges = [[a, b], …] of UAV ids") from None
+
+
+def read_positions(path: str) -> list[tuple[int, float, float]]:
+    """The ``positions`` (id -> [x, y]) of a positions file."""
+    table = _read_doc(path).get("positions")
+    try:
+        assert isinstance(table, dict)
+        out = [(int(u), float(p[0]), float(p[1])) for u, p in table.items()]
+    except (AssertionError, TypeError, ValueError, IndexError):
+        raise GcsError(f"{path}: expected [positions] with id = [x, y]") from None
+    if not all(math.isfinite(c) for _, x, y in out for c in (x, y)):
+        raise GcsError(f"{path}: positions must be finite")
+    return sorted(out)
+
+
+NOTABLE = ("leaving", "recovery_failed", "reconfigure_accepted", "reconfigure_refused")
+"""Events that ``leave`` and ``reconfigure`` print while they wait."""
+
+
+def _await_change(
+    session: Session, timeout_s: float, wanted: str, refused: str | None = None
+) -> Decision | None:
+    """Print the swarm's events until a topology change naming ``wanted`` has switched."""
+    deadline = time.time() + timeout_s
+    change: Decision | None = None
+    while time.time() < deadline:
+        for _, _, msg, _ in session.drain(0.2):
+            if isinstance(msg, Event) and msg.code in NOTABLE:
+                print(f"{msg.code}: {msg.text}", flush=True)
+                if refused is not None and msg.code == refused:
+                    return None
+            if (
+                isinstance(msg, Decision)
+                and msg.outcome == "topology"
+                and wanted in msg.change
+                and change is None
+            ):
+                change = msg
+                print(
+                    f"decided: {msg.change} ({msg.reason}); topology version {msg.version}, "
+                    f"edges {[tuple(e) for e in msg.edges]}",
+                    flush=True,
+                )
+        if change is not None and time.time() >= change.t_switch:
+            return change
+    print(f"timed out after {timeout_s:g} s")
+    return None
+
+
+def _leave(session: Session, args: argparse.Namespace) -> int:
+    if args.uav not in session.info.uavs:
+        return _fail(f"no UAV {args.uav} in swarm {session.info.name!r}")
+    t0 = time.time()
+    for _ in range(3):  # a one-shot put right after opening can be lost
+        session.command(Command(cmd="leave", uav=args.uav))
+        time.sleep(0.2)
+    change = _await_change(session, args.timeout, f"UAV {args.uav} left")
+    if change is None:
+        return 1
+    print(f"recovered {time.time() - t0:.1f} s after the command; UAV {args.uav} flies home")
+    return 0
+
+
+def _reconfigure(session: Session, args: argparse.Namespace) -> int:
+    msg = Reconfigure(
+        edges=read_topology(args.topology),
+        method=args.method,
+        positions=read_positions(args.positions) if args.positions else [],
+        request=random.randrange(1, 1 << 62),
+    )
+    t0 = time.time()
+    for _ in range(3):
+        session.command(msg)
+        time.sleep(0.2)
+    change = _await_change(session, args.timeout, "reconfiguration", "reconfigure_refused")
+    if change is None:
+        return 1
+    print(f"switched {time.time() - t0:.1f} s after the request")
+    return 0
+
+
 def _command(session: Session, args: argparse.Namespace) -> int:
     for _ in range(3):  # a one-shot put right after opening can be lost
         session.command(Command(cmd=args.cmd, uav=args.uav))
@@ -284,4 +400,6 @@ _COMMANDS = {
     "routes": _routes,
     "record": _record,
     "command": _command,
+    "leave": _leave,
+    "reconfigure": _reconfigure,
 }

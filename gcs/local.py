@@ -25,7 +25,7 @@ from pymavlink import mavutil
 
 from agent.config import Origin
 from agent.geo import to_local
-from experiments.scenario import Scenario
+from experiments.scenario import Scenario, UavSpec
 from experiments.swarmfiles import SwarmFiles, write_swarm_files
 from gcs.session import SwarmInfo
 
@@ -123,7 +123,11 @@ class GroundTruth(threading.Thread):
 
 
 class LocalSwarm:
-    """Start the mock fleet and the agents for ``scenario``; stop them all on exit."""
+    """Start the mock fleet and the agents for ``scenario``; stop them all on exit.
+
+    Reserve airframes (``reserves``) get a mock vehicle but no agent until
+    :meth:`start_agent` with ``join=True``.
+    """
 
     def __init__(
         self,
@@ -133,9 +137,10 @@ class LocalSwarm:
         flavour: str = "px4",
         name: str | None = None,
         on_truth: Callable[[float, int, float, float], None] | None = None,
+        reserves: tuple[UavSpec, ...] = (),
         **swarm: object,
     ) -> None:
-        k = len(scenario.uavs)
+        k = len(scenario.uavs) + len(reserves)
         self.files: SwarmFiles = write_swarm_files(
             scenario,
             workdir,
@@ -144,13 +149,16 @@ class LocalSwarm:
             observer_base=free_port_base(k),
             zenoh_base=free_port_base(k, socket.SOCK_STREAM),
             flavour=flavour,
+            reserves=reserves,
             **swarm,  # type: ignore[arg-type]
         )
+        self.reserves = {u.id for u in reserves}
+        self.control_port = free_port_base(1)
         self.info = SwarmInfo.load(self.files.swarm)
         self.workdir = workdir
         self.on_truth = on_truth
         self.procs: list[subprocess.Popen[bytes]] = []
-        self.agents: list[subprocess.Popen[bytes]] = []
+        self.agents: dict[int, subprocess.Popen[bytes]] = {}
         self.logs: list[Path] = []
 
     def _spawn(self, name: str, *args: str) -> subprocess.Popen[bytes]:
@@ -179,14 +187,15 @@ class LocalSwarm:
                 str(f.mavlink_base),
                 "--observer-base-port",
                 str(f.observer_base),
+                "--control-port",
+                str(self.control_port),
                 "-q",  # refusals are warnings only: a log line per ignored setpoint costs CPU
             )
             self.truth = GroundTruth(self.info, f.observer_base, self.on_truth)
             self.truth.start()
             for u in self.info.uavs:
-                self.agents.append(
-                    self._spawn(f"agent{u}", "agent", "--config", str(f.swarm), "--id", str(u))
-                )
+                if u not in self.reserves:
+                    self.start_agent(u)
         except BaseException:
             self.stop()
             raise
@@ -213,9 +222,45 @@ class LocalSwarm:
         if truth is not None:
             truth.stop()
 
+    def start_agent(self, uav: int, *, join: bool = False) -> subprocess.Popen[bytes]:
+        """Start one UAV's agent (``join``: into the running swarm)."""
+        args = ["agent", "--config", str(self.files.swarm), "--id", str(uav)]
+        p = self._spawn(
+            f"agent{uav}{'-join' if join else ''}", *args, *(["--join"] if join else [])
+        )
+        self.agents[uav] = p
+        return p
+
+    def kill_agent(self, uav: int) -> None:
+        """SIGKILL one agent (its vehicle flies on, without setpoints)."""
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.agents[uav].pid, signal.SIGKILL)
+        self.agents[uav].wait()
+
+    def fault(self, uav: int, fault: str) -> None:
+        """Inject a fault into one UAV's mock vehicle through ``tpmp sitl fault``."""
+        index = self.info.uavs.index(uav)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "tpmp",
+                "sitl",
+                "fault",
+                "--control-port",
+                str(self.control_port),
+                "--vehicle",
+                str(index),
+                fault,
+            ],
+            check=True,
+            capture_output=True,
+            timeout=30,
+        )
+
     def dead_agents(self) -> list[int]:
         """UAV ids whose agent process has exited."""
-        return [u for u, p in zip(self.info.uavs, self.agents, strict=True) if p.poll() is not None]
+        return [u for u, p in self.agents.items() if p.poll() is not None]
 
     def log_tails(self, chars: int = 1500) -> str:
         """The end of every child's log, for error messages."""

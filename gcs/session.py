@@ -25,6 +25,7 @@ from agent.keys import Keys
 from agent.messages import (
     Command,
     Message,
+    Reconfigure,
     SubmitReply,
     TargetSubmit,
     decode,
@@ -155,8 +156,8 @@ class Session:
             time.sleep(0.2)
         raise GcsError("no coordinator answered the submission")
 
-    def command(self, cmd: Command) -> None:
-        """Publish a swarm command."""
+    def command(self, cmd: Command | Reconfigure) -> None:
+        """Publish a swarm command (or a reconfiguration request)."""
         self.z.put(self.keys.command, encode(cmd))
 
     def drain(self, timeout_s: float = 0.0) -> list[tuple[float, str, Message | None, bytes]]:

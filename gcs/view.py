@@ -30,9 +30,21 @@ class SwarmView:
     events: list[Event] = field(default_factory=list)
     epoch: int = 0
     longest_edge: float = 0.0
+    members: tuple[int, ...] = ()
+    """The UAVs in Ẽ now (the configured ones until a topology change is heard)."""
+    version: int = 0
+    _next: tuple[float, Decision] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.members:
+            self.members = tuple(sorted({u for e in self.edges for u in e} or self.uavs))
 
     def add(self, t: float, msg: Message) -> None:
         """Fold one message heard at time ``t``."""
+        if self._next is not None and getattr(msg, "t", t) >= self._next[0]:
+            d = self._next[1]
+            self.members, self.edges, self.version = tuple(d.members), tuple(d.edges), d.version
+            self._next = None
         if isinstance(msg, State):
             if msg.uav in self.uavs:
                 self.states[msg.uav] = msg
@@ -55,6 +67,9 @@ class SwarmView:
             self.events.append(msg)
         elif isinstance(msg, Decision):
             self.epoch = max(self.epoch, msg.r)
+            pending = self._next[1].version if self._next is not None else self.version
+            if msg.version > pending:
+                self._next = (msg.t_switch, msg)
 
     def edge_lengths(self) -> dict[tuple[int, int], float]:
         """Length of every Ẽ edge whose ends have both reported, from their reports."""

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import math
 import queue
 import time
 from pathlib import Path
 from typing import Any
 
 from agent.config import load
-from agent.messages import Event, Message, TargetStatus, TargetSubmit
+from agent.messages import Decision, Event, Leaving, Message, Routes, TargetStatus, TargetSubmit
 from agent.zenoh_bus import ZenohBus
-from experiments.scenario import Scenario
+from experiments.scenario import Scenario, UavSpec
 from gcs.local import LocalSwarm
+from planner import Topology
 
 __all__ = ["Swarm"]
 
@@ -19,9 +21,18 @@ __all__ = ["Swarm"]
 class Swarm(LocalSwarm):
     """`tpmp sitl` + one `tpmp agent` per UAV, and a bus that hears everything they publish."""
 
-    def __init__(self, scenario: Scenario, tmp: Path, *, flavour: str = "px4") -> None:
-        super().__init__(scenario, tmp, flavour=flavour)
+    def __init__(
+        self,
+        scenario: Scenario,
+        tmp: Path,
+        *,
+        flavour: str = "px4",
+        reserves: tuple[UavSpec, ...] = (),
+    ) -> None:
+        super().__init__(scenario, tmp, flavour=flavour, reserves=reserves)
         self.cfg = load(self.files.swarm)
+        self.out: dict[int, float] = {}  # UAVs taken out on purpose, and when
+        self.exits_ok: set[int] = set()  # agents that may exit
         self.inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
         self.received: list[Message] = []
         self.received_at: list[float] = []
@@ -54,14 +65,79 @@ class Swarm(LocalSwarm):
             if time.time() > deadline:
                 raise AssertionError(f"timed out waiting for {what}\n{self.log_tails()}")
             self.pump()
-            assert not self.dead_agents(), f"agents {self.dead_agents()} exited\n{self.log_tails()}"
+            dead = set(self.dead_agents()) - self.exits_ok
+            assert not dead, f"agents {sorted(dead)} exited\n{self.log_tails()}"
 
     def ready(self) -> bool:
         states = {m.uav: m for m in self.received if type(m).__name__ == "State"}
-        return len(states) == len(self.cfg.uavs) and all(
-            s.phase == "ready" for s in states.values()
+        members = set(self.cfg.topology.ids)
+        return members <= set(states) and all(states[u].phase == "ready" for u in members)
+
+    def changes(self) -> list[Decision]:
+        """Topology decisions heard, one per version, in order."""
+        seen: dict[int, Decision] = {}
+        for m in self.received:
+            if isinstance(m, Decision) and m.outcome == "topology":
+                seen.setdefault(m.version, m)
+        return [seen[v] for v in sorted(seen)]
+
+    def switched(self, change: str) -> Decision | None:
+        """The topology decision whose change text contains ``change``, once its switch is past."""
+        d = next((d for d in self.changes() if change in d.change), None)
+        return d if d is not None and time.time() >= d.t_switch else None
+
+    def routes_agree(self, d: Decision) -> bool:
+        """Every member's latest routes are of ``d``'s version and the shortest paths over it."""
+        topo = Topology(d.members, d.edges)
+        latest: dict[int, Routes] = {}
+        for m in self.received:
+            if isinstance(m, Routes):
+                latest[m.uav] = m
+        return all(
+            (r := latest.get(u)) is not None
+            and r.version == d.version
+            and r.table == sorted(topo.routing_table(u).items())
+            for u in topo.ids
         )
 
+    def edges_at(self, t: float) -> list[tuple[int, int]]:
+        """Ẽ edges in force at ``t``: by the decisions' switch times, without UAVs taken out."""
+        return self._edges_at(t, self.changes(), self._taken_out())
+
+    def _taken_out(self) -> dict[int, float]:
+        """Since when each UAV is out: killed by the test, or announced its leave."""
+        out = dict(self.out)
+        for m in self.received:
+            if isinstance(m, Leaving):
+                out[m.uav] = min(out.get(m.uav, math.inf), m.t)
+        return out
+
+    def _edges_at(
+        self, t: float, changes: list[Decision], out: dict[int, float]
+    ) -> list[tuple[int, int]]:
+        edges = list(self.cfg.topology.edges)
+        for d in changes:
+            if d.t_switch <= t:
+                edges = [(a, b) for a, b in d.edges]
+        gone = {u for u, since in out.items() if since <= t}
+        return [e for e in edges if not set(e) & gone]
+
+    def longest_live_edge(self) -> tuple[float, float]:
+        """The longest edge in force over the whole run, in ground truth, and when."""
+        changes, out = self.changes(), self._taken_out()
+        latest: dict[int, tuple[float, float]] = {}
+        worst = (0.0, 0.0)
+        cache: tuple[float, list[tuple[int, int]]] = (-math.inf, [])
+        for t, u, x, y in sorted(self.truth.samples):
+            latest[u] = (x, y)
+            if t - cache[0] > 0.05:
+                cache = (t, self._edges_at(t, changes, out))
+            for a, b in cache[1]:
+                if a in latest and b in latest:
+                    d = math.dist(latest[a], latest[b])
+                    if d > worst[0]:
+                        worst = (d, t)
+        return worst
     def submit(self, x: float, y: float) -> Any:
         for _ in range(10):
             reply = self.bus.submit(TargetSubmit(x=x, y=y))

@@ -69,7 +69,7 @@ def test_swarm_covers_targets_keeps_the_topology_and_survives_garbage(tmp_path: 
             getattr(m, "status", "") == "refused" and "outside" in m.reason for m in sw.received
         ), "the refusal reached the ground station with its reason"
         assert any(e.uav == 2 for e in sw.events("refused")), "garbage was reported"
-        assert all(p.poll() is None for p in sw.agents)
+        assert all(p.poll() is None for p in sw.agents.values())
         assert sw.truth.rate_hz() >= 10.0
         longest = max(length for _, length in sw.truth.edge_lengths())
         print(f"longest edge in ground truth: {longest:.2f} m (r_c = {sw.cfg.r_c:g} m)")
