@@ -23,7 +23,7 @@ import numpy as np
 
 from experiments.network.motion import Waypoint, position_at, trace_route
 
-__all__ = ["BIN_M", "TableStats", "summarize", "table_stats"]
+__all__ = ["BIN_M", "PAPER", "TableStats", "compare", "summarize", "table_stats"]
 
 BIN_M = 5.0
 """Width of the next-hop distance histogram bins."""
@@ -152,3 +152,106 @@ def summarize(rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[di
 def _mean(rows: Sequence[Mapping[str, Any]], key: str) -> float:
     vals = [float(r[key]) for r in rows if not math.isnan(float(r[key]))]
     return round(float(np.mean(vals)), 6) if vals else math.nan
+
+
+PAPER: dict[str, float] = {
+    "loss TPMP-recfg[STATIC], all sizes (%)": 30.0825,
+    "loss TPMP-fixed[STATIC], all sizes (%)": 34.2925,
+    "loss cut by TPMP-recfg[STATIC] vs the best dynamic (%)": 51.91,
+    "loss cut by TPMP-recfg[STATIC] vs the worst dynamic (%)": 62.071,
+    "delay TPMP-recfg[STATIC], K=25 (ms)": 50.528,
+    "delay TPMP-fixed[STATIC], K=25 (ms)": 28.874,
+    "delay cut by TPMP-fixed[STATIC] vs the best dynamic, K=25 (%)": 68.177,
+    "delay cut by TPMP-fixed[STATIC] vs the worst dynamic, K=25 (%)": 89.571,
+    "delay TPMP-fixed[STATIC], all sizes (ms)": 74.887,
+    "delay cut by TPMP-fixed[STATIC] vs the best dynamic (%)": 42.856,
+    "delay cut by TPMP-fixed[STATIC] vs the worst dynamic (%)": 78.495,
+    "longest next hop, STATIC (m)": 71.0,
+    "mean next hop, STATIC (m)": 53.265,
+    "mean next hop, OLSR (m)": 80.456,
+    "mean next hop, AODV (m)": 98.672,
+    "entries beyond 80 m, least OLSR method (%)": 47.920,
+    "entries beyond 90 m, least OLSR method (%)": 44.001,
+    "entries beyond 100 m, least OLSR method (%)": 39.740,
+    "entries beyond 80 m, least AODV method (%)": 35.511,
+    "entries beyond 90 m, least AODV method (%)": 31.416,
+    "entries beyond 100 m, least AODV method (%)": 27.612,
+    "cyclic routes, least OLSR method (%)": 3.593,
+    "missing routes, least OLSR method (%)": 26.082,
+    "cyclic routes, least AODV method (%)": 1.658,
+    "missing routes, least AODV method (%)": 0.044,
+}
+"""The paper's §7.4 numbers (text of Figs. 15 and 18); 71 m is its "strictly less than 71 m"."""
+
+
+def compare(
+    summary: Sequence[Mapping[str, Any]],
+    overall: Sequence[Mapping[str, Any]],
+    by_protocol: Sequence[Mapping[str, Any]],
+) -> list[dict[str, Any]]:
+    """Our value beside each of :data:`PAPER`'s, from the per-size/all-size/per-protocol summaries.
+
+    A "cut" is ``1 - static / dynamic``; "best" and "worst" dynamic are the
+    motion[OLSR|AODV] methods with the lowest and highest value. Quantities
+    whose methods were not run are NaN.
+
+    Examples
+    --------
+    >>> compare([], [], [])[0]["ours"]
+    nan
+    """
+
+    def pick(rows: Sequence[Mapping[str, Any]], motion: str, protocol: str, key: str) -> float:
+        for r in rows:
+            if r["motion"] == motion and r["protocol"] == protocol:
+                return float(r[key])
+        return math.nan
+
+    def dynamic(rows: Sequence[Mapping[str, Any]], key: str) -> list[float]:
+        return [float(r[key]) for r in rows if r["protocol"] != "static"]
+
+    def cut(ours: float, others: list[float], best: bool) -> float:
+        if not others or math.isnan(ours):
+            return math.nan
+        ref = min(others) if best else max(others)
+        return 100.0 * (1.0 - ours / ref)
+
+    k25 = [r for r in summary if r["size"] == 25]
+    per_proto = {r["protocol"]: r for r in by_protocol}
+
+    def least(protocol: str, key: str) -> float:
+        vals = [100.0 * float(r[key]) for r in overall if r["protocol"] == protocol]
+        return min(vals) if vals else math.nan
+
+    def proto(protocol: str, key: str) -> float:
+        return float(per_proto[protocol][key]) if protocol in per_proto else math.nan
+
+    rl = pick(overall, "tpmp-recfg", "static", "loss")
+    fd25 = pick(k25, "tpmp-fixed", "static", "delay_ms")
+    fd = pick(overall, "tpmp-fixed", "static", "delay_ms")
+    ours = [
+        100.0 * rl,
+        100.0 * pick(overall, "tpmp-fixed", "static", "loss"),
+        cut(rl, dynamic(overall, "loss"), best=True),
+        cut(rl, dynamic(overall, "loss"), best=False),
+        pick(k25, "tpmp-recfg", "static", "delay_ms"),
+        fd25,
+        cut(fd25, dynamic(k25, "delay_ms"), best=True),
+        cut(fd25, dynamic(k25, "delay_ms"), best=False),
+        fd,
+        cut(fd, dynamic(overall, "delay_ms"), best=True),
+        cut(fd, dynamic(overall, "delay_ms"), best=False),
+        proto("static", "max_next_hop_m"),
+        proto("static", "mean_next_hop_m"),
+        proto("olsr", "mean_next_hop_m"),
+        proto("aodv", "mean_next_hop_m"),
+        *(least(p, f"beyond_{d}m") for p in ("olsr", "aodv") for d in (80, 90, 100)),
+        least("olsr", "cyclic"),
+        least("olsr", "missing"),
+        least("aodv", "cyclic"),
+        least("aodv", "missing"),
+    ]
+    return [
+        {"quantity": q, "paper": p, "ours": round(o, 3) if not math.isnan(o) else math.nan}
+        for (q, p), o in zip(PAPER.items(), ours, strict=True)
+    ]

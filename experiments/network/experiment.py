@@ -330,7 +330,7 @@ def _parse(key: str, value: str) -> Any:
 
 def _report(out: Path, rows: list[dict[str, Any]], hist: dict[tuple, dict[float, int]]) -> None:
     """Summaries (per size, over all sizes, the sweep), the histogram CSV and the plots."""
-    from experiments.network.analysis import summarize
+    from experiments.network.analysis import compare, summarize
     from experiments.network.plots import plot_distances, plot_network, plot_sweep
 
     main = [r for r in rows if r["model"] == DEFAULT_MODEL and r["rate_kbps"] == DEFAULT_RATE]
@@ -339,6 +339,9 @@ def _report(out: Path, rows: list[dict[str, Any]], hist: dict[tuple, dict[float,
     _write_csv(out / "summary.csv", summary)
     overall = sorted(summarize(main, keys[1:]), key=lambda r: (r["motion"], r["protocol"]))
     _write_csv(out / "overall.csv", overall)
+    by_protocol = summarize(main, ["protocol"])
+    _write_csv(out / "by_protocol.csv", by_protocol)
+    _write_csv(out / "comparison.csv", compare(summary, overall, by_protocol))
     _write_csv(
         out / "distances.csv",
         (

@@ -80,7 +80,13 @@ def test_calibration_loses_more_with_distance(out: Path) -> None:
 
 
 def test_outputs_written(out: Path) -> None:
-    for name in ("calibration.png", "network.png", "distances.png", "summary.csv"):
+    for name in (
+        "calibration.png",
+        "network.png",
+        "distances.png",
+        "summary.csv",
+        "comparison.csv",
+    ):
         assert (out / name).stat().st_size > 0
 
 
