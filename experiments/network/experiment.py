@@ -17,7 +17,7 @@ import sys
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -64,6 +64,7 @@ class Job:
     n_targets: int = 50
     rate_kbps: float = DEFAULT_RATE
     model: str = DEFAULT_MODEL
+    frame_retry_limit: int = 2
 
     def cost(self) -> float:
         """A rough relative cost (events grow about as K^2.5), to start the longest first."""
@@ -91,7 +92,8 @@ def run_job(job: Job) -> dict[str, Any]:
     spec = NetworkRun(
         job.protocol, wps, flows, tables,
         duration_s=job.duration_s, data_rate_kbps=job.rate_kbps,
-        channel=Channel.matched(job.model), run=job.seed,
+        channel=replace(Channel.matched(job.model), frame_retry_limit=job.frame_retry_limit),
+        run=job.seed,
     )  # fmt: skip
     st = run_network(spec)
     offered = packets_offered(flows, job.rate_kbps, PACKET_BYTES)
@@ -102,6 +104,7 @@ def run_job(job: Job) -> dict[str, Any]:
         "motion": job.motion,
         "protocol": job.protocol,
         "model": job.model,
+        "retry_limit": job.frame_retry_limit,
         "rate_kbps": job.rate_kbps,
         "duration_s": job.duration_s,
         "flows": len(flows),
@@ -199,7 +202,15 @@ def _write_csv(path: Path, rows: Iterable[dict[str, Any]]) -> None:
 
 def _jobs(args: argparse.Namespace) -> list[Job]:
     jobs = [
-        Job(k, s, m, p, duration_s=args.duration, n_targets=args.targets)
+        Job(
+            k,
+            s,
+            m,
+            p,
+            duration_s=args.duration,
+            n_targets=args.targets,
+            frame_retry_limit=args.frame_retry_limit,
+        )
         for k in args.sizes
         for s in range(args.seed, args.seed + args.runs)
         for m in args.motions
@@ -249,6 +260,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration-step", type=float, default=1.0, help="metres (default 1)")
     p.add_argument("--sweep", action="store_true", help="also run Figs. 16-17 at K = 50")
     p.add_argument("--sweep-runs", type=int, default=1, help="seeds for the sweep (default 1)")
+    p.add_argument(
+        "--frame-retry-limit", type=int, default=2,
+        help="MAC retries per frame for the main runs (default 2, the calibrated value)",
+    )  # fmt: skip
     p.add_argument(
         "--replot", nargs="+", metavar="DIR",
         help="simulate nothing: merge runs.csv and distances.csv of earlier --out folders",
