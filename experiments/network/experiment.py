@@ -239,7 +239,10 @@ def _jobs(args: argparse.Namespace) -> list[Job]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``tpmp experiment network``."""
-    p.add_argument("--sizes", type=int, nargs="+", default=[25, 50, 80, 100], help="swarm sizes K")
+    p.add_argument(
+        "--sizes", type=int, nargs="*", default=[25, 50, 80, 100],
+        help="swarm sizes K for Figs. 15 and 18 (none: only the calibration and the sweep)",
+    )  # fmt: skip
     p.add_argument("--runs", type=int, default=1, help="seeds per size (default 1)")
     p.add_argument("--seed", type=int, default=1, help="first seed (default 1)")
     p.add_argument("--out", default="results/network", help="output folder")
