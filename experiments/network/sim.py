@@ -66,10 +66,13 @@ class Channel:
 
     model: str = "log3-friis"
     """One of :data:`CHANNEL_MODELS`."""
-    tx_power_dbm: float = -15.5
+    tx_power_dbm: float = -20.0
     """Transmit power; sets where loss rises (about 1 % at 80 m with the chain)."""
-    data_mode: str = "DsssRate2Mbps"
-    """802.11b rate of data frames (control frames go at 1 Mbps)."""
+    data_mode: str = "DsssRate1Mbps"
+    """802.11b rate of unicast data; broadcasts (HELLOs, route requests) go at 1 Mbps.
+
+    At 2 Mbps the routing protocols' broadcasts reach farther than data can:
+    OLSR and AODV then route over links that cannot carry it (a gray zone)."""
     frame_retry_limit: int = 2
     """MAC retransmissions per frame; fewer retries give Fig. 10b's gradual slope."""
 
@@ -89,7 +92,7 @@ class Channel:
         >>> Channel.matched("los").tx_power_dbm == Channel().tx_power_dbm
         True
         >>> round(Channel.matched("log-distance").tx_power_dbm, 1)
-        0.6
+        -3.9
         """
         base = cls()
         extra = _mean_loss_db(model, MATCH_M) - _mean_loss_db(base.model, MATCH_M)
