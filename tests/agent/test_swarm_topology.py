@@ -8,6 +8,8 @@ and their switch times, without the UAVs taken out — ever longer than r_c.
 from __future__ import annotations
 
 import itertools
+import json
+import math
 import subprocess
 import sys
 import time
@@ -37,9 +39,8 @@ def six_uavs(seed: int) -> Scenario:
     )
 
 
-def inner(sw: Swarm, avoid: set[int]) -> int:
+def inner(topo: Topology, avoid: set[int]) -> int:
     """A UAV with two or more Ẽ-neighbours, not in ``avoid``."""
-    topo = sw.cfg.topology
     return next(u for u in sorted(topo.ids, reverse=True) if topo.degree(u) >= 2 and u not in avoid)
 
 
@@ -75,8 +76,30 @@ def gcs(sw: Swarm, *args: str, timeout: float = 180) -> subprocess.CompletedProc
     )
 
 
-def chain(members: list[int]) -> list[tuple[int, int]]:
-    return list(itertools.pairwise(members))
+def stretched_chain(sw: Swarm, members: list[int]) -> list[tuple[int, int]]:
+    """A path over ``members`` with an edge well over r_c where they stand: it needs motion."""
+    here = {m.uav: (m.x, m.y) for m in sw.received if isinstance(m, State)}
+    for order in itertools.permutations(sorted(members)):
+        edges = [(min(a, b), max(a, b)) for a, b in itertools.pairwise(order)]
+        if max(math.dist(here[a], here[b]) for a, b in edges) > sw.cfg.r_c + 10:
+            return sorted(edges)
+    raise AssertionError("every path over the members is feasible where they stand")
+
+
+def reconfigure(sw: Swarm, members: list[int], method: str, path: Path) -> Decision:
+    """`tpmp gcs reconfigure` to a stretched chain; the change must move the swarm."""
+    edges = stretched_chain(sw, members)
+    if path.suffix == ".json":
+        path.write_text(json.dumps({"edges": edges}))
+    else:
+        path.write_text(f"edges = {[list(e) for e in edges]}\n")
+    out = gcs(sw, "reconfigure", "--topology", str(path), "--method", method)
+    assert out.returncode == 0, out.stdout + out.stderr
+    rc = recovered(sw, "reconfiguration", 60)
+    assert rc.change == f"reconfiguration ({method})" and rc.edges == edges
+    assert rc.t_switch > rc.t_dep, "the swarm moved before the switch"
+    print(f"{method}: {rc.reason}, {rc.t_switch - rc.t_dep:.1f} s of motion")
+    return rc
 
 
 def assert_ground_truth(sw: Swarm) -> None:
@@ -92,7 +115,7 @@ def test_px4_kill_an_agent_then_a_reserve_joins_then_solver_reconfiguration(
     with Swarm(six_uavs(21), tmp_path, reserves=(reserve,)) as sw:
         sw.wait(sw.ready, 120, "every member in formation")
         tid = fly_and_wait_mid_flight(sw, 260.0, 180.0)
-        victim = inner(sw, {0})
+        victim = inner(sw.cfg.topology, {0})
         sw.kill_agent(victim)
         sw.out[victim] = time.time()
         sw.exits_ok.add(victim)
@@ -111,20 +134,18 @@ def test_px4_kill_an_agent_then_a_reserve_joins_then_solver_reconfiguration(
         }
         assert any(isinstance(m, KmaBid) and m.uav == 6 and m.r in rounds for m in sw.received)
 
-        topo = tmp_path / "chain.toml"
-        topo.write_text(f"edges = {[list(e) for e in chain(sorted(joined.members))]}\n")
-        out = gcs(sw, "reconfigure", "--topology", str(topo), "--method", "solver")
-        assert out.returncode == 0, out.stdout + out.stderr
-        rc = recovered(sw, "reconfiguration", 60)
-        assert rc.edges == chain(sorted(joined.members))
+        reconfigure(sw, joined.members, "solver", tmp_path / "chain.toml")
         assert_ground_truth(sw)
 
 
-def test_ardupilot_vehicle_dies_then_a_commanded_leave_then_shrink(tmp_path: Path) -> None:
-    with Swarm(six_uavs(33), tmp_path, flavour="ardupilot") as sw:
+def test_ardupilot_shrink_then_a_vehicle_dies_a_commanded_leave_and_a_low_battery(
+    tmp_path: Path,
+) -> None:
+    with Swarm(six_uavs(37), tmp_path, flavour="ardupilot") as sw:
         sw.wait(sw.ready, 120, "every member in formation")
+        rc = reconfigure(sw, list(sw.cfg.topology.ids), "shrink", tmp_path / "chain.json")
         tid = fly_and_wait_mid_flight(sw, -240.0, 200.0)
-        victim = inner(sw, {0})
+        victim = inner(Topology(rc.members, rc.edges), {0})
         sw.fault(victim, "kill")
         sw.out[victim] = time.time()
         sw.exits_ok.add(victim)  # it leaves without its autopilot, then stops
@@ -134,12 +155,14 @@ def test_ardupilot_vehicle_dies_then_a_commanded_leave_then_shrink(tmp_path: Pat
         print(f"vehicle kill to recovered: {d.t_switch - sw.out[victim]:.1f} s ({d.reason})")
         sw.wait(lambda: tid in sw.statuses("covered"), 120, "the target in flight covered")
 
-        leaver = next(u for u in sorted(d.members, reverse=True) if u != 0)
+        now = Topology(d.members, d.edges)
+        leaver = next(u for u in sorted(d.members, reverse=True) if now.degree(u) >= 2)
         sw.exits_ok.add(leaver)
         out = gcs(sw, "leave", str(leaver))
         assert out.returncode == 0, out.stdout + out.stderr
         assert "recovered" in out.stdout
         left = recovered(sw, f"UAV {leaver} left", 30)
+        print(f"commanded leave of UAV {leaver}: {left.reason}")
         sw.wait(
             lambda: any(
                 isinstance(m, State) and m.uav == leaver and m.mode == "RTL" for m in sw.received
@@ -148,9 +171,10 @@ def test_ardupilot_vehicle_dies_then_a_commanded_leave_then_shrink(tmp_path: Pat
             "the leaver on its way home",
         )
 
-        topo = tmp_path / "chain.json"
-        topo.write_text('{"edges": %s}' % [list(e) for e in chain(sorted(left.members))])
-        out = gcs(sw, "reconfigure", "--topology", str(topo), "--method", "shrink")
-        assert out.returncode == 0, out.stdout + out.stderr
-        recovered(sw, "reconfiguration", 60)
+        tired = next(u for u in sorted(left.members, reverse=True) if u != 0)
+        sw.exits_ok.add(tired)
+        sw.fault(tired, "low-battery")  # the autopilot's failsafe flies it home; it leaves
+        recovered(sw, f"UAV {tired} left", 60)
+        note = next(m for m in sw.received if isinstance(m, Leaving) and m.uav == tired)
+        assert note.reason == "battery"
         assert_ground_truth(sw)

@@ -135,6 +135,21 @@ def test_a_commanded_leave_waits_for_the_running_plan() -> None:
     assert h.now >= running.profile.t_end, "announced only once the plan had ended"
 
 
+def test_a_low_battery_leaves_at_once_even_mid_flight() -> None:
+    h = flying(6, 6)
+    tid = mid_flight(h, 200.0, 0.0)
+    running = h.protos[0].committed
+    h.handle(2, h.protos[2].leave(h.now, "battery"))
+    h.step()
+    note = next(m for m in h.published if isinstance(m, Leaving))
+    assert (note.uav, note.reason) == (2, "battery") and h.now < running.profile.t_end
+    h.run_until(lambda: 2 in h.departed, 60)
+    h.silent.add(2)
+    h.run_until(lambda: recovered(h, 1), 60)
+    assert_consistent(h, {2})
+    h.run_until(lambda: tid in covered(h), 120)
+
+
 def test_a_uav_without_its_autopilot_leaves_without_flying() -> None:
     h = flying(6, 7)
     p = h.protos[4]
