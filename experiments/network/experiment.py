@@ -17,7 +17,7 @@ import sys
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -26,6 +26,7 @@ import numpy as np
 
 from experiments.network.analysis import BIN_M
 from experiments.network.motion import packets_offered, pair_count, traffic, waypoints
+from experiments.network.sim import Channel
 
 __all__ = ["MOTIONS", "Job", "add_arguments", "run", "run_job"]
 
@@ -64,7 +65,8 @@ class Job:
     n_targets: int = 50
     rate_kbps: float = DEFAULT_RATE
     model: str = DEFAULT_MODEL
-    frame_retry_limit: int = 2
+    radio: Channel = field(default_factory=Channel)
+    """Power, rate and retries; ``model`` is re-matched to :attr:`model` (Figs. 16-17)."""
 
     def cost(self) -> float:
         """A rough relative cost (events grow about as K^2.5), to start the longest first."""
@@ -82,7 +84,7 @@ def _motion(size: int, seed: int, motion: str, n_targets: int) -> Any:
 def run_job(job: Job) -> dict[str, Any]:
     """Simulate ``job`` and return its CSV row plus the next-hop distance histogram."""
     from experiments.network.analysis import table_stats
-    from experiments.network.sim import PACKET_BYTES, Channel, NetworkRun, run_network
+    from experiments.network.sim import PACKET_BYTES, NetworkRun, run_network
 
     sim = _motion(job.size, job.seed, job.motion, job.n_targets)
     wps = {u: waypoints(tr, job.duration_s) for u, tr in sim.trajectories.items()}
@@ -92,7 +94,7 @@ def run_job(job: Job) -> dict[str, Any]:
     spec = NetworkRun(
         job.protocol, wps, flows, tables,
         duration_s=job.duration_s, data_rate_kbps=job.rate_kbps,
-        channel=replace(Channel.matched(job.model), frame_retry_limit=job.frame_retry_limit),
+        channel=job.radio.matched(job.model),
         run=job.seed,
     )  # fmt: skip
     st = run_network(spec)
@@ -104,7 +106,9 @@ def run_job(job: Job) -> dict[str, Any]:
         "motion": job.motion,
         "protocol": job.protocol,
         "model": job.model,
-        "retry_limit": job.frame_retry_limit,
+        "tx_power_dbm": job.radio.tx_power_dbm,
+        "data_mode": job.radio.data_mode,
+        "retry_limit": job.radio.frame_retry_limit,
         "rate_kbps": job.rate_kbps,
         "duration_s": job.duration_s,
         "flows": len(flows),
@@ -128,11 +132,11 @@ def run_job(job: Job) -> dict[str, Any]:
     return {"row": row, "histogram": ts.histogram}
 
 
-def _calibration_job(args: tuple[float, float]) -> dict[str, Any]:
-    from experiments.network.sim import Channel, run_calibration
+def _calibration_job(args: tuple[float, float, Channel]) -> dict[str, Any]:
+    from experiments.network.sim import run_calibration
 
-    d, duration = args
-    tx, rx = run_calibration(d, duration, Channel())
+    d, duration, radio = args
+    tx, rx = run_calibration(d, duration, radio)
     return {"distance_m": d, "sent": tx, "received": rx, "loss": 1.0 - rx / tx if tx else math.nan}
 
 
@@ -200,6 +204,14 @@ def _write_csv(path: Path, rows: Iterable[dict[str, Any]]) -> None:
         w.writerows(rows)
 
 
+def _radio(args: argparse.Namespace) -> Channel:
+    return Channel(
+        tx_power_dbm=args.tx_power_dbm,
+        data_mode=args.data_mode,
+        frame_retry_limit=args.frame_retry_limit,
+    )
+
+
 def _jobs(args: argparse.Namespace) -> list[Job]:
     jobs = [
         Job(
@@ -209,7 +221,7 @@ def _jobs(args: argparse.Namespace) -> list[Job]:
             p,
             duration_s=args.duration,
             n_targets=args.targets,
-            frame_retry_limit=args.frame_retry_limit,
+            radio=_radio(args),
         )
         for k in args.sizes
         for s in range(args.seed, args.seed + args.runs)
@@ -228,6 +240,7 @@ def _jobs(args: argparse.Namespace) -> list[Job]:
                 n_targets=args.targets,
                 rate_kbps=rate,
                 model=model,
+                radio=_radio(args),
             )
             for s in range(args.seed, args.seed + args.sweep_runs)
             for model in SWEEP_MODELS
@@ -263,10 +276,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration-step", type=float, default=1.0, help="metres (default 1)")
     p.add_argument("--sweep", action="store_true", help="also run Figs. 16-17 at K = 50")
     p.add_argument("--sweep-runs", type=int, default=1, help="seeds for the sweep (default 1)")
-    p.add_argument(
-        "--frame-retry-limit", type=int, default=2,
-        help="MAC retries per frame for the main runs (default 2, the calibrated value)",
-    )  # fmt: skip
+    radio = Channel()
+    p.add_argument("--tx-power-dbm", type=float, default=radio.tx_power_dbm,
+                   help=f"transmit power (default {radio.tx_power_dbm})")  # fmt: skip
+    p.add_argument("--data-mode", default=radio.data_mode,
+                   help=f"802.11b rate of all but ACKs (default {radio.data_mode})")  # fmt: skip
+    p.add_argument("--frame-retry-limit", type=int, default=radio.frame_retry_limit,
+                   help=f"MAC retries per frame (default {radio.frame_retry_limit})")  # fmt: skip
     p.add_argument(
         "--replot", nargs="+", metavar="DIR",
         help="simulate nothing: merge runs.csv and distances.csv of earlier --out folders",
@@ -289,7 +305,7 @@ def run(args: argparse.Namespace) -> int:
         dists = [50.0 + i * args.calibration_step for i in range(n + 1)]
         cal = _CsvSink(out / "calibration.csv")
         failed += _pool_map(
-            _calibration_job, [(d, args.calibration_s) for d in dists], args.workers,
+            _calibration_job, [(d, args.calibration_s, _radio(args)) for d in dists], args.workers,
             "calibration", cal.add,
         )  # fmt: skip
         rows = sorted(cal.rows, key=lambda r: r["distance_m"])

@@ -27,7 +27,7 @@ import os
 import re
 import tempfile
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from experiments.network.motion import Flow, Waypoint
@@ -66,37 +66,35 @@ class Channel:
 
     model: str = "log3-friis"
     """One of :data:`CHANNEL_MODELS`."""
-    tx_power_dbm: float = -20.0
-    """Transmit power; sets where loss rises (about 1 % at 80 m with the chain)."""
+    tx_power_dbm: float = -21.1
+    """Transmit power; sets where loss rises (1 % at 80 m with the chain)."""
     data_mode: str = "DsssRate1Mbps"
-    """802.11b rate of unicast data; broadcasts (HELLOs, route requests) go at 1 Mbps.
+    """802.11b rate of data and of broadcasts (HELLOs, route requests) alike.
 
-    At 2 Mbps the routing protocols' broadcasts reach farther than data can:
-    OLSR and AODV then route over links that cannot carry it (a gray zone)."""
-    frame_retry_limit: int = 2
-    """MAC retransmissions per frame; fewer retries give Fig. 10b's gradual slope."""
+    Were broadcasts slower than data, they would reach farther than data can,
+    and OLSR and AODV would route over links that cannot carry it (a gray zone)."""
+    frame_retry_limit: int = 7
+    """MAC retransmissions per frame (ns-3's default)."""
 
     def __post_init__(self) -> None:
         if self.model not in CHANNEL_MODELS:
             raise ValueError(f"unknown channel model {self.model!r}; choose from {CHANNEL_MODELS}")
 
-    @classmethod
-    def matched(cls, model: str) -> Channel:
-        """``model`` with the transmit power that gives the default chain's mean loss at 80 m.
+    def matched(self, model: str) -> Channel:
+        """This radio on ``model``, at the power giving this channel's mean loss at 80 m.
 
         So every model of Figs. 16-17 keeps Fig. 10b's margin at r_c + 10 m and
         differs in how fast loss grows beyond it (and in fading, for NLOS).
 
         Examples
         --------
-        >>> Channel.matched("los").tx_power_dbm == Channel().tx_power_dbm
+        >>> Channel().matched("los") == replace(Channel(), model="los")
         True
-        >>> round(Channel.matched("log-distance").tx_power_dbm, 1)
-        -3.9
+        >>> round(Channel().matched("log-distance").tx_power_dbm, 1)
+        -5.0
         """
-        base = cls()
-        extra = _mean_loss_db(model, MATCH_M) - _mean_loss_db(base.model, MATCH_M)
-        return cls(model=model, tx_power_dbm=base.tx_power_dbm + extra)
+        extra = _mean_loss_db(model, MATCH_M) - _mean_loss_db(self.model, MATCH_M)
+        return replace(self, model=model, tx_power_dbm=self.tx_power_dbm + extra)
 
 
 MATCH_M = 80.0
@@ -226,6 +224,7 @@ def _build_nodes(ns: Any, n: int, ch: Channel) -> tuple[Any, Any]:
     wifi.SetRemoteStationManager(
         "ns3::ConstantRateWifiManager",
         "DataMode", ns.StringValue(ch.data_mode),
+        "NonUnicastMode", ns.StringValue(ch.data_mode),
         "ControlMode", ns.StringValue("DsssRate1Mbps"),
     )  # fmt: skip
     phy = ns.YansWifiPhyHelper()

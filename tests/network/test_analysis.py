@@ -79,8 +79,13 @@ def test_distances_follow_the_motion() -> None:
 
 def test_matched_channels_equalize_the_loss_at_80_m() -> None:
     base = Channel()
-    assert Channel.matched("log3-friis") == base
-    assert Channel.matched("nlos").tx_power_dbm > Channel.matched("log-distance").tx_power_dbm
+    assert base.matched("log3-friis") == base
+    assert base.matched("nlos").tx_power_dbm > base.matched("log-distance").tx_power_dbm
+    slow = Channel(tx_power_dbm=-15.0, frame_retry_limit=2)
+    assert slow.matched("nlos").frame_retry_limit == 2
+    assert slow.matched("nlos").tx_power_dbm - base.matched("nlos").tx_power_dbm == pytest.approx(
+        6.1
+    )
     with pytest.raises(ValueError, match="unknown channel"):
         Channel(model="fog")
 

@@ -131,7 +131,7 @@ def test_every_channel_model_carries_a_short_link_and_not_a_long_one(
     pool: ProcessPoolExecutor, model: str
 ) -> None:
     """Figs. 16-17's models, matched at 80 m: a 60 m link works, a 200 m one does not."""
-    ch = Channel.matched(model)
+    ch = Channel().matched(model)
     tx, rx = pool.submit(run_calibration, 60.0, 20.0, ch).result()
     assert rx >= 0.9 * tx > 0
     tx, rx = pool.submit(run_calibration, 200.0, 20.0, ch).result()
