@@ -9,7 +9,8 @@ as the paper does: a loop is a cyclic route, a node on the way without an
 entry is a missing route. OLSR and static are checked for every ordered pair;
 AODV, being on demand, only for pairs present in at least one of the two
 endpoints' tables (our reading of "UAV pairs that exist in at least one of the
-UAV routing tables").
+UAV routing tables"). The stricter reading, pairs whose *source* has an entry,
+is counted too (``*_at_source``).
 """
 
 from __future__ import annotations
@@ -45,6 +46,10 @@ class TableStats:
     checked: int = 0
     cyclic: int = 0
     missing: int = 0
+    checked_at_source: int = 0
+    """Routes whose source has an entry for the destination (the stricter reading for AODV)."""
+    cyclic_at_source: int = 0
+    missing_at_source: int = 0
 
     def add_distance(self, d: float) -> None:
         """Count one entry whose next hop is ``d`` metres away."""
@@ -73,6 +78,8 @@ def table_stats(
     ...                 wp, on_demand=False)
     >>> s.entries, s.max_distance_m, s.beyond[100.0], s.checked, s.missing
     (6, 120.0, 1, 6, 0)
+    >>> s.checked_at_source
+    6
     >>> table_stats([], wp, on_demand=True).entries
     0
     """
@@ -93,6 +100,10 @@ def table_stats(
                 status, _ = trace_route(tables, s, d)
                 st.cyclic += status == "cyclic"
                 st.missing += status == "missing"
+                if d in tables.get(s, {}):
+                    st.checked_at_source += 1
+                    st.cyclic_at_source += status == "cyclic"
+                    st.missing_at_source += status == "missing"
     return st
 
 

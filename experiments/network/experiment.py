@@ -127,6 +127,9 @@ def run_job(job: Job) -> dict[str, Any]:
         "routes_checked": ts.checked,
         "cyclic": ts.cyclic,
         "missing": ts.missing,
+        "routes_at_source": ts.checked_at_source,
+        "cyclic_at_source": ts.cyclic_at_source,
+        "missing_at_source": ts.missing_at_source,
         "wall_s": round(st.wall_s, 1),
     }
     return {"row": row, "histogram": ts.histogram}

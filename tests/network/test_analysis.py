@@ -67,6 +67,7 @@ def test_on_demand_checks_only_pairs_in_an_endpoints_table() -> None:
     tables = {0: {1: 1}, 1: {}, 2: {}}
     st = table_stats([(0.0, tables)], WP, on_demand=True)
     assert (st.checked, st.missing) == (2, 1)  # 0->1 ok, 1->0 missing; pairs with 2 unchecked
+    assert (st.checked_at_source, st.missing_at_source) == (1, 0)  # only 0->1
 
 
 def test_distances_follow_the_motion() -> None:
