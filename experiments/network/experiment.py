@@ -33,10 +33,6 @@ __all__ = ["MOTIONS", "Job", "add_arguments", "run", "run_job"]
 MOTIONS = {"tpmp-fixed": "tpmp", "tpmp-recfg": "recfg", "stba": "stba", "rand-fixed": "rand"}
 """Motion source -> :func:`experiments.online.simulate`'s algorithm (§7.3)."""
 
-LABELS = {"tpmp-fixed": "TPMP-fixed", "tpmp-recfg": "TPMP-recfg", "stba": "STBA",
-          "rand-fixed": "RAND-fixed"}  # fmt: skip
-"""Paper-style names of the motion sources."""
-
 NO_TOPOLOGY = ("stba",)
 """Motions that keep no topology, hence have no static routing (§7.4)."""
 
@@ -368,7 +364,7 @@ def _parse(key: str, value: str) -> Any:
 def _report(out: Path, rows: list[dict[str, Any]], hist: dict[tuple, dict[float, int]]) -> None:
     """Summaries (per size, over all sizes, the sweep), the histogram CSV and the plots."""
     from experiments.network.analysis import compare, summarize
-    from experiments.network.plots import plot_distances, plot_network, plot_sweep
+    from experiments.network.plots import method_label, plot_distances, plot_network, plot_sweep
 
     main = [r for r in rows if r["model"] == DEFAULT_MODEL and r["rate_kbps"] == DEFAULT_RATE]
     keys = ["size", "motion", "protocol"]
@@ -400,7 +396,7 @@ def _report(out: Path, rows: list[dict[str, Any]], hist: dict[tuple, dict[float,
         _write_csv(out / "sweep.csv", sweep_summary)
         plot_sweep(sweep_summary, out / "sweep.png")
     for r in [*summary, *({**r, "size": "all"} for r in overall)]:
-        label = f"{LABELS[r['motion']]}[{r['protocol'].upper()}]"
+        label = method_label(r["motion"], r["protocol"])
         print(
             f"K={r['size']:<4} {label:<22} runs {r['runs']:<3} loss {100 * r['loss']:6.2f} %"
             f"  delay {r['delay_ms']:8.2f} ms  next hop {r['mean_next_hop_m']:6.1f} m"

@@ -6,9 +6,22 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["plot_calibration", "plot_distances", "plot_network", "plot_sweep"]
+__all__ = [
+    "LABELS",
+    "method_label",
+    "plot_calibration",
+    "plot_distances",
+    "plot_network",
+    "plot_sweep",
+]
 
-_LABELS = {"tpmp-fixed": "TPMP-fixed", "rand-fixed": "RAND-fixed"}
+LABELS = {
+    "tpmp-fixed": "TPMP-fixed",
+    "tpmp-recfg": "TPMP-recfg",
+    "stba": "STBA",
+    "rand-fixed": "RAND-fixed",
+}
+"""Paper-style names of the motion sources."""
 
 
 def _plt() -> Any:
@@ -20,8 +33,9 @@ def _plt() -> Any:
     return plt
 
 
-def _label(motion: str, protocol: str) -> str:
-    return f"{_LABELS.get(motion, motion)}[{protocol.upper()}]"
+def method_label(motion: str, protocol: str) -> str:
+    """The paper's "motion[PROTOCOL]" label, e.g. ``TPMP-fixed[STATIC]``."""
+    return f"{LABELS.get(motion, motion)}[{protocol.upper()}]"
 
 
 def plot_calibration(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
@@ -54,7 +68,7 @@ def plot_network(summary: Sequence[Mapping[str, Any]], path: Path) -> None:
         for j, (m, p) in enumerate(methods):
             xs = [i + (j - (len(methods) - 1) / 2) * width for i in range(len(sizes))]
             ys = [scale * by[(k, m, p)][key] if (k, m, p) in by else 0.0 for k in sizes]
-            ax.bar(xs, ys, width, label=_label(m, p))
+            ax.bar(xs, ys, width, label=method_label(m, p))
         ax.set_xticks(range(len(sizes)), [f"K={k}" for k in sizes])
         ax.set_ylabel(ylabel)
     axes[1].legend(fontsize=7, ncol=2)
@@ -80,8 +94,9 @@ def plot_distances(hist: Mapping[tuple[Any, ...], Mapping[float, int]], path: Pa
     for (m, p), h in sorted(pooled.items()):
         total = sum(h.values()) or 1
         bins = sorted(h)
-        ax.step(bins, [100 * h[b] / total for b in bins], where="post", label=_label(m, p))
+        ax.step(bins, [100 * h[b] / total for b in bins], where="post", label=method_label(m, p))
     ax.axvline(70, color="grey", lw=0.6, ls=":")
+    ax.set_yscale("log")
     ax.set_xlabel("distance to next hop (m)")
     ax.set_ylabel(f"share of entries per {BIN_M:g} m (%)")
     ax.legend(fontsize=7)
