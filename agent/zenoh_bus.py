@@ -201,23 +201,6 @@ class ZenohBus:
         """Put on one UAV's inbox."""
         self.session.put(self.keys.inbox(uav), encode(msg))
 
-    def put_raw(self, key: str, payload: bytes) -> None:
-        """Publish raw bytes (tests feed agents garbage this way)."""
-        self.session.put(key, payload)
-
-    def submit(self, msg: TargetSubmit, timeout_s: float = 3.0) -> SubmitReply | None:
-        """Ask the coordinator to take a target; None if nobody answered."""
-        for reply in self.session.get(self.keys.submit, payload=encode(msg), timeout=timeout_s):
-            if reply.ok is None:
-                continue
-            try:
-                answer = decode(reply.ok.payload.to_bytes())
-            except RemoteProtocolError:
-                continue
-            if isinstance(answer, SubmitReply):
-                return answer
-        return None
-
     def close(self) -> None:
         """Undeclare everything and close the session."""
         try:

@@ -22,6 +22,7 @@ from agent.errors import RemoteProtocolError
 from agent.messages import Decision, Message, TargetSubmit
 from agent.protocol import Phase, Publish, Send, SwarmProtocol
 from agent.zenoh_bus import ZenohBus
+from gcs.session import GcsError, Session, SwarmInfo
 
 __all__ = ["ZenohSwarm"]
 
@@ -102,8 +103,19 @@ class ZenohSwarm:
         self.published: list[Message] = []
         self._lock = threading.Lock()
         self.agents = [_Agent(cfg, u.id, self) for u in cfg.uavs]
-        self.gcs_inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
-        self.gcs = ZenohBus(cfg, None, self.gcs_inbox)
+        self.gcs = Session(
+            SwarmInfo(
+                name=cfg.name,
+                origin=(cfg.origin.lat, cfg.origin.lon, cfg.origin.alt),
+                r_c=cfg.r_c,
+                r_s=cfg.r_s,
+                area=cfg.area,
+                edges=cfg.edges,
+                uavs=tuple(u.id for u in cfg.uavs),
+                endpoints=tuple(u.zenoh_listen for u in cfg.uavs),
+                addresses={u.id: u.address for u in cfg.uavs},
+            )
+        )
 
     def record(self, me: int, d: Decision) -> None:
         with self._lock:
@@ -123,13 +135,8 @@ class ZenohSwarm:
         self.gcs.close()
 
     def drain_gcs(self) -> None:
-        while True:
-            try:
-                item = self.gcs_inbox.get_nowait()
-            except queue.Empty:
-                return
-            if item[0] == "msg":
-                self.published.append(item[1])
+        """Keep what the ground station heard."""
+        self.published += [msg for _, _, msg, _ in self.gcs.drain() if msg is not None]
 
     def ready(self, timeout_s: float = 30.0) -> None:
         """Wait until the coordinator sees every agent alive and ready."""
@@ -144,8 +151,11 @@ class ZenohSwarm:
         """Submit a target through the ground station's session; return (id, time sent)."""
         t0 = time.time()
         for _ in range(20):
-            reply = self.gcs.submit(TargetSubmit(x=float(x), y=float(y)))
-            if reply is not None and reply.accepted and reply.target_id is not None:
+            try:
+                reply = self.gcs.submit(TargetSubmit(x=float(x), y=float(y)), timeout_s=3.0)
+            except GcsError:
+                continue
+            if reply.accepted and reply.target_id is not None:
                 return reply.target_id, t0
             time.sleep(0.1)
         raise TimeoutError("no coordinator took the target")

@@ -1,25 +1,24 @@
-"""A real swarm for system tests: gcs.local's processes, plus a test-side Zenoh bus."""
+"""A real swarm for system tests: gcs.local's processes, heard through a ground-station session."""
 
 from __future__ import annotations
 
 import math
-import queue
 import time
 from pathlib import Path
 from typing import Any
 
 from agent.config import load
 from agent.messages import Decision, Event, Leaving, Message, Routes, TargetStatus, TargetSubmit
-from agent.zenoh_bus import ZenohBus
 from experiments.scenario import Scenario, UavSpec
 from gcs.local import LocalSwarm
+from gcs.session import GcsError, Session
 from planner import Topology
 
 __all__ = ["Swarm"]
 
 
 class Swarm(LocalSwarm):
-    """`tpmp sitl` + one `tpmp agent` per UAV, and a bus that hears everything they publish."""
+    """`tpmp sitl` + one `tpmp agent` per UAV, and a session that hears everything they publish."""
 
     def __init__(
         self,
@@ -33,31 +32,24 @@ class Swarm(LocalSwarm):
         self.cfg = load(self.files.swarm)
         self.out: dict[int, float] = {}  # UAVs taken out on purpose, and when
         self.exits_ok: set[int] = set()  # agents that may exit
-        self.inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
         self.received: list[Message] = []
         self.received_at: list[float] = []
 
     def __enter__(self) -> Swarm:
         super().__enter__()
-        self.bus = ZenohBus(self.cfg, None, self.inbox)
+        self.gcs = Session(self.info)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.bus.close()
+        self.gcs.close()
         super().__exit__(*exc)
 
     def pump(self, timeout_s: float = 0.1) -> None:
         """Collect what the swarm published."""
-        for st in self.bus.take_states():
-            self.received.append(st)
-            self.received_at.append(time.time())
-        try:
-            item = self.inbox.get(timeout=timeout_s)
-        except queue.Empty:
-            return
-        if item[0] == "msg":
-            self.received.append(item[1])
-            self.received_at.append(time.time())
+        for t, _, msg, _ in self.gcs.drain(timeout_s):
+            if msg is not None:
+                self.received.append(msg)
+                self.received_at.append(t)
 
     def wait(self, pred: Any, timeout_s: float, what: str) -> None:
         deadline = time.time() + timeout_s
@@ -140,8 +132,11 @@ class Swarm(LocalSwarm):
         return worst
     def submit(self, x: float, y: float) -> Any:
         for _ in range(10):
-            reply = self.bus.submit(TargetSubmit(x=x, y=y))
-            if reply is not None and (reply.accepted or "not the" not in reply.reason):
+            try:
+                reply = self.gcs.submit(TargetSubmit(x=x, y=y), timeout_s=3.0)
+            except GcsError:
+                continue
+            if reply.accepted or "not the" not in reply.reason:
                 return reply
             time.sleep(0.5)
         raise AssertionError("no coordinator answered")

@@ -19,8 +19,9 @@ def demo() -> dict:
 
 def test_the_example_config_loads() -> None:
     cfg = load(DEMO)
-    assert cfg.name == "demo" and len(cfg.uavs) == 5
+    assert cfg.name == "demo" and len(cfg.uavs) == 6
     assert cfg.topology.edges == ((0, 1), (1, 2), (1, 3), (3, 4))
+    assert cfg.topology.ids == (0, 1, 2, 3, 4) and cfg.uav(5).reserve  # 5 joins later
     assert cfg.altitude_of(0) == 20.0 and cfg.altitude_of(1) == 23.0 and cfg.altitude_of(3) == 20.0
     assert cfg.in_area((0.0, 0.0)) and not cfg.in_area((600.0, 0.0))
 
@@ -61,6 +62,9 @@ def _break(path: str, value: object) -> dict:
         (_break("swarm.area", [[0, 0], [1, 1]]), "swarm.area"),
         (_break("zenoh.mode", "router"), "zenoh.mode"),
         (_break("uav", []), "no UAVs"),
+        (_break("swarm.edges", [[0, 1], [1, 2], [1, 3], [3, 4], [4, 5]]), "unknown UAV 5"),
+        (_break("uav.5.reserve", "yes"), "uav[5].reserve: expected bool"),
+        (_break("swarm.battery_leave", 1.5), "swarm.battery_leave"),
     ],
 )
 def test_bad_configs_are_refused(data: dict, message: str) -> None:

@@ -31,7 +31,7 @@ def five_uavs(seed: int) -> Scenario:
 
 def garbage(sw: Swarm, victim: int) -> None:
     """Malformed, invalid and hostile messages at one agent and the swarm's keys."""
-    k = sw.bus.keys
+    k = sw.gcs.keys
     far = next(u for u in sw.cfg.topology.ids if u not in sw.cfg.topology.neighbors(victim))
     payloads = [
         b"\x00\xff garbage",
@@ -45,7 +45,7 @@ def garbage(sw: Swarm, victim: int) -> None:
     ]
     for p in payloads:
         for key in (k.inbox(victim), k.plan, k.state(3), k.command):
-            sw.bus.put_raw(key, p)
+            sw.gcs.z.put(key, p)
 
 
 def test_swarm_covers_targets_keeps_the_topology_and_survives_garbage(tmp_path: Path) -> None:
