@@ -537,7 +537,7 @@ class SwarmProtocol:
             self._known(msg.uav, "alarm")
             if (
                 msg.uav != self.me
-                and msg.kind in ("edge", "mode_lost")
+                and msg.kind in ("edge", "mode_lost", "link_lost")
                 and msg.uav in self.topo
                 and msg.uav not in self.gone
             ):

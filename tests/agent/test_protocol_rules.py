@@ -123,7 +123,7 @@ def test_a_uav_that_missed_the_commit_catches_up_from_the_repeats() -> None:
     assert leg.profile == h.flown[0][-1].leg.profile
 
 
-def test_a_uav_without_its_autopilot_stops_planning() -> None:
+def test_a_uav_without_its_autopilot_stops_planning_and_the_swarm_holds() -> None:
     h = line()
     h.handle(2, h.protos[2].link_lost(h.now))
     h.broadcast_states()
@@ -131,6 +131,7 @@ def test_a_uav_without_its_autopilot_stops_planning() -> None:
     for _ in range(200):
         h.step()
     assert not any(d.outcome == "committed" for d in h.decisions)
+    assert all(h.holds[u] for u in (0, 1, 3)), "it may be anywhere: everyone else stops"
 
 
 def test_a_midway_plan_first_brakes_the_running_one_to_rest() -> None:
