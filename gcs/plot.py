@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt
 from agent.messages import State, TargetStatus
 from gcs.record import read
 from gcs.session import GcsError, SwarmInfo
+from gcs.view import TopologyTimeline
 
 __all__ = ["plot"]
 
@@ -25,7 +26,10 @@ def plot(
     truth = False
     covered: dict[int, tuple[float, float, float]] = {}
     targets: dict[int, tuple[float, float]] = {}
+    timeline = TopologyTimeline(info.edges)
     for t, key, msg in read(recording):
+        if msg is not None and key != "truth":
+            timeline.add(msg)
         if key == "truth":
             if not truth:
                 tracks = {u: [] for u in info.uavs}
@@ -43,29 +47,28 @@ def plot(
     t0 = samples[0][0]
     latest: dict[int, tuple[float, float]] = {}
     edge_t, edge_len = [], []
-    snaps: list[tuple[float, dict[int, tuple[float, float]]]] = []
+    snaps: list[tuple[float, dict[int, tuple[float, float]], list[tuple[int, int]]]] = []
     marks = [
         samples[0][0] + i * (samples[-1][0] - samples[0][0]) / max(1, moments - 1)
         for i in range(moments)
     ]
     for t, u, x, y in samples:
         latest[u] = (x, y)
-        if len(latest) == len(info.uavs):
+        edges = timeline.edges_at(t)
+        if all(a in latest and b in latest for e in edges for a, b in [e]):
             edge_t.append(t - t0)
-            edge_len.append(
-                max(math.dist(latest[a], latest[b]) for a, b in info.edges) if info.edges else 0.0
-            )
+            edge_len.append(max((math.dist(latest[a], latest[b]) for a, b in edges), default=0.0))
             while marks and t >= marks[0]:
                 marks.pop(0)
-                snaps.append((t - t0, dict(latest)))
+                snaps.append((t - t0, dict(latest), edges))
 
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(15, 6.5), gridspec_kw={"width_ratios": [1.1, 1]})
     for tr in tracks.values():
         if tr:
             ax.plot([p[1] for p in tr], [p[2] for p in tr], lw=0.8, alpha=0.8)
     styles = ["-", "--", ":"]
-    for i, (ts, pos) in enumerate(snaps):
-        for a, b in info.edges:
+    for i, (ts, pos, edges) in enumerate(snaps):
+        for a, b in edges:
             ax.plot(*zip(pos[a], pos[b], strict=True), "k", ls=styles[i % 3], lw=0.9, alpha=0.6)
         ax.scatter(
             [p[0] for p in pos.values()], [p[1] for p in pos.values()], s=12, c="k", zorder=3

@@ -9,9 +9,61 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from agent.messages import Alarm, Decision, Event, Message, Routes, State, TargetStatus
+from agent.messages import Alarm, Decision, Event, Leaving, Message, Routes, State, TargetStatus
 
-__all__ = ["SwarmView"]
+__all__ = ["SwarmView", "TopologyTimeline"]
+
+Edge = tuple[int, int]
+
+
+@dataclass(slots=True)
+class TopologyTimeline:
+    """Which Ẽ edges are in force when, from what the swarm published.
+
+    A topology decision's edges take over at its ``t_switch``. A UAV that
+    announced its departure (``leaving``), or whose neighbours reported it lost
+    (``neighbour_lost``), has no edge in force from then until the next switch,
+    which leaves it out.
+    """
+
+    initial: tuple[Edge, ...]
+    changes: dict[int, tuple[float, tuple[Edge, ...]]] = field(default_factory=dict)
+    gone: dict[int, float] = field(default_factory=dict)
+
+    def add(self, msg: Message) -> None:
+        """Fold one message."""
+        if isinstance(msg, Decision) and msg.version > 0 and msg.version not in self.changes:
+            self.changes[msg.version] = (msg.t_switch, tuple((a, b) for a, b in msg.edges))
+        elif isinstance(msg, Leaving):
+            self.out(msg.uav, msg.t)
+        elif isinstance(msg, Alarm) and msg.kind == "neighbour_lost" and msg.peer is not None:
+            self.out(msg.peer, msg.t)
+
+    def out(self, uav: int, since: float) -> None:
+        """``uav`` has no edge in force from ``since`` (until a switch leaves it out)."""
+        self.gone[uav] = min(self.gone.get(uav, math.inf), since)
+
+    def edges_at(self, t: float) -> list[Edge]:
+        """The edges in force at time ``t``.
+
+        Examples
+        --------
+        >>> tl = TopologyTimeline(((0, 1), (1, 2)))
+        >>> tl.out(2, 10.0)
+        >>> tl.edges_at(5.0), tl.edges_at(11.0)
+        ([(0, 1), (1, 2)], [(0, 1)])
+        """
+        switches = sorted(self.changes.values())
+        edges = list(self.initial)
+        for ts, e in switches:
+            if ts <= t:
+                edges = list(e)
+        away = {
+            u
+            for u, since in self.gone.items()
+            if since <= t and not any(since <= ts <= t for ts, _ in switches)
+        }
+        return [e for e in edges if not set(e) & away]
 
 
 @dataclass(slots=True)

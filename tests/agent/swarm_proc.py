@@ -8,10 +8,11 @@ from pathlib import Path
 from typing import Any
 
 from agent.config import load
-from agent.messages import Decision, Event, Leaving, Message, Routes, TargetStatus, TargetSubmit
+from agent.messages import Decision, Event, Message, Routes, TargetStatus, TargetSubmit
 from experiments.scenario import Scenario, UavSpec
 from gcs.local import LocalSwarm
 from gcs.session import GcsError, Session
+from gcs.view import TopologyTimeline
 from planner import Topology
 
 __all__ = ["Swarm"]
@@ -92,44 +93,32 @@ class Swarm(LocalSwarm):
             for u in topo.ids
         )
 
-    def edges_at(self, t: float) -> list[tuple[int, int]]:
-        """Ẽ edges in force at ``t``: by the decisions' switch times, without UAVs taken out."""
-        return self._edges_at(t, self.changes(), self._taken_out())
-
-    def _taken_out(self) -> dict[int, float]:
-        """Since when each UAV is out: killed by the test, or announced its leave."""
-        out = dict(self.out)
+    def timeline(self) -> TopologyTimeline:
+        """Ẽ over time as the swarm published it, with the UAVs the test took out."""
+        tl = TopologyTimeline(self.cfg.topology.edges)
         for m in self.received:
-            if isinstance(m, Leaving):
-                out[m.uav] = min(out.get(m.uav, math.inf), m.t)
-        return out
-
-    def _edges_at(
-        self, t: float, changes: list[Decision], out: dict[int, float]
-    ) -> list[tuple[int, int]]:
-        edges = list(self.cfg.topology.edges)
-        for d in changes:
-            if d.t_switch <= t:
-                edges = [(a, b) for a, b in d.edges]
-        gone = {u for u, since in out.items() if since <= t}
-        return [e for e in edges if not set(e) & gone]
+            tl.add(m)
+        for u, since in self.out.items():
+            tl.out(u, since)
+        return tl
 
     def longest_live_edge(self) -> tuple[float, float]:
         """The longest edge in force over the whole run, in ground truth, and when."""
-        changes, out = self.changes(), self._taken_out()
+        tl = self.timeline()
         latest: dict[int, tuple[float, float]] = {}
         worst = (0.0, 0.0)
         cache: tuple[float, list[tuple[int, int]]] = (-math.inf, [])
         for t, u, x, y in sorted(self.truth.samples):
             latest[u] = (x, y)
             if t - cache[0] > 0.05:
-                cache = (t, self._edges_at(t, changes, out))
+                cache = (t, tl.edges_at(t))
             for a, b in cache[1]:
                 if a in latest and b in latest:
                     d = math.dist(latest[a], latest[b])
                     if d > worst[0]:
                         worst = (d, t)
         return worst
+
     def submit(self, x: float, y: float) -> Any:
         for _ in range(10):
             try:
