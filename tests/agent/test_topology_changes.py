@@ -263,3 +263,31 @@ def test_bad_reconfigurations_are_refused_and_nothing_changes(
     assert len(refusals) == 1 and why in refusals[0].text, refusals
     assert all(p.version == 0 for p in h.protos.values())
     assert not [d for d in h.decisions if isinstance(d, Decision)]
+
+
+def test_the_coordinator_leaves_by_command_and_hands_over() -> None:
+    h = flying(6, 12)
+    for u in h.protos:
+        h.handle(u, h.protos[u].receive(Command(cmd="leave", uav=0), h.now))
+    h.run_until(lambda: 0 in h.departed, 30)
+    assert not h.protos[0].is_coordinator
+    h.silent.add(0)
+    h.run_until(lambda: recovered(h, 1), 60)
+    assert_consistent(h, {0})
+    assert h.coordinator == 1 and h.protos[1].is_coordinator
+    tid = h.submit(100.0, 100.0).target_id
+    h.run_until(lambda: tid in covered(h), 60)
+
+
+def test_a_uav_that_left_comes_back_with_join() -> None:
+    h = flying(5, 13)
+    leaver = max(h.protos)
+    for u in h.protos:
+        h.handle(u, h.protos[u].receive(Command(cmd="leave", uav=leaver), h.now))
+    h.run_until(lambda: leaver in h.departed, 30)
+    h.run_until(lambda: recovered(h, 1), 60)
+    again = h.start_joiner(leaver)  # a new agent process for the same airframe
+    h.run_until(lambda: again.member and recovered(h, 2), 120)
+    change = next(d for d in h.decisions if d.version == 2)
+    assert change.change == f"UAV {leaver} joined"
+    assert_consistent(h, set())
