@@ -974,7 +974,8 @@ class SwarmProtocol:
             "t_switch": self.t_switch,
         }
 
-    def _decide_deferred(self, now: float, reason: str) -> list[Action]:
+    def _decide_deferred(self, now: float, reason: str, outcome: str = "deferred") -> list[Action]:
+        """Close the round; its target waits for the swarm to stop (Alg. 4) or for a change."""
         rd = self.round
         assert rd is not None
         s = rd.start
@@ -983,7 +984,7 @@ class SwarmProtocol:
             waiting.append((s.target_id, s.tx, s.ty))  # a retried waiting target keeps its place
         d = Decision(
             r=s.r,
-            outcome="deferred",
+            outcome=outcome,  # type: ignore[arg-type]
             target_id=s.target_id,
             **self._plan_fields(),  # type: ignore[arg-type]
             plan_targets=_pack(self.committed.plan_targets),
@@ -1022,28 +1023,9 @@ class SwarmProtocol:
 
     def _abort(self, now: float, reason: str, *, requeue: bool = False) -> list[Action]:
         """Close the open round with nothing applied; ``requeue`` keeps its target waiting."""
-        if not requeue:
-            return self._decide_given_up(now, f"plan abandoned: {reason}", "aborted")
-        rd = self.round
-        assert rd is not None
-        s = rd.start
-        waiting = list(self.committed.waiting)
-        if all(w[0] != s.target_id for w in waiting):
-            waiting.append((s.target_id, s.tx, s.ty))
-        d = Decision(
-            r=s.r,
-            outcome="aborted",
-            target_id=s.target_id,
-            **self._plan_fields(),  # type: ignore[arg-type]
-            plan_targets=_pack(self.committed.plan_targets),
-            waiting=waiting,
-            reason=f"plan abandoned: {reason}; the target waits",
-            **self._topology_fields(),  # type: ignore[arg-type]
-        )
-        st = TargetStatus(
-            target_id=s.target_id, status="waiting", t=now, x=s.tx, y=s.ty, reason=reason
-        )
-        return [*self._close(d, now), Publish(st)]
+        if requeue:
+            return self._decide_deferred(now, f"plan abandoned: {reason}", "aborted")
+        return self._decide_given_up(now, f"plan abandoned: {reason}", "aborted")
 
     def _close(self, d: Decision, now: float) -> list[Action]:
         self.round = None

@@ -14,8 +14,16 @@ from gcs.local import LocalSwarm
 from gcs.session import GcsError, Session
 from gcs.view import TopologyTimeline
 from planner import Topology
+from tests.planner.swarms import random_swarm
 
-__all__ = ["Swarm"]
+__all__ = ["Swarm", "small_swarm"]
+
+
+def small_swarm(k: int, seed: int) -> Scenario:
+    """A random tree of ``k`` UAVs in formation, no targets (the tests send them)."""
+    topo, pos = random_swarm(k, seed, spread=0.85)
+    uavs = tuple(UavSpec(u, round(pos[u][0], 2), round(pos[u][1], 2)) for u in topo.ids)
+    return Scenario(50.0, 70.0, 8.0, uavs, topo.edges, ())
 
 
 class Swarm(LocalSwarm):

@@ -9,24 +9,10 @@ import numpy as np
 import pytest
 
 from agent.messages import HelpRequest, State, encode
-from experiments.scenario import Scenario, UavSpec
-from tests.planner.swarms import random_swarm
 
-from .swarm_proc import Swarm
+from .swarm_proc import Swarm, small_swarm
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
-
-
-def five_uavs(seed: int) -> Scenario:
-    topo, pos = random_swarm(5, seed, spread=0.85)
-    return Scenario(
-        50.0,
-        70.0,
-        8.0,
-        tuple(UavSpec(u, round(pos[u][0], 2), round(pos[u][1], 2)) for u in topo.ids),
-        topo.edges,
-        (),
-    )
 
 
 def garbage(sw: Swarm, victim: int) -> None:
@@ -50,7 +36,7 @@ def garbage(sw: Swarm, victim: int) -> None:
 
 def test_swarm_covers_targets_keeps_the_topology_and_survives_garbage(tmp_path: Path) -> None:
     rng = np.random.default_rng(7)
-    with Swarm(five_uavs(7), tmp_path) as sw:
+    with Swarm(small_swarm(5, 7), tmp_path) as sw:
         sw.wait(sw.ready, 90, "every agent in formation")
         refused = sw.submit(5000.0, 0.0)
         assert not refused.accepted and "outside the operating area" in refused.reason
@@ -80,7 +66,7 @@ def test_swarm_covers_targets_keeps_the_topology_and_survives_garbage(tmp_path: 
 def test_ardupilot_flavour_swarm(tmp_path: Path) -> None:
     """The same agents fly ArduCopter's conventions (GUIDED, relative takeoff, speed reset)."""
     rng = np.random.default_rng(11)
-    with Swarm(five_uavs(11), tmp_path, flavour="ardupilot") as sw:
+    with Swarm(small_swarm(5, 11), tmp_path, flavour="ardupilot") as sw:
         sw.wait(sw.ready, 90, "every agent in formation")
         ids = [sw.submit(*rng.uniform(-120, 120, 2)).target_id for _ in range(2)]
         sw.wait(lambda: set(ids) <= set(sw.statuses("covered")), 200, "every target covered")

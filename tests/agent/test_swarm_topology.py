@@ -18,25 +18,12 @@ from pathlib import Path
 import pytest
 
 from agent.messages import Decision, KmaBid, Leaving, State
-from experiments.scenario import Scenario, UavSpec
+from experiments.scenario import UavSpec
 from planner import Topology
-from tests.planner.swarms import random_swarm
 
-from .swarm_proc import Swarm
+from .swarm_proc import Swarm, small_swarm
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
-
-
-def six_uavs(seed: int) -> Scenario:
-    topo, pos = random_swarm(6, seed, spread=0.85)
-    return Scenario(
-        50.0,
-        70.0,
-        8.0,
-        tuple(UavSpec(u, round(pos[u][0], 2), round(pos[u][1], 2)) for u in topo.ids),
-        topo.edges,
-        (),
-    )
 
 
 def inner(topo: Topology, avoid: set[int]) -> int:
@@ -112,7 +99,7 @@ def test_px4_kill_an_agent_then_a_reserve_joins_then_solver_reconfiguration(
     tmp_path: Path,
 ) -> None:
     reserve = UavSpec(6, 260.0, -260.0)
-    with Swarm(six_uavs(21), tmp_path, reserves=(reserve,)) as sw:
+    with Swarm(small_swarm(6, 21), tmp_path, reserves=(reserve,)) as sw:
         sw.wait(sw.ready, 120, "every member in formation")
         tid = fly_and_wait_mid_flight(sw, 260.0, 180.0)
         victim = inner(sw.cfg.topology, {0})
@@ -141,7 +128,7 @@ def test_px4_kill_an_agent_then_a_reserve_joins_then_solver_reconfiguration(
 def test_ardupilot_shrink_then_a_vehicle_dies_a_commanded_leave_and_a_low_battery(
     tmp_path: Path,
 ) -> None:
-    with Swarm(six_uavs(37), tmp_path, flavour="ardupilot") as sw:
+    with Swarm(small_swarm(6, 37), tmp_path, flavour="ardupilot") as sw:
         sw.wait(sw.ready, 120, "every member in formation")
         rc = reconfigure(sw, list(sw.cfg.topology.ids), "shrink", tmp_path / "chain.json")
         tid = fly_and_wait_mid_flight(sw, -240.0, 200.0)
