@@ -7,6 +7,11 @@ mock's ground truth) and, once every target has an outcome, prints a summary
 and draws the plot. Everything it started is stopped on the way out, on
 success, failure or Ctrl-C.
 
+With ``--kill UAV --kill-at SECONDS`` one agent is killed (SIGKILL) that long
+after the first target: the swarm holds, re-links around it (Alg. 5) and
+covers the rest; the summary says when it recovered, and the ground-truth
+check follows the topology in force (the dead UAV's edges are not counted).
+
 The summary's average coverage follows the paper's Definition 3.1, measured
 in ground truth: for the i-th target to appear, ``n_i`` is the number of
 earlier targets within ``r_s`` of some UAV at the moment target i was
@@ -26,13 +31,13 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from agent.messages import TargetStatus, TargetSubmit
+from agent.messages import Decision, TargetStatus, TargetSubmit
 from experiments.scenario import Scenario, ScenarioError, generate
 from gcs.local import LocalSwarm
 from gcs.plot import plot
 from gcs.record import Recorder
 from gcs.session import GcsError, Session
-from gcs.view import SwarmView
+from gcs.view import SwarmView, TopologyTimeline
 
 __all__ = ["add_arguments", "run"]
 
@@ -49,6 +54,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interval", type=float, default=3.0, help="mean gap between targets, s")
     p.add_argument("--v-max", type=float, default=12.0, help="cruise speed, m/s")
     p.add_argument("--timeout", type=float, default=600.0, help="give up after this long, s")
+    p.add_argument("--kill", type=int, metavar="UAV", help="kill this UAV's agent mid-run")
+    p.add_argument(
+        "--kill-at", type=float, default=20.0, help="seconds after the first target (with --kill)"
+    )
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:
@@ -69,6 +78,9 @@ def run(args: argparse.Namespace) -> int:
     except ScenarioError as e:
         console.print(f"[red]tpmp demo: error: {e}")
         return 2
+    if args.kill is not None and args.kill not in {u.id for u in sc.uavs}:
+        console.print(f"[red]tpmp demo: error: --kill {args.kill}: no such UAV")
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.json").write_text(json.dumps(sc.to_dict(), indent=1))
@@ -88,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
             ) as swarm,
             Session(swarm.info, connect_timeout_s=30.0) as session,
         ):
-            result = _fly(sc, swarm, session, rec, console, args.timeout)
+            kill = (args.kill, args.kill_at) if args.kill is not None else None
+            result = _fly(sc, swarm, session, rec, console, args.timeout, kill)
     except KeyboardInterrupt:
         console.print("[yellow]interrupted: everything stopped")
         return 130
@@ -113,21 +126,29 @@ def _fly(
     rec: Recorder,
     console: Console,
     timeout_s: float,
+    kill: tuple[int, float] | None = None,
 ) -> dict[str, float]:
     info = swarm.info
     view = SwarmView(info.uavs, info.edges, info.r_c)
+    timeline = TopologyTimeline(info.edges)
     deadline = time.time() + timeout_s
+    killed: dict[str, float] = {}
 
     def pump(wait: float) -> None:
         for t, key, msg, raw in session.drain(wait):
             rec.write(t, key, msg, raw)
             if msg is not None:
                 view.add(t, msg)
-        if view.alarms:
-            a = view.alarms[0]
+                timeline.add(msg)
+        victim = killed.get("uav")
+        unexpected = [
+            a for a in view.alarms if not (a.kind == "neighbour_lost" and a.peer == victim)
+        ]
+        if unexpected:
+            a = unexpected[0]
             why = f"{a.kind} alarm from UAV {a.uav} ({a.length:.1f} m)"
             raise GcsError(f"the swarm holds: {why}\n{swarm.log_tails()}")
-        dead = swarm.dead_agents()
+        dead = [u for u in swarm.dead_agents() if u != killed.get("uav")]
         if dead:
             raise GcsError(f"agent(s) {dead} exited\n{swarm.log_tails()}")
         if time.time() > deadline:
@@ -150,9 +171,17 @@ def _fly(
         submitted: dict[int, float] = {}
         refused: list[str] = []
         t0 = time.time()
+        def maybe_kill() -> None:
+            if kill is not None and not killed and time.time() >= t0 + kill[1]:
+                swarm.kill_agent(kill[0])
+                killed.update(uav=kill[0], t=time.time())
+                timeline.out(kill[0], killed["t"])
+                console.print(f"killed UAV {kill[0]}'s agent at t = {kill[1]:g} s")
+
         for spec in specs:
             while time.time() < t0 + spec.t:
                 pump(min(0.1, max(0.0, t0 + spec.t - time.time())))
+                maybe_kill()
                 bar.update(covered, completed=view.count("covered"))
             reply = session.submit(
                 TargetSubmit(target_id=spec.id, x=spec.x, y=spec.y, source="demo")
@@ -165,29 +194,44 @@ def _fly(
             1
             for i in submitted
             if view.targets.get(i) and view.targets[i].status in ("covered", "given_up")
-        ) < len(submitted):
+        ) < len(submitted) or (kill is not None and not _recovered(view, killed)):
             pump(0.2)
+            maybe_kill()
             bar.update(covered, completed=view.count("covered"))
         bar.update(covered, completed=view.count("covered"))
         for _ in range(10):  # a last second of ground truth after the final arrival
             pump(0.1)
-    return _metrics(sc, swarm, view, submitted, refused)
+    result = _metrics(sc, swarm, view, timeline, submitted, refused)
+    if killed:
+        result["killed_uav"] = killed["uav"]
+        change = _change(view, killed)
+        result["recovered_after_s"] = change.t_switch - killed["t"] if change else math.nan
+    return result
 
 
-def _settled(view: SwarmView, target: int) -> bool:
-    st = view.targets.get(target)
-    return st is not None and st.status in ("covered", "given_up")
+def _change(view: SwarmView, killed: dict[str, float]) -> Decision | None:
+    """The topology decision that took the killed UAV out, if any yet."""
+    if "uav" not in killed:
+        return None
+    text = f"UAV {killed['uav']:.0f} left"
+    return next((d for d in view.changes if d.change == text), None)
+
+
+def _recovered(view: SwarmView, killed: dict[str, float]) -> bool:
+    d = _change(view, killed)
+    return d is not None and time.time() >= d.t_switch
 
 
 def _metrics(
     sc: Scenario,
     swarm: LocalSwarm,
     view: SwarmView,
+    timeline: TopologyTimeline,
     submitted: dict[int, float],
     refused: list[str],
 ) -> dict[str, float]:
     truth = swarm.truth
-    lengths = truth.edge_lengths()
+    lengths = truth.edge_lengths(timeline.edges_at)
     r_c = swarm.info.r_c
     order = [t for t in sorted(sc.targets, key=lambda t: (t.t, t.id)) if t.id in submitted]
     n_sum, times = 0, []
@@ -231,5 +275,11 @@ def _summary(console: Console, sc: Scenario, r: dict[str, float], out: Path, png
         f"({r['truth_rate_hz']:.0f} Hz per UAV), alarms {int(r['alarms'])}",
         f"  wrote {out / 'recording.jsonl'}, {png}, {out / 'summary.json'}",
     ]
+    if "killed_uav" in r:
+        lines.insert(
+            -1,
+            f"  UAV {int(r['killed_uav'])} killed; the topology recovered "
+            f"{r['recovered_after_s']:.1f} s after the kill",
+        )
     console.print("\n".join(lines), soft_wrap=True)
     sys.stdout.flush()

@@ -92,16 +92,22 @@ class GroundTruth(threading.Thread):
         for c in self.conns:
             c.close()
 
-    def edge_lengths(self) -> list[tuple[float, float]]:
-        """``(t, longest Ẽ edge)`` at every sample, from each vehicle's latest position."""
+    def edge_lengths(
+        self, edges_at: Callable[[float], list[tuple[int, int]]] | None = None
+    ) -> list[tuple[float, float]]:
+        """``(t, longest Ẽ edge)`` at every sample, from each vehicle's latest position.
+
+        ``edges_at`` gives the edges in force at a time (default: the configured Ẽ).
+        """
         latest: dict[int, tuple[float, float]] = {}
         out = []
+        edges, edges_t = list(self.info.edges), -math.inf
         for t, u, x, y in sorted(self.samples):
             latest[u] = (x, y)
-            if len(latest) == len(self.info.uavs):
-                longest = max(
-                    (math.dist(latest[a], latest[b]) for a, b in self.info.edges), default=0.0
-                )
+            if edges_at is not None and t - edges_t > 0.05:
+                edges, edges_t = edges_at(t), t
+            if all(a in latest and b in latest for a, b in edges):
+                longest = max((math.dist(latest[a], latest[b]) for a, b in edges), default=0.0)
                 out.append((t, longest))
         return out
 

@@ -85,6 +85,8 @@ class SwarmView:
     members: tuple[int, ...] = ()
     """The UAVs in Ẽ now (the configured ones until a topology change is heard)."""
     version: int = 0
+    changes: list[Decision] = field(default_factory=list)
+    """Every topology decision heard, in version order."""
     _next: tuple[float, Decision] | None = None
 
     def __post_init__(self) -> None:
@@ -122,6 +124,8 @@ class SwarmView:
             pending = self._next[1].version if self._next is not None else self.version
             if msg.version > pending:
                 self._next = (msg.t_switch, msg)
+            if msg.outcome == "topology" and all(d.version != msg.version for d in self.changes):
+                self.changes.append(msg)
 
     def edge_lengths(self) -> dict[tuple[int, int], float]:
         """Length of every Ẽ edge whose ends have both reported, from their reports."""

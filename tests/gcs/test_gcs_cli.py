@@ -106,3 +106,16 @@ def test_demo_five_uavs_five_targets(tmp_path: Path) -> None:
     # nothing left behind
     left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert left.stdout.strip() == ""
+
+
+def test_demo_with_an_agent_killed_mid_run(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    r = tpmp(
+        "demo", "--uavs", "6", "--targets", "6", "--seed", "3", "--out", str(out),
+        "--kill", "2", "--kill-at", "8", timeout=400,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["covered"] == 6 and summary["violations"] == 0, summary
+    assert summary["killed_uav"] == 2 and 0 < summary["recovered_after_s"] < 60
+    assert "UAV 2 killed; the topology recovered" in r.stdout
