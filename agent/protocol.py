@@ -410,6 +410,7 @@ class SwarmProtocol:
         if uav not in self.alive or uav == self.me:
             return []
         self.alive.discard(uav)
+        self.join_requests.pop(uav, None)  # a joiner that died asks no more
         last = self.states.pop(uav, None)
         if uav in self.gone or uav not in self.topo:
             return []
@@ -547,7 +548,7 @@ class SwarmProtocol:
             return self._on_leaving(msg, now)
         if isinstance(msg, JoinRequest):
             self._known(msg.uav, "join request")
-            if self.is_coordinator:
+            if self.is_coordinator and msg.uav in self.alive:
                 self.join_requests[msg.uav] = (msg.x, msg.y)
             return []
         if isinstance(msg, Reconfigure):

@@ -11,7 +11,16 @@ import math
 
 import pytest
 
-from agent.messages import Command, Decision, Event, Leaving, Reconfigure, RoundStart, TargetStatus
+from agent.messages import (
+    Command,
+    Decision,
+    Event,
+    JoinRequest,
+    Leaving,
+    Reconfigure,
+    RoundStart,
+    TargetStatus,
+)
 from agent.protocol import Phase
 from planner import Point, Topology
 from tests.planner.swarms import random_swarm
@@ -291,3 +300,21 @@ def test_a_uav_that_left_comes_back_with_join() -> None:
     change = next(d for d in h.decisions if d.version == 2)
     assert change.change == f"UAV {leaver} joined"
     assert_consistent(h, set())
+
+
+def test_a_joiner_that_dies_before_it_is_admitted_is_forgotten() -> None:
+    topo, pos = random_swarm(4, 14, spread=0.85)
+    cfg = swarm_config(topo, pos, margin=2.0, reserves={7: (60.0, -60.0)})
+    h = Harness(cfg, seed=14, check=watch, fly=True)
+    coordinator = h.protos[0]
+    ask = JoinRequest(t=h.now, uav=7, x=pos[0][0] + 20.0, y=pos[0][1])
+    coordinator.receive(ask, h.now)
+    assert 7 not in coordinator.join_requests, "no token, no admission"
+    h.handle(0, coordinator.peer_alive(7, h.now))
+    coordinator.receive(ask, h.now)
+    assert 7 in coordinator.join_requests
+    h.handle(0, coordinator.peer_lost(7, h.now))
+    assert 7 not in coordinator.join_requests
+    for _ in range(300):
+        h.step()
+    assert all(p.version == 0 for p in h.protos.values())
