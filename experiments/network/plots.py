@@ -123,6 +123,7 @@ def plot_sweep(summary: Sequence[Mapping[str, Any]], path: Path) -> None:
                       for r in rates]  # fmt: skip
                 ax.plot(rates, ys, marker="o", label=p.upper())
             ax.set_xscale("log", base=2)
+            ax.set_xticks(rates, [f"{r:g}" for r in rates])
             ax.set_xlabel("data rate (kbps)")
             if c == 0:
                 ax.set_ylabel(ylabel)
