@@ -6,6 +6,13 @@ its scenario and motion from the seed (cheap and deterministic), so the three
 protocols of one (size, seed, motion) share exactly the same motion and
 traffic. Rows are appended to CSV as jobs finish, so an interrupted run keeps
 what it has.
+
+Outputs in ``--out``: ``calibration.csv``/``.png`` (Fig. 10b), ``runs.csv``
+(one row per simulation), ``summary.csv`` (per size and method),
+``overall.csv`` (all sizes pooled), ``by_protocol.csv``, ``comparison.csv``
+(the paper's §7.4 numbers beside ours), ``distances.csv`` (next-hop distance
+histograms), ``network.png`` (Fig. 15), ``distances.png`` (Fig. 18) and, with
+``--sweep``, ``sweep.csv``/``.png`` (Figs. 16-17).
 """
 
 from __future__ import annotations
