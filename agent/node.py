@@ -177,7 +177,7 @@ class Node:
                         vy=t.vn,
                     )
                 )
-            key = (proto.version, now >= proto.t_switch)
+            key = (proto.version, proto.topology_at(now) is proto.topo)
             if now >= next_routes or key != routes_key:
                 next_routes, routes_key = now + ROUTES_PERIOD_S, key
                 bus.publish(proto.routes(now))

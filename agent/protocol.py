@@ -316,6 +316,7 @@ class SwarmProtocol:
         self.version = 0
         self.prev_topo = self.topo  # in force until t_switch
         self.t_switch = -math.inf
+        self.interrupted = False  # a hold cut the change's move short: no switch yet
         self.gone: dict[int, Point] = {}  # members lost or leaving, and their last positions
         self.leave_reason: str | None = None
         self._leave_announced: float | None = None
@@ -326,6 +327,7 @@ class SwarmProtocol:
         self.join_requests: dict[int, Point] = {}
         self.reconfig: tuple[Topology, dict[int, Point] | None, str] | None = None
         self.after_switch: dict[int, Point] | None = None
+        self.change_text = ""
         self._change_refused_at = -math.inf
         self._requests_seen: set[int] = set()
         self.phase = Phase.STARTING
@@ -370,8 +372,8 @@ class SwarmProtocol:
         return self.member and self.coordinator == self.me
 
     def topology_at(self, now: float) -> Topology:
-        """The topology in force: the previous one until the switch time of a change."""
-        return self.topo if now >= self.t_switch else self.prev_topo
+        """The topology in force: the previous one until a change's switch (if its move ends)."""
+        return self.topo if now >= self.t_switch and not self.interrupted else self.prev_topo
 
     def guarded_neighbors(self, now: float) -> tuple[int, ...]:
         """The neighbours whose edges the safety monitor must watch now.
@@ -777,7 +779,11 @@ class SwarmProtocol:
         except TopologyError as e:
             raise RemoteProtocolError(f"decision {m.r}: {e}") from None
         _ = new.hop_matrix  # now, not in the next round
-        self.prev_topo, self.topo = self.topo, new
+        if (new.ids, new.edges) != (self.topo.ids, self.topo.edges):
+            self.prev_topo = self.topo  # a completed change keeps the one it started from
+        self.topo = new
+        self.interrupted = False
+        self.change_text = m.change.removesuffix(" (completed)")
         self.version, self.t_switch = m.version, m.t_switch
         self.gone = {u: p for u, p in self.gone.items() if u in new}
         self.join_requests = {u: p for u, p in self.join_requests.items() if u not in new}
@@ -811,7 +817,9 @@ class SwarmProtocol:
     # -- coordinator -----------------------------------------------------------------------
 
     def _ready(self, now: float) -> bool:
-        if self.held or self.phase != Phase.READY or self.gone or now < self.t_switch:
+        if self.held or self.phase != Phase.READY or self.gone:
+            return False
+        if now < self.t_switch or self.interrupted:
             return False
         if any(u not in self.alive for u in self.topo.ids):
             return False
@@ -841,6 +849,8 @@ class SwarmProtocol:
         if not self.is_coordinator or self.round is not None:
             return []
         if self.gone:
+            if self.interrupted:
+                return self._coord_complete(now)
             return self._coord_recover(now)
         if not self._ready(now):
             return []
@@ -1100,7 +1110,8 @@ class SwarmProtocol:
     def _at_rest(self, now: float) -> dict[int, Point] | None:
         """Every remaining member's reported position, if all are heard and standing still."""
         tm = self.cfg.timing
-        if now < self.t_switch or math.hypot(*self.velocity) > tm.rest_speed_m_s:
+        moving = now < self.t_switch and not self.interrupted
+        if moving or math.hypot(*self.velocity) > tm.rest_speed_m_s:
             return None
         out: dict[int, Point] = {self.me: self.position}
         for u in self.topo.ids:
@@ -1170,6 +1181,22 @@ class SwarmProtocol:
             return []
         self._change_refused_at = now
         return self._event(now, code, text, "error")
+
+    def _coord_complete(self, now: float, pos: dict[int, Point] | None = None) -> list[Action]:
+        """Finish a change whose move a hold cut short, from where everyone stopped.
+
+        The stops lie on the move's straight legs at a common fraction, so
+        the rest of the way keeps the same old edges (Theorem 4); lost UAVs
+        stay where they are.
+        """
+        pos = pos or self._at_rest(now)
+        if pos is None:
+            return []
+        full = {**pos, **{u: p for u, p in self.gone.items() if u in self.topo}}
+        dests = {v: (full[v] if v in self.gone else self.committed.dests[v]) for v in self.topo.ids}
+        return self._change(
+            now, self.topo, full, dests, f"{self.change_text} (completed)", "its move was held"
+        )
 
     def _coord_recover(self, now: float) -> list[Action]:
         """Alg. 5 for the lowest-id gone UAV, from the positions where everyone braked."""
@@ -1443,6 +1470,10 @@ class SwarmProtocol:
         self.held = True
         if self.phase == Phase.READY:
             self.phase = Phase.HOLD
+        if now < self.t_switch:
+            # A change's move cut short: its new edges may not hold where we stop, so they do
+            # not come into force; the coordinator completes the move once everyone is at rest.
+            self.interrupted = True
         out: list[Action] = [Hold(reason), *self._event(now, "hold", reason, "warning")]
         if self.round is not None and self.is_coordinator:
             out += self._abort(now, reason, requeue=requeue)
@@ -1478,7 +1509,10 @@ class SwarmProtocol:
             return []
         here = {u: (s.x, s.y) for u, s in self.states.items() if u in self.topo}
         here[self.me] = self.position
-        if set(here) != set(self.topo.ids) or self.topo.violations(here, self.cfg.r_c):
+        in_force = [e for e in self.topology_at(now).edges if set(e) <= set(here)]
+        if set(here) != set(self.topo.ids) or any(
+            math.dist(here[a], here[b]) > self.cfg.r_c for a, b in in_force
+        ):
             return self._event(
                 now, "resume_refused", "not every UAV is heard, or an edge is over r_c", "warning"
             )
@@ -1486,6 +1520,8 @@ class SwarmProtocol:
         self.phase = Phase.READY
         if not self.is_coordinator:
             return []
+        if self.interrupted:
+            return self._coord_complete(now, here)  # the change's move goes on from here
         if self.round is not None:
             self.round = None
         r = self._new_round()

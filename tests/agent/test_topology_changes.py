@@ -318,3 +318,32 @@ def test_a_joiner_that_dies_before_it_is_admitted_is_forgotten() -> None:
     for _ in range(300):
         h.step()
     assert all(p.version == 0 for p in h.protos.values())
+
+
+def first_recovery(seed: int) -> tuple[Harness, int, Decision] | None:
+    """A swarm of nine that loses a UAV of degree 3, if its recovery has to move."""
+    h = flying(9, seed)
+    topo0 = h.cfg.topology
+    inner = [u for u in topo0.ids if topo0.degree(u) >= 3 and u != 0]
+    if not inner:
+        return None
+    h.kill(inner[0])
+    h.run_until(lambda: any(d.outcome == "topology" for d in h.decisions), 30)
+    d = next(d for d in h.decisions if d.outcome == "topology")
+    return (h, inner[0], d) if d.t_move > 0.5 else None
+
+
+def test_a_second_loss_during_a_recovery_move_completes_it_first() -> None:
+    """The new edges come into force only where the move ends, even when a hold cuts it short."""
+    found = next(filter(None, map(first_recovery, range(20, 60))), None)
+    assert found is not None, "no swarm among the seeds needs a recovery move"
+    h, first, d = found
+    topo0 = h.cfg.topology
+    h.run_until(lambda: h.now > d.t_dep + 0.3 * d.t_move)
+    second = next(u for u in live(h) if u != h.coordinator and u not in topo0.neighbors(first))
+    h.kill(second)
+    assert all(h.protos[u].interrupted for u in live(h))
+    h.run_until(lambda: recovered(h, 3), 90)
+    changes = [d.change for d in h.decisions if d.outcome == "topology"]
+    assert changes == [f"UAV {first} left", f"UAV {first} left (completed)", f"UAV {second} left"]
+    assert_consistent(h, {first, second})
