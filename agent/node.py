@@ -152,7 +152,8 @@ class Node:
                 and now - link_lost_since > cfg.timing.autopilot_fail_s
             ):
                 actions += proto.autopilot_failed(now)
-            if 0 <= tel.battery <= cfg.battery_leave and flight.ready.is_set():
+            low = cfg.battery_leave > 0 and 0 <= tel.battery <= cfg.battery_leave
+            if low and flight.ready.is_set():
                 actions += proto.leave(now, "battery")
             if here is not None and proto.phase in (Phase.READY, Phase.HOLD):
                 reports = {u: ((s.x, s.y), s.t) for u, s in proto.states.items()}

@@ -427,10 +427,7 @@ class SwarmProtocol:
         self.gone[uav] = last
         if not self.member:
             return []
-        out = self._hold(now, f"UAV {uav} {how}; recovering the topology", requeue=True)
-        if self.round is not None and self.is_coordinator:
-            out += self._abort(now, f"UAV {uav} {how} during the round", requeue=True)
-        return out
+        return self._hold(now, f"UAV {uav} {how}; recovering the topology", requeue=True)
 
     def set_phase(self, phase: Phase, now: float) -> list[Action]:
         """The flight layer reports a new phase."""
@@ -787,9 +784,6 @@ class SwarmProtocol:
         self.version, self.t_switch = m.version, m.t_switch
         self.gone = {u: p for u, p in self.gone.items() if u in new}
         self.join_requests = {u: p for u, p in self.join_requests.items() if u not in new}
-        for u in list(self.states):
-            if u not in new and u not in self.alive:
-                del self.states[u]
         what = m.change or "caught up from a later decision"
         text = f"topology version {m.version}: {what}; {len(new)} UAVs, edges {list(new.edges)}"
         out = self._event(now, "topology", text)
@@ -1151,9 +1145,7 @@ class SwarmProtocol:
         reason: str = "",
     ) -> list[Action]:
         """Decide a topology change: fly starts -> dests under the old edges, then switch."""
-        longest = max((math.dist(starts[u], dests[u]) for u in new.ids), default=0.0)
-        t_dep = now + self.cfg.timing.departure_lead_s
-        t_move = longest / self.cfg.v_max
+        longest, t_dep, t_move = self._move(now, starts, dests)
         t_switch = Profile(t_dep, longest, self.cfg.v_max, self.cfg.a_max).t_end
         plan_targets = {} if longest > 0 else dict(self.committed.plan_targets)
         d = Decision(
@@ -1174,6 +1166,13 @@ class SwarmProtocol:
             change=change,
         )
         return self._close(d, now)
+
+    def _move(
+        self, now: float, starts: dict[int, Point], dests: dict[int, Point]
+    ) -> tuple[float, float, float]:
+        """A coordinator-planned move: longest leg (m), departure, and move time at v_max."""
+        longest = max((math.dist(starts[u], dests[u]) for u in dests), default=0.0)
+        return longest, now + self.cfg.timing.departure_lead_s, longest / self.cfg.v_max
 
     def _refuse_change(self, now: float, code: str, text: str) -> list[Action]:
         """A change that cannot be made now: say so (at most every few seconds) and hold on."""
@@ -1314,13 +1313,13 @@ class SwarmProtocol:
         if pos is None or self.after_switch is None:
             return []
         dests, self.after_switch = self.after_switch, None
-        longest = max(math.dist(pos[u], dests[u]) for u in self.topo.ids)
+        _, t_dep, t_move = self._move(now, pos, dests)
         d = Decision(
             r=self._new_round(),
             outcome="committed",
             target_id=-1,
-            t_dep=now + self.cfg.timing.departure_lead_s,
-            t_move=longest / self.cfg.v_max,
+            t_dep=t_dep,
+            t_move=t_move,
             starts=_pack(pos),
             dests=_pack(dests),
             plan_targets=[],
@@ -1392,11 +1391,9 @@ class SwarmProtocol:
             return []
         return self._member_gone(m.uav, (m.x, m.y), now, f"leaves ({m.reason})")
 
-    def _rendezvous(self) -> Point | None:
+    def _rendezvous(self) -> Point:
         """Where a joining UAV waits: half the planning range from the nearest member."""
         dests = self.committed.dests
-        if not dests:
-            return None
         here = self.position
         nearest = min(dests, key=lambda u: (math.dist(dests[u], here), u))
         p = dests[nearest]
@@ -1417,8 +1414,6 @@ class SwarmProtocol:
         if now - self._joining_since < 2.5 and self.committed.r == 0:
             return []  # the coordinator repeats its decision every 2 s: learn the swarm first
         aim = self._rendezvous()
-        if aim is None:
-            return []
         out: list[Action] = []
         if self._join_aim is None or math.dist(aim, self._join_aim) > 1.0:
             self._join_aim = aim

@@ -353,13 +353,18 @@ def _await_change(
     return None
 
 
+def _send(session: Session, msg: Command | Reconfigure) -> None:
+    """Publish a command three times: a one-shot put right after opening can be lost."""
+    for _ in range(3):
+        session.command(msg)
+        time.sleep(0.2)
+
+
 def _leave(session: Session, args: argparse.Namespace) -> int:
     if args.uav not in session.info.uavs:
         return _fail(f"no UAV {args.uav} in swarm {session.info.name!r}")
     t0 = time.time()
-    for _ in range(3):  # a one-shot put right after opening can be lost
-        session.command(Command(cmd="leave", uav=args.uav))
-        time.sleep(0.2)
+    _send(session, Command(cmd="leave", uav=args.uav))
     change = _await_change(session, args.timeout, f"UAV {args.uav} left")
     if change is None:
         return 1
@@ -375,9 +380,7 @@ def _reconfigure(session: Session, args: argparse.Namespace) -> int:
         request=random.randrange(1, 1 << 62),
     )
     t0 = time.time()
-    for _ in range(3):
-        session.command(msg)
-        time.sleep(0.2)
+    _send(session, msg)
     change = _await_change(session, args.timeout, "reconfiguration", "reconfigure_refused")
     if change is None:
         return 1
@@ -386,9 +389,7 @@ def _reconfigure(session: Session, args: argparse.Namespace) -> int:
 
 
 def _command(session: Session, args: argparse.Namespace) -> int:
-    for _ in range(3):  # a one-shot put right after opening can be lost
-        session.command(Command(cmd=args.cmd, uav=args.uav))
-        time.sleep(0.2)
+    _send(session, Command(cmd=args.cmd, uav=args.uav))
     print(f"sent {args.cmd} to {'UAV ' + str(args.uav) if args.uav is not None else 'the swarm'}")
     return 0
 

@@ -102,6 +102,15 @@ def plans_distance(plans: Iterable[MotionPlan]) -> float:
     return float(sum(_dist(m.start[u], m.dest[u]) for m in plans for u in m.start))
 
 
+def plans_delay(plans: tuple[MotionPlan, ...]) -> float:
+    """Seconds from the first plan's departure to the last one's arrival (back-to-back plans).
+
+    >>> plans_delay((ulmc({0: (0.0, 0.0)}, {0: (20.0, 0.0)}, v_max=10.0),))
+    2.0
+    """
+    return plans[-1].t_end - plans[0].t_dep if plans else 0.0
+
+
 def _components(ids: Iterable[int], edges: Iterable[tuple[int, int]]) -> dict[int, int]:
     """A representative for every id: the smallest id of its connected component."""
     parent = {u: u for u in ids}
@@ -166,7 +175,7 @@ class Recovery:
     @property
     def delay(self) -> float:
         """Recovery delay in seconds: the steps flown back to back."""
-        return self.plans[-1].t_end - self.plans[0].t_dep if self.plans else 0.0
+        return plans_delay(self.plans)
 
 
 def recover(
@@ -528,7 +537,7 @@ class Reconfiguration:
     @property
     def delay(self) -> float:
         """Seconds from the first departure to the last arrival."""
-        return self.plans[-1].t_end - self.plans[0].t_dep if self.plans else 0.0
+        return plans_delay(self.plans)
 
     def topology_of(self, plan: int) -> Topology:
         """The topology that plan number ``plan`` preserves."""

@@ -1,8 +1,7 @@
-"""Shared helpers for the sitl_mock tests: free ports, polling, a pymavlink client."""
+"""Shared helpers for the sitl_mock tests: free ports (from gcs.local), polling, a client."""
 
 from __future__ import annotations
 
-import random
 import socket
 import time
 from collections.abc import Callable
@@ -10,26 +9,9 @@ from typing import Any
 
 from pymavlink import mavutil
 
-__all__ = ["Client", "free_udp_base", "wait_until"]
+from gcs.local import free_port_base
 
-
-def free_udp_base(n: int, tries: int = 200) -> int:
-    """A port p such that UDP ports p .. p+n-1 on 127.0.0.1 are free right now."""
-    for _ in range(tries):
-        base = random.randrange(20000, 60000 - n)
-        socks = []
-        try:
-            for p in range(base, base + n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port range")
+__all__ = ["Client", "free_port_base", "wait_until"]
 
 
 def wait_until(pred: Callable[[], Any], timeout_s: float, period_s: float = 0.05) -> Any:

@@ -91,7 +91,7 @@ def test_fault_action_takes_the_control_port_either_side() -> None:
 
 
 def test_remote_action_without_a_listener_fails_cleanly() -> None:
-    from .helpers import free_udp_base
+    from .helpers import free_port_base
 
-    port = free_udp_base(1)
+    port = free_port_base(1)
     assert cli.run(_parse("status", "--control-port", str(port))) == 1

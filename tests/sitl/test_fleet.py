@@ -14,7 +14,7 @@ import pytest
 from sitl_mock import Fault, Fleet, FleetConfig, Mode, control_request, load_toml
 from sitl_mock.geo import geo_from_ned
 
-from .helpers import Client, free_udp_base, wait_until
+from .helpers import Client, free_port_base, wait_until
 
 ACCEPTED = 0
 REPO = Path(__file__).resolve().parents[2]
@@ -29,7 +29,7 @@ def _guided_takeoff(c: Client, alt: float) -> None:
 @pytest.mark.timeout(90)
 def test_ten_vehicles_reach_their_targets_within_acceleration_limits() -> None:
     n = 10
-    base = free_udp_base(n)
+    base = free_port_base(n)
     cfg = FleetConfig(count=n, flavour="ardupilot", base_port=base, ekf_delay_s=1.0, speedup=4.0)
     with Fleet(cfg) as fleet:
         clients = [Client(base + i) for i in range(n)]
@@ -73,7 +73,7 @@ def test_ten_vehicles_reach_their_targets_within_acceleration_limits() -> None:
 
 @pytest.mark.timeout(60)
 def test_killed_vehicle_heartbeat_stops_others_continue() -> None:
-    base = free_udp_base(2)
+    base = free_port_base(2)
     with Fleet(FleetConfig(count=2, base_port=base, ekf_delay_s=0.0, speedup=2.0)) as fleet:
         c0, c1 = Client(base), Client(base + 1)
         try:
@@ -91,7 +91,7 @@ def test_killed_vehicle_heartbeat_stops_others_continue() -> None:
 
 @pytest.mark.timeout(60)
 def test_link_loss_silences_the_vehicle_for_its_duration() -> None:
-    base = free_udp_base(1)
+    base = free_port_base(1)
     with Fleet(FleetConfig(count=1, base_port=base, ekf_delay_s=0.0, speedup=2.0)) as fleet:
         c = Client(base)
         try:
@@ -110,7 +110,7 @@ def test_link_loss_silences_the_vehicle_for_its_duration() -> None:
 
 @pytest.mark.timeout(90)
 def test_low_battery_triggers_rtl_and_lands_home() -> None:
-    base = free_udp_base(1)
+    base = free_port_base(1)
     cfg = FleetConfig(
         count=1,
         flavour="ardupilot",
@@ -146,7 +146,7 @@ def test_low_battery_triggers_rtl_and_lands_home() -> None:
 
 @pytest.mark.timeout(60)
 def test_gps_loss_and_motor_failure_show_in_telemetry() -> None:
-    base = free_udp_base(2)
+    base = free_port_base(2)
     with Fleet(FleetConfig(count=2, base_port=base, ekf_delay_s=0.0, speedup=4.0)) as fleet:
         c0, c1 = Client(base), Client(base + 1)
         try:
@@ -179,7 +179,7 @@ def test_toml_config_positions_and_example_file(tmp_path: Path) -> None:
     )
     kwargs = load_toml(path)
     assert kwargs["count"] == 2 and kwargs["positions"] == ((1.0, 2.0), (-3.0, 4.0))
-    base = free_udp_base(2)
+    base = free_port_base(2)
     with Fleet(FleetConfig(**kwargs, base_port=base)) as fleet:
         assert (fleet.state(1).north_m, fleet.state(1).east_m) == (0.0, 0.0)
         home = fleet.state(1).home
@@ -207,8 +207,8 @@ def _tpmp(*args: str) -> subprocess.CompletedProcess[str]:
 
 @pytest.mark.timeout(60)
 def test_cli_serves_a_fleet_and_injects_faults_from_outside() -> None:
-    base = free_udp_base(3)
-    control = free_udp_base(1)
+    base = free_port_base(3)
+    control = free_port_base(1)
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -293,7 +293,7 @@ def _status(port: int) -> dict[str, object] | None:
 
 @pytest.mark.timeout(30)
 def test_acks_are_prompt_and_a_vehicle_bug_does_not_stop_the_fleet() -> None:
-    base = free_udp_base(2)
+    base = free_port_base(2)
     with Fleet(FleetConfig(count=2, base_port=base, ekf_delay_s=0.0)) as fleet:
         c0, c1 = Client(base), Client(base + 1)
         try:
@@ -319,7 +319,7 @@ def test_acks_are_prompt_and_a_vehicle_bug_does_not_stop_the_fleet() -> None:
 
 
 def test_fleet_api_params_and_sim_time() -> None:
-    base = free_udp_base(2)
+    base = free_port_base(2)
     with Fleet(FleetConfig(count=2, base_port=base, speedup=5.0)) as fleet:
         assert fleet.count == 2 and fleet.port(1) == base + 1
         assert fleet.vehicle_port(0) != fleet.vehicle_port(1)
@@ -338,7 +338,7 @@ def test_vehicle_answers_whoever_talks_to_it() -> None:
     """A client may also send first (pymavlink udpout), from any port."""
     from pymavlink import mavutil
 
-    base = free_udp_base(1)
+    base = free_port_base(1)
     with Fleet(FleetConfig(count=1, base_port=base, ekf_delay_s=0.0)) as fleet:
         conn = mavutil.mavlink_connection(
             f"udpout:127.0.0.1:{fleet.vehicle_port(0)}", source_system=254
@@ -366,7 +366,7 @@ class FakeClock:
 @pytest.mark.timeout(30)
 def test_runner_follows_an_injected_clock_and_speedup() -> None:
     clock = FakeClock()
-    base = free_udp_base(2)
+    base = free_port_base(2)
     with Fleet(FleetConfig(count=2, base_port=base, speedup=3.0), clock=clock) as fleet:
         time.sleep(0.2)
         assert fleet.sim_time() == 0.0

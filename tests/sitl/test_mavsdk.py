@@ -11,7 +11,7 @@ import pytest
 
 from sitl_mock import Fleet, FleetConfig, Mode
 
-from .helpers import free_udp_base, wait_until
+from .helpers import free_port_base, wait_until
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.action import Action, ActionError  # noqa: E402
@@ -45,7 +45,7 @@ def _arm(action: Action, timeout_s: float = 15.0) -> None:
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_mavsdk_flies_the_mock(flavour: str, sdk: Any) -> None:
-    base = free_udp_base(1)
+    base = free_port_base(1)
     # A faster landing, and an offboard-loss timeout that tolerates a loaded machine at 5x.
     params = (
         (("LAND_SPEED", 150.0),)
@@ -127,7 +127,7 @@ def _waypoint(lat: float, lon: float, alt: float) -> Any:
 @pytest.mark.timeout(90)
 def test_mavsdk_mission_plugin_flies_a_px4_mission(sdk: Any) -> None:
     """MAVSDK's Mission plugin targets PX4 (ArduPilot missions are tested via pymavlink)."""
-    base = free_udp_base(1)
+    base = free_port_base(1)
     cfg = FleetConfig(
         count=1,
         flavour="px4",

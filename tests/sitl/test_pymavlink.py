@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl_mock import Fleet, FleetConfig, SigningConfig
 from sitl_mock.geo import geo_from_ned
 
-from .helpers import Client, free_udp_base, wait_until
+from .helpers import Client, free_port_base, wait_until
 
 ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3
 KEY = bytes.fromhex("0f" * 32)
@@ -35,7 +35,7 @@ def _takeoff(c: Client, flavour: str, alt: float) -> None:
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_pymavlink_flies_both_flavours(flavour: str) -> None:
-    base = free_udp_base(1)
+    base = free_port_base(1)
     params = (("COM_OF_LOSS_T", 5.0),) if flavour == "px4" else (("LAND_SPEED", 150.0),)
     cfg = FleetConfig(
         count=1, flavour=flavour, base_port=base, ekf_delay_s=3.0, speedup=6.0, params=params
@@ -103,7 +103,7 @@ def test_pymavlink_flies_both_flavours(flavour: str) -> None:
 
 @pytest.mark.timeout(60)
 def test_signed_client_flies_and_unsigned_client_is_refused() -> None:
-    base = free_udp_base(2)
+    base = free_port_base(2)
     cfg = FleetConfig(
         count=2,
         flavour="ardupilot",
@@ -133,8 +133,8 @@ def test_signed_client_flies_and_unsigned_client_is_refused() -> None:
 
 @pytest.mark.timeout(60)
 def test_observer_port_receives_telemetry_read_only() -> None:
-    base = free_udp_base(2)
-    observer_base = free_udp_base(2)
+    base = free_port_base(2)
+    observer_base = free_port_base(2)
     cfg = FleetConfig(
         count=2, base_port=base, observer_base_port=observer_base, ekf_delay_s=0.0, speedup=2.0
     )
@@ -150,7 +150,7 @@ def test_observer_port_receives_telemetry_read_only() -> None:
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_mission_upload_and_auto_flight(flavour: str) -> None:
-    base = free_udp_base(1)
+    base = free_port_base(1)
     rtl_alt = ("RTL_ALT", 1000.0) if flavour == "ardupilot" else ("RTL_RETURN_ALT", 10.0)
     cfg = FleetConfig(
         count=1, flavour=flavour, base_port=base, ekf_delay_s=0.0, speedup=8.0, params=(rtl_alt,)
@@ -208,7 +208,7 @@ def test_mission_upload_and_auto_flight(flavour: str) -> None:
 def test_malformed_traffic_never_stops_the_vehicle() -> None:
     import socket
 
-    base = free_udp_base(1)
+    base = free_port_base(1)
     with Fleet(FleetConfig(count=1, base_port=base, ekf_delay_s=0.0)) as fleet:
         c = Client(base)
         try:
@@ -234,7 +234,7 @@ def test_malformed_traffic_never_stops_the_vehicle() -> None:
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_streamed_line_with_feed_forward_is_tracked_closely(flavour: str) -> None:
     """The agent's pattern: GLOBAL_INT position + velocity along a line at 10 Hz."""
-    base = free_udp_base(1)
+    base = free_port_base(1)
     cfg = FleetConfig(
         count=1,
         flavour=flavour,
