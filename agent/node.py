@@ -43,7 +43,6 @@ from agent.protocol import (
 )
 from agent.safety import SafetyMonitor
 from agent.zenoh_bus import ZenohBus
-from planner.ulmc import Braked
 
 __all__ = ["Node"]
 
@@ -257,7 +256,7 @@ class Node:
         reports = {u: ((s.x, s.y), s.t, (s.vx, s.vy)) for u, s in proto.states.items()}
         tel = flight.link.telemetry
         own_v = (tel.ve, tel.vn) if math.isfinite(tel.ve + tel.vn) else (0.0, 0.0)
-        lead, left = _plan_speed_and_left(proto, now)
+        lead, left = proto.leg.lead(now) or (None, None)
         out: list[Action] = []
         for peer, length in safety.check(
             here,
@@ -339,21 +338,3 @@ class Node:
 
 def _raise(e: Exception) -> list[Action]:
     raise e
-
-
-def _plan_speed_and_left(proto: SwarmProtocol, now: float) -> tuple[float | None, float | None]:
-    """The running plan's lead speed and what the lead has left of its leg, for the monitor.
-
-    The monitor brakes each end on the common profile and stops it at its
-    destination at the latest (``docs/interpretations.md``); at rest: ``None``.
-    """
-    leg = proto.leg
-    if leg.before is not None and now < leg.profile.t_dep:
-        leg = leg.before  # still braking into a leg that has not departed
-    if leg.start == leg.dest:
-        return None, None
-    prof = leg.profile
-    base = prof.base if isinstance(prof, Braked) else prof
-    s_now, rate = prof.progress(now)
-    s_end = prof.s_stop if isinstance(prof, Braked) else 1.0
-    return rate * base.length, max(0.0, s_end - s_now) * base.length

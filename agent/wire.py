@@ -6,7 +6,10 @@ its key, or whose own ids (``uav``, ``src``, ``root``, ``dst``) contradict the
 key's sender — so with access control on (only UAV ``i`` may put under
 ``uav/i/``), no UAV can speak for another. Whether the coordinator's
 messages come from the current coordinator is the protocol's check: the
-sender travels with the message.
+sender travels with the message. ``tp3_done`` is such a message: the root
+publishes it and the coordinator repeats it (so a root that drops out after
+TP3 does not stall the round), so its ``root`` is checked there, against
+the round's root and coordinator, not here.
 """
 
 from __future__ import annotations
@@ -80,8 +83,6 @@ def _own_ids(msg: Message) -> list[int]:
         return [msg.uav]
     if isinstance(msg, Event):
         return [] if msg.uav is None else [msg.uav]
-    if isinstance(msg, Tp3Done):
-        return [msg.root]
     if isinstance(msg, HelpRequest | HelpReply):
         return [msg.src]
     return []

@@ -61,6 +61,31 @@ class Leg:
         dx, dy = self.dest[0] - self.start[0], self.dest[1] - self.start[1]
         return (self.start[0] + s * dx, self.start[1] + s * dy), (rate * dx, rate * dy)
 
+    def lead(self, t: float) -> tuple[float, float] | None:
+        """The common profile's lead at ``t``: its speed and what it has left to fly (m/s, m).
+
+        Every UAV on the plan flies its share of the lead's motion, whether or
+        not its own leg moves (a UAV that keeps its spot is still on the plan
+        its neighbours fly), so the safety monitor bounds a neighbour's motion
+        by it. None when the profile is at rest.
+
+        Examples
+        --------
+        >>> p = Profile(0.0, 100.0, 10.0, 2.0)
+        >>> Leg((0.0, 0.0), (0.0, 0.0), p).lead(7.5)  # this UAV stays; the lead cruises
+        (10.0, 50.0)
+        >>> Leg((0.0, 0.0), (0.0, 0.0), p).lead(20.0) is None  # arrived
+        True
+        """
+        leg = self.before if self.before is not None and t < self.profile.t_dep else self
+        prof = leg.profile
+        base = prof.base if isinstance(prof, Braked) else prof
+        s_now, rate = prof.progress(t)
+        if not rate > 0:
+            return None
+        s_end = prof.s_stop if isinstance(prof, Braked) else 1.0
+        return rate * base.length, max(0.0, s_end - s_now) * base.length
+
     def braked(self, t: float) -> Leg:
         """This leg stopped from time ``t`` on, along the same line and common profile."""
         if self.before is not None and t < self.profile.t_dep:

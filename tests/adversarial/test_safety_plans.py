@@ -42,6 +42,8 @@ PLANS = {
     "open along": (chain(40.0, 0.0), chain(65.0, 0.0, (200.0, 0.0))),
     # the edges close from 65 to 40 m along the flight
     "close along": (chain(65.0, 0.0), chain(40.0, 0.0, (200.0, 0.0))),
+    # UAV 0 keeps its spot (its own leg is still) while the others open out from it
+    "one stays": (chain(40.0, 0.0), chain(65.0, 0.0)),
     # a line east turns into a line north, 65 m edges at both ends (shorter between)
     "turn": (chain(65.0, 0.0), chain(65.0, math.pi / 2, (150.0, -100.0))),
     # opens sideways: 40 m east-west to 65 m, while moving north

@@ -5,7 +5,17 @@ from __future__ import annotations
 import pytest
 
 from agent.errors import RemoteProtocolError
-from agent.messages import Alarm, Command, Decision, HelpRequest, KmaBid, State, TargetStatus
+from agent.messages import (
+    Alarm,
+    Command,
+    Decision,
+    Event,
+    HelpRequest,
+    KmaBid,
+    State,
+    TargetStatus,
+    Tp3Done,
+)
 from agent.protocol import Hold, Phase, Publish
 from planner import Topology
 
@@ -98,6 +108,17 @@ def test_unknown_ids_and_strangers_are_refused() -> None:
         p.receive(KmaBid(r=1, uav=9, disturbed=0, distance=1.0), h.now)
     with pytest.raises(RemoteProtocolError, match="not a neighbour"):
         p.receive(HelpRequest(r=1, req=1, src=3, dst=0, aim_x=0, aim_y=0, src_x=0, src_y=0), h.now)
+
+
+def test_a_tp3_result_comes_from_its_root_or_the_coordinator_only() -> None:
+    """The wire lets any UAV carry a ``tp3_done`` (the coordinator repeats it); the protocol judges."""
+    h = line()
+    p = h.protos[1]
+    msg = Tp3Done(r=1, root=2, ok=True)
+    for sender, refused in ((3, True), (2, False), (0, False)):  # a stranger, the root, the coordinator
+        out = p.receive(msg, h.now, sender=sender)
+        events = [a.msg for a in out if isinstance(a, Publish) and isinstance(a.msg, Event)]
+        assert any(e.code == "refused" for e in events) is refused, (sender, events)
 
 
 def test_submissions_outside_the_area_duplicates_and_id_clashes() -> None:
