@@ -318,12 +318,15 @@ class _Motion:
         self.p = p
         self.delay = delay
         self.offset = offset
-        self.speed = math.hypot(*v)
-        self.u = (v[0] / self.speed, v[1] / self.speed) if self.speed > 0 else (0.0, 0.0)
-        lead = max(self.speed, profile_speed or 0.0)
+        speed = math.hypot(*v)
+        lead = max(speed, profile_speed or 0.0)
         # on a common profile every leg stops together: a slow leg brakes gently
-        share = self.speed / lead if lead > 0 else 1.0
+        share = speed / lead if lead > 0 else 1.0
         self.decel = a * share
+        if not self.decel > 0:
+            speed = 0.0  # a crawl so slow its braking underflows: at rest (the pad covers it)
+        self.speed = speed
+        self.u = (v[0] / speed, v[1] / speed) if speed > 0 else (0.0, 0.0)
         cap = self.speed if v_cap is None else max(self.speed, v_cap * share)
         moving = self.speed > 0
         self.t_ramp = min(delay, (cap - self.speed) / self.decel) if moving else 0.0

@@ -239,6 +239,9 @@ reports = st.one_of(
     a_max=st.one_of(st.none(), st.floats(0.1, 10.0)),
     profile=st.one_of(st.none(), st.floats()),
 )
+# found by this test: a crawl of 2.7e-236 m/s beside a huge profile speed, whose braking underflowed
+@example(own=(0.0, 0.0), own_v=(0.0, 2.7e-236), rep=((0.0, 0.0), 0.0), now=0.0, a_max=0.125,
+         profile=1.2e87)  # fmt: skip
 def test_the_monitor_never_raises(
     own: tuple[float, float],
     own_v: tuple[float, float],

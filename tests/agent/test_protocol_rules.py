@@ -111,11 +111,12 @@ def test_unknown_ids_and_strangers_are_refused() -> None:
 
 
 def test_a_tp3_result_comes_from_its_root_or_the_coordinator_only() -> None:
-    """The wire lets any UAV carry a ``tp3_done`` (the coordinator repeats it); the protocol judges."""
+    """The coordinator repeats its root's ``tp3_done``: the protocol judges who may send one."""
     h = line()
     p = h.protos[1]
     msg = Tp3Done(r=1, root=2, ok=True)
-    for sender, refused in ((3, True), (2, False), (0, False)):  # a stranger, the root, the coordinator
+    # a stranger, the root, the coordinator
+    for sender, refused in ((3, True), (2, False), (0, False)):
         out = p.receive(msg, h.now, sender=sender)
         events = [a.msg for a in out if isinstance(a, Publish) and isinstance(a.msg, Event)]
         assert any(e.code == "refused" for e in events) is refused, (sender, events)
