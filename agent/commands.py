@@ -91,12 +91,32 @@ class Microservices:
                 self._cond.wait(min(left, 0.1))
             return self._acks.pop(command)
 
-    def set_mode(self, custom_mode: int, timeout_s: float = 5.0) -> None:
-        """DO_SET_MODE, then wait until the heartbeat shows the mode."""
+    def set_mode(self, custom_mode: int, timeout_s: float = 5.0, *, again_s: float = 3.0) -> None:
+        """DO_SET_MODE, then wait until the heartbeat shows the mode.
+
+        While the vehicle is disarmed the command is sent again every
+        ``again_s`` until the mode shows: ArduCopter, once initialised after
+        boot, switches to its start-up mode by itself and undoes a GUIDED it
+        has just accepted (``FIELD-NOTES.md``). Armed, it is sent once: a mode
+        that does not show may be the operator's, and the operator wins.
+        """
         if self.flavour is None:
             raise LinkError(f"system {self.sysid}: no heartbeat yet")
-        self.command(mav.MAV_CMD_DO_SET_MODE, self.flavour.set_mode_params(custom_mode))
-        self.wait_for(lambda t: t.custom_mode == custom_mode, timeout_s, f"mode {custom_mode}")
+        params = self.flavour.set_mode_params(custom_mode)
+        deadline = self.clock() + timeout_s
+        while True:
+            self.command(mav.MAV_CMD_DO_SET_MODE, params)
+            left = deadline - self.clock()
+            wait = min(left, again_s) if not self._telemetry.armed else left
+            try:
+                self.wait_for(lambda t: t.custom_mode == custom_mode, max(0.0, wait), "")
+                return
+            except LinkError:
+                if self.clock() >= deadline or self._telemetry.armed:
+                    raise LinkError(
+                        f"system {self.sysid} did not reach mode {custom_mode} "
+                        f"within {timeout_s:g} s"
+                    ) from None
 
     def last_statustext(self, since: float) -> str | None:
         """The most recent STATUSTEXT received after ``since`` (the reason for a refusal)."""

@@ -18,7 +18,15 @@ from rich.live import Live
 from rich.measure import Measurement
 from rich.table import Table
 
-from agent.messages import Command, Decision, Event, Reconfigure, TargetStatus, TargetSubmit
+from agent.messages import (
+    MAX_COUNT,
+    Command,
+    Decision,
+    Event,
+    Reconfigure,
+    TargetStatus,
+    TargetSubmit,
+)
 from gcs.record import Recorder
 from gcs.session import GcsError, Session, SwarmInfo
 from gcs.view import SwarmView, TopologyTimeline, snapshot
@@ -514,13 +522,21 @@ def _leave(session: Session, args: argparse.Namespace) -> int:
     return 0
 
 
-def _reconfigure(session: Session, args: argparse.Namespace) -> int:
-    msg = Reconfigure(
-        edges=read_topology(args.topology),
-        method=args.method,
-        positions=read_positions(args.positions) if args.positions else [],
-        request=random.randrange(1, 1 << 62),
+def reconfigure_message(topology: str, method: str, positions: str | None = None) -> Reconfigure:
+    """The request ``tpmp gcs reconfigure`` sends: Ẽ' from a file, a fresh request id.
+
+    The id stays within the counters every agent accepts (``MAX_COUNT``, JSON-safe).
+    """
+    return Reconfigure(
+        edges=read_topology(topology),
+        method=method,
+        positions=read_positions(positions) if positions else [],
+        request=random.randrange(1, MAX_COUNT),
     )
+
+
+def _reconfigure(session: Session, args: argparse.Namespace) -> int:
+    msg = reconfigure_message(args.topology, args.method, args.positions)
     t0 = time.time()
     _send(session, msg)
     change = _await_change(session, args.timeout, "reconfiguration", "reconfigure_refused")

@@ -32,10 +32,30 @@ from gcs.session import SwarmInfo
 __all__ = ["GroundTruth", "LocalSwarm", "free_port_base"]
 
 
+def _ephemeral_range() -> tuple[int, int]:
+    """The ports the kernel hands out to outgoing connections (Linux's file; else IANA's)."""
+    try:
+        text = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text()
+        lo, hi = (int(v) for v in text.split())
+    except (OSError, ValueError):
+        return 49152, 65535
+    return lo, hi
+
+
 def free_port_base(n: int, kind: int = socket.SOCK_DGRAM) -> int:
-    """A port p such that p .. p+n-1 are free on 127.0.0.1 right now (UDP or TCP)."""
+    """A port p such that p .. p+n-1 are free on 127.0.0.1 right now (UDP or TCP).
+
+    Chosen below the kernel's ephemeral range where there is room: a port in
+    it that is free now may be taken by any outgoing connection before the
+    process meant to listen there starts (a swarm's reserve agent, started
+    minutes later, found its Zenoh port taken by a peer's connection).
+    """
+    lo, hi = _ephemeral_range()
+    low, high = (10000, lo) if lo - 10000 >= 4 * n + 1000 else (max(1024, hi + 1), 65535)
+    if high - low < n + 1:
+        low, high = 10000, 65535
     for _ in range(200):
-        base = random.randrange(20000, 60000 - n)
+        base = random.randrange(low, high - n)
         socks = []
         try:
             for p in range(base, base + n):

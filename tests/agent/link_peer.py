@@ -98,6 +98,8 @@ class Peer:
         """The fence items uploaded (MISSION_ITEM_INT of mission_type FENCE)."""
         self.fence_enabled = False
         self.refuse_fence = False
+        self.undo_mode_sets = 0
+        """Accept this many DO_SET_MODE and undo each at once (ArduCopter's start-up revert)."""
         self.params: dict[str, float] = {"FENCE_TYPE": 7, "FENCE_RADIUS": 300, "FENCE_ALT_MAX": 100}
         """ArduCopter's fence defaults, read and written by PARAM_REQUEST_READ / PARAM_SET."""
         self._fence_count = 0
@@ -217,7 +219,10 @@ class Peer:
                 else:
                     self.armed = msg.param1 == 1
             elif msg.command == mav.MAV_CMD_DO_SET_MODE:
-                self.custom_mode = int(msg.param2)
+                if self.undo_mode_sets > 0:  # accepted, then undone before any heartbeat shows it
+                    self.undo_mode_sets -= 1
+                else:
+                    self.custom_mode = int(msg.param2)
             elif msg.command == mav.MAV_CMD_DO_FENCE_ENABLE:
                 self.fence_enabled = msg.param1 == 1
             to = self.ack_to or (msg.get_srcSystem(), msg.get_srcComponent())

@@ -142,6 +142,25 @@ def test_acks_are_matched_on_command_and_target(links: list[MavlinkLink | Peer],
         link.command(mav.MAV_CMD_DO_SET_MODE, (1, 5), timeout_s=1.0, retries=2)
 
 
+def test_a_mode_undone_on_the_ground_is_set_again_but_never_when_armed(
+    links: list[MavlinkLink | Peer], port: int
+) -> None:
+    """ArduCopter undoes a GUIDED set in its first seconds; armed, the mode may be the operator's."""
+    link, peer = pair(links, port)
+    wait_until(lambda: link.flavour is not None, 5, "heartbeat")
+    t0 = time.monotonic()
+    peer.undo_mode_sets = 1
+    link.set_mode(4, 10.0, again_s=1.0)
+    assert peer.custom_mode == 4
+    assert peer.commands(t0).count(mav.MAV_CMD_DO_SET_MODE) == 2
+    peer.armed, peer.undo_mode_sets = True, 1
+    wait_until(lambda: link.telemetry.armed, 5, "armed in the heartbeat")
+    t1 = time.monotonic()
+    with pytest.raises(LinkError, match="did not reach mode 5 within 2 s"):
+        link.set_mode(5, 2.0, again_s=0.5)
+    assert peer.commands(t1).count(mav.MAV_CMD_DO_SET_MODE) == 1
+
+
 def test_arming_refused_is_retried_with_the_reason(
     links: list[MavlinkLink | Peer], port: int, caplog: pytest.LogCaptureFixture
 ) -> None:
