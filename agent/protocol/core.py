@@ -130,7 +130,7 @@ class SwarmProtocol(Inputs):
         in_air = self.st.motion in _FLYING and self.st.membership is not Membership.LEFT
         if (
             in_air
-            and len(self.cfg.topology) > 1
+            and len(self.configured) > 1
             and now - self.last_peer_heard > tm.alone_timeout_s
         ):
             out += self._alone(now)

@@ -204,7 +204,7 @@ class Inbox(Participant):
         self.alive.add(msg.uav)
         self.last_peer_heard = now
         out: list[Action] = []
-        if (msg.epoch > 0 or msg.version > 0) and msg.uav in self.cfg.topology.ids:
+        if (msg.epoch > 0 or msg.version > 0) and msg.uav in self.configured:
             out += self._duplicate(now, "the swarm is already flying")
         for m in self.confirmed_leaves():
             out += self._member_gone(m.uav, (m.x, m.y), now, f"leaves ({m.reason})")

@@ -172,6 +172,8 @@ class SwarmView:
     def __init__(self, config: SwarmConfig, me: int, *, now: float, join: bool) -> None:
         self.cfg = config
         self.topo: Topology = config.topology
+        self.configured = frozenset(self.topo.ids)
+        """The configured members of Ẽ (built once: the config's topology is built per call)."""
         self.known = frozenset(u.id for u in config.uavs)
         if me not in self.known:
             raise ValueError(f"UAV {me} is not in the swarm")
