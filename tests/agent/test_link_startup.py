@@ -145,7 +145,7 @@ def test_acks_are_matched_on_command_and_target(links: list[MavlinkLink | Peer],
 def test_a_mode_undone_on_the_ground_is_set_again_but_never_when_armed(
     links: list[MavlinkLink | Peer], port: int
 ) -> None:
-    """ArduCopter undoes a GUIDED set in its first seconds; armed, the mode may be the operator's."""
+    """ArduCopter undoes a GUIDED set in its first seconds; armed, a mode may be the operator's."""
     link, peer = pair(links, port)
     wait_until(lambda: link.flavour is not None, 5, "heartbeat")
     t0 = time.monotonic()
