@@ -10,7 +10,9 @@ and the formation must lie in the operating area. See ``config/demo.toml``.
 
 from __future__ import annotations
 
+import logging
 import math
+import stat
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
@@ -35,7 +37,10 @@ __all__ = [
     "load",
     "parse",
     "parse_zenoh",
+    "signing_key",
 ]
+
+log = logging.getLogger("tpmp.config")
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,6 +77,8 @@ class UavConfig:
     """A reserve airframe: not in the initial Ẽ; it joins with ``tpmp agent --join``."""
     baud: int = DEFAULT_BAUD
     """Baud rate of a serial ``mavlink`` device named without one."""
+    signing_key_file: str | None = None
+    """This airframe's MAVLink 2 signing key (32 bytes, hex), overriding the swarm's."""
 
     def __post_init__(self) -> None:
         if not self.address:
@@ -322,7 +329,18 @@ _KNOWN = {
         "command_window_s",
     },
     "timing": set(Timing.__dataclass_fields__),
-    "uav": {"id", "sysid", "mavlink", "x", "y", "zenoh_listen", "address", "reserve", "baud"},
+    "uav": {
+        "id",
+        "sysid",
+        "mavlink",
+        "x",
+        "y",
+        "zenoh_listen",
+        "address",
+        "reserve",
+        "baud",
+        "signing_key_file",
+    },
     "mavlink": set(LinkConfig.__dataclass_fields__),
 }
 
@@ -371,11 +389,7 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
         ):
             raise ConfigError(f"swarm.edges[{i}]: expected [id, id], got {e!r}")
         edges.append((e[0], e[1]))
-    key_file = _get(
-        s, "signing_key_file", "swarm", str, default_of(SwarmConfig, "signing_key_file")
-    )
-    if key_file is not None and base_dir is not None and not Path(key_file).is_absolute():
-        key_file = str(base_dir / key_file)
+    key_file = _path(s, "signing_key_file", "swarm", base_dir)
 
     t = _get(data, "timing", "config", dict, {})
     _unknown(t, "timing", "timing")
@@ -405,6 +419,7 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
                 address=_get(u, "address", where, str, default_of(UavConfig, "address")),
                 reserve=_get(u, "reserve", where, bool, default_of(UavConfig, "reserve")),
                 baud=baud,
+                signing_key_file=_path(u, "signing_key_file", where, base_dir),
             )
         )
     if not uavs:
@@ -462,6 +477,61 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
     if outside:
         raise ConfigError(f"uav: formation positions of {outside} lie outside swarm.area")
     return cfg
+
+
+def _path(d: Mapping[str, Any], key: str, where: str, base_dir: Path | None) -> str | None:
+    """An optional file name, relative to the configuration file's folder."""
+    v: str | None = _get(d, key, where, str, None)
+    if v is not None and not v:
+        raise ConfigError(f"{where}.{key}: empty file name")
+    if v is not None and base_dir is not None and not Path(v).is_absolute():
+        v = str(base_dir / v)
+    return v
+
+
+def signing_key(cfg: SwarmConfig, uav_id: int) -> bytes | None:
+    """The MAVLink 2 signing key of UAV ``uav_id``'s link: its own, else the swarm's, else None.
+
+    Read and checked when that UAV's agent starts, not in :func:`parse`: an airframe
+    holds only its own key file, while every node loads the whole swarm file. A file
+    that is missing, unreadable or not 64 hex digits is a :class:`ConfigError` naming
+    the key; one that others than its owner may read or write gets a warning (the
+    agent goes on: the operator may have reasons, but should know).
+    """
+    uav = cfg.uav(uav_id)
+    index = cfg.uavs.index(uav)
+    where, name = (
+        (f"uav[{index}].signing_key_file", uav.signing_key_file)
+        if uav.signing_key_file is not None
+        else ("swarm.signing_key_file", cfg.signing_key_file)
+    )
+    if name is None:
+        return None
+    p = Path(name)
+    try:
+        mode = p.stat().st_mode
+        text = p.read_text(encoding="ascii", errors="strict")
+    except OSError as e:
+        raise ConfigError(f"{where}: cannot read {p}: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{where}: {p} is not 64 hex digits (a 32-byte key)") from None
+    digits = text.strip()
+    if len(digits) != 64:
+        raise ConfigError(
+            f"{where}: {p} holds {len(digits)} characters, not 64 hex digits (a 32-byte key)"
+        )
+    try:
+        key = bytes.fromhex(digits)
+    except ValueError:
+        raise ConfigError(f"{where}: {p} is not 64 hex digits (a 32-byte key)") from None
+    if mode & (stat.S_IROTH | stat.S_IWOTH):
+        log.warning(
+            "%s: %s is readable or writable by every user (mode %o): chmod 600 it",
+            where,
+            p,
+            stat.S_IMODE(mode),
+        )
+    return key
 
 
 def _link(m: Mapping[str, Any]) -> LinkConfig:

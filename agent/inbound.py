@@ -129,7 +129,21 @@ class Inbound:
         self, frame: bytes, addr: Address | None, udpin: UdpInTransport | None
     ) -> None:
         sysid, comp, msgid, signed = _header(frame)
-        self.stats["bad_signature" if signed else "unsigned"] += 1
+        reason = "bad_signature" if signed else "unsigned"
+        self.stats[reason] += 1
+        n = self.stats[reason]
+        if n & (n - 1) == 0:  # the 1st, 2nd, 4th, 8th ...: a flood costs a few lines
+            log.warning(
+                "%s: refused %d %s frame(s) so far (latest: system %d component %d message %d "
+                "from %s)",
+                self.url,
+                n,
+                "badly signed or replayed" if signed else "unsigned",
+                sysid,
+                comp,
+                msgid,
+                f"{addr[0]}:{addr[1]}" if addr is not None else "the link",
+            )
         if (
             not signed
             and self.provision_signing

@@ -18,11 +18,10 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any, Literal
 
-from agent.config import SwarmConfig
-from agent.errors import LinkError, LocalProtocolError, RemoteProtocolError
+from agent.config import SwarmConfig, signing_key
+from agent.errors import ConfigError, LinkError, LocalProtocolError, RemoteProtocolError
 from agent.flight import Flight
 from agent.mavlink_link import MavlinkLink, open_link
 from agent.messages import Bounds, Event, SubmitReply
@@ -81,13 +80,11 @@ class Node:
     def run(self) -> int:
         """Run the agent; returns an exit status."""
         cfg = self.cfg
-        key = None
-        if cfg.signing_key_file:
-            try:
-                key = bytes.fromhex(Path(cfg.signing_key_file).read_text().strip())
-            except (OSError, ValueError) as e:
-                log.error("cannot read the signing key %s: %s", cfg.signing_key_file, e)
-                return 2
+        try:
+            key = signing_key(cfg, self.me)  # this UAV's own key, else the swarm's
+        except ConfigError as e:
+            log.error("%s", e)
+            return 2
         inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
         try:
             bus = ZenohBus(cfg, self.me, inbox)

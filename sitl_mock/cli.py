@@ -172,6 +172,12 @@ def _config(args: argparse.Namespace) -> FleetConfig:
     kwargs.update({k: v for k, v in flags.items() if v is not None})
     if args.signing_key:
         kwargs["signing"] = SigningConfig.from_hex(args.signing_key, args.allow_unsigned)
+    if args.allow_unsigned is not None and "vehicle_signing" in kwargs:
+        allowed = frozenset(args.allow_unsigned)
+        kwargs["vehicle_signing"] = tuple(
+            None if s is None else replace(s, allow_unsigned=allowed)
+            for s in kwargs["vehicle_signing"]
+        )
     env = {
         "wind_ned_m_s": args.wind,
         "gust_m_s": args.gust,
@@ -181,9 +187,12 @@ def _config(args: argparse.Namespace) -> FleetConfig:
     env = {k: v for k, v in env.items() if v is not None}
     if env:
         kwargs["environment"] = replace(kwargs.get("environment", Environment()), **env)
-    config = FleetConfig(**{k: v for k, v in kwargs.items() if k != "positions"})
+    per_vehicle = ("positions", "vehicle_signing")
+    config = FleetConfig(**{k: v for k, v in kwargs.items() if k not in per_vehicle})
     if "positions" in kwargs:
         config = replace(config, positions=tuple(kwargs["positions"])[: config.count])
+    if "vehicle_signing" in kwargs:
+        config = replace(config, vehicle_signing=tuple(kwargs["vehicle_signing"])[: config.count])
     return config
 
 

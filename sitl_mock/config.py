@@ -42,6 +42,10 @@ class FleetConfig:
     """If set, the fault-injection control endpoint listens on 127.0.0.1:control_port."""
     host: str = "127.0.0.1"
     signing: SigningConfig | None = None
+    """MAVLink 2 signing for every vehicle (None: unsigned), unless a vehicle has its own."""
+    vehicle_signing: tuple[SigningConfig | None, ...] = ()
+    """Per-vehicle signing, overriding ``signing`` where not None (one entry per vehicle, or
+    empty): each airframe's own key, as a swarm provisions them."""
     speedup: float = 1.0
     """Simulated seconds per wall-clock second."""
     ekf_delay_s: float = 40.0
@@ -112,6 +116,10 @@ class FleetConfig:
             raise ValueError("telemetry_hz must be in (0, 50] and physics_hz in [10, 400]")
         if self.positions and len(self.positions) != self.count:
             raise ValueError(f"{len(self.positions)} positions given for {self.count} vehicles")
+        if self.vehicle_signing and len(self.vehicle_signing) != self.count:
+            raise ValueError(
+                f"{len(self.vehicle_signing)} signing entries given for {self.count} vehicles"
+            )
         top = max(self.base_port, self.observer_base_port or 0) + self.count
         if self.base_port < 1 or top > 65536:
             raise ValueError("port range out of bounds")
@@ -120,6 +128,11 @@ class FleetConfig:
     def serves_pty(self) -> bool:
         """Whether vehicles are also served on pseudo-terminals."""
         return self.pty or self.pty_dir is not None
+
+    def signing_of(self, i: int) -> SigningConfig | None:
+        """Vehicle ``i``'s signing: its own key if it has one, else the fleet's."""
+        own = self.vehicle_signing[i] if i < len(self.vehicle_signing) else None
+        return own if own is not None else self.signing
 
     def start_positions(self) -> tuple[tuple[float, float], ...]:
         """(north, east) offsets from home of every vehicle."""
@@ -169,7 +182,8 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     ``home = [lat, lon, alt]``, ``signing_key``
     (hex), ``[environment]`` (``wind_ned_m_s``, ``gust_m_s``, ``gps_noise_m``,
     ``seed``), ``[params]`` (name = value) and ``[[vehicle]]`` tables with
-    either ``north_m``/``east_m`` or ``lat``/``lon``.
+    either ``north_m``/``east_m`` or ``lat``/``lon``, and optionally that vehicle's
+    own ``signing_key`` (hex), which overrides the fleet-wide one.
     """
     doc = tomllib.loads(Path(path).read_text())
     out: dict[str, Any] = {}
@@ -194,15 +208,29 @@ def load_toml(path: str | Path) -> dict[str, Any]:
             raise ValueError(f"{path}: bad key {key!r}: {exc}") from exc
     if "vehicle" in doc:
         home = out.get("home", DEFAULT_HOME)
-        out["positions"] = tuple(_position(home, v, path) for v in doc["vehicle"])
+        vehicles = doc["vehicle"]
+        out["positions"] = tuple(_position(home, v, path) for v in vehicles)
         out.setdefault("count", len(out["positions"]))
+        keys = tuple(_vehicle_signing(v, i, path) for i, v in enumerate(vehicles))
+        if any(k is not None for k in keys):
+            out["vehicle_signing"] = keys
     return out
 
 
+def _vehicle_signing(entry: dict[str, Any], i: int, path: str | Path) -> SigningConfig | None:
+    if "signing_key" not in entry:
+        return None
+    try:
+        return SigningConfig.from_hex(str(entry["signing_key"]))
+    except ValueError as exc:  # the key itself is never echoed
+        raise ValueError(f"{path}: [[vehicle]] {i}: bad signing_key: {exc}") from None
+
+
 def _position(home: GeoPoint, entry: dict[str, Any], path: str | Path) -> tuple[float, float]:
-    if set(entry) == {"north_m", "east_m"}:
+    keys = set(entry) - {"signing_key"}
+    if keys == {"north_m", "east_m"}:
         return float(entry["north_m"]), float(entry["east_m"])
-    if set(entry) == {"lat", "lon"}:
+    if keys == {"lat", "lon"}:
         n, e, _ = ned_from_geo(home, float(entry["lat"]), float(entry["lon"]), home.alt_m)
         return n, e
-    raise ValueError(f"{path}: [[vehicle]] needs north_m/east_m or lat/lon, got {sorted(entry)}")
+    raise ValueError(f"{path}: [[vehicle]] needs north_m/east_m or lat/lon, got {sorted(keys)}")

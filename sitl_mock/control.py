@@ -113,6 +113,9 @@ class ControlServer:
             "booted": self.fleet.booted(i),
             "tcp_port": self.fleet.tcp_port(i),
             "pty": self.fleet.pty_path(i),
+            "udp_port": self.fleet.vehicle_port(i),
+            "signed": self.fleet.signed(i),
+            "stats": self.fleet.stats(i),
         }
 
 

@@ -120,7 +120,7 @@ class Fleet:
                     i + 1,
                     (config.host, config.base_port + i),
                     observer,
-                    config.signing,
+                    config.signing_of(i),
                     tcp_port=tcp,
                     pty=config.serves_pty,
                 )
@@ -325,6 +325,11 @@ class Fleet:
                 return False
             slot.protocol.apply_stream_param(name)
             return True
+
+    def signed(self, i: int) -> bool:
+        """Whether vehicle ``i`` enforces MAVLink 2 signing (has a key) now."""
+        with self._lock:
+            return self._slots[i].endpoint.signed
 
     def stats(self, i: int) -> dict[str, int]:
         """Drop and refusal counters of vehicle ``i`` (endpoint and protocol)."""
