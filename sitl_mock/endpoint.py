@@ -15,7 +15,8 @@ Replies go to the sender only, on its link. Frames are cut by hand (datagrams
 whole, byte streams incrementally), so a corrupt frame costs only itself:
 every decode error is caught, counted and logged, never raised. With a signing
 key, unsigned frames (except the allowed message ids), wrongly signed and
-replayed frames are dropped by pymavlink's signature check and counted here,
+replayed frames are dropped by pymavlink's signature check (in the firmware's
+order: a bad signature never moves a stream's timestamp) and counted here,
 silently as the firmware does; everything sent is signed. SETUP_SIGNING can
 install, replace or (all zeros) remove the key at run time.
 """
@@ -69,6 +70,28 @@ class SigningConfig:
         return cls(key, frozenset(allow_unsigned))
 
 
+class _Codec(mavlink.MAVLink):  # type: ignore[misc]
+    """pymavlink's codec with the firmware's order of signing checks.
+
+    pymavlink records a stream's timestamp before it compares the signature, so
+    one badly signed frame with a future timestamp would make the key holder's
+    frames on that (link id, system, component) stream look replayed. The C
+    library the firmware uses compares the signature first; so does this: a
+    refused frame leaves the stream's timestamp as it was.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        before = self.signing.stream_timestamps.get(stream)
+        ok = bool(super().check_signature(msgbuf, srcSystem, srcComponent))
+        if not ok:
+            if before is None:
+                self.signing.stream_timestamps.pop(stream, None)
+            else:
+                self.signing.stream_timestamps[stream] = before
+        return ok
+
+
 def split_frames(data: bytes) -> tuple[list[bytes], int]:
     """Cut a datagram into MAVLink 1/2 frames; returns the frames and junk byte count."""
     frames, junk, rest = split_stream(data)
@@ -109,7 +132,7 @@ class Endpoint:
                 self.tcp.close()
             self.sock.close()
             raise
-        self.mav = mavlink.MAVLink(None, sysid, 1)
+        self.mav = _Codec(None, sysid, 1)
         self.signed = False
         self._allow_unsigned: frozenset[int] | None = None
         if signing is not None:

@@ -19,13 +19,18 @@ _SIGNING_EPOCH_S = 1_420_070_400
 class Stranger:
     """One UDP socket aimed at ``127.0.0.1:port``; ``key`` None sends unsigned frames.
 
-    Each stranger signs on its own ``link_id``: pymavlink (and so the mock)
-    records a stream's timestamp before it checks the signature, so a badly
-    signed frame on a stream would make later good frames on it look replayed.
+    Signed frames go out on stream (``link_id``, ``sysid``, 190), timestamped from
+    the wall clock plus ``ahead_s``.
     """
 
     def __init__(
-        self, port: int, *, key: bytes | None = None, sysid: int = 250, link_id: int = 7
+        self,
+        port: int,
+        *,
+        key: bytes | None = None,
+        sysid: int = 250,
+        link_id: int = 7,
+        ahead_s: float = 0.0,
     ) -> None:
         self.dest = ("127.0.0.1", port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -36,7 +41,7 @@ class Stranger:
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = link_id
-            self.mav.signing.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 100_000)
+            self.mav.signing.timestamp = int((time.time() + ahead_s - _SIGNING_EPOCH_S) * 1e5)
         self.parser = mav.MAVLink(None)  # no key: reads the vehicle's signed frames unchecked
 
     @property

@@ -172,6 +172,29 @@ def test_a_mock_vehicle_takes_only_its_own_key() -> None:
                 right.close()
 
 
+@pytest.mark.timeout(60)
+def test_a_badly_signed_frame_does_not_block_the_key_holders_stream() -> None:
+    """As in the firmware's C library: the signature is checked before the timestamp is kept."""
+    base = free_port_base(1)
+    cfg = FleetConfig(count=1, base_port=base, ekf_delay_s=0.0, signing=SigningConfig(KEY_A))
+    request = (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    with Fleet(cfg) as fleet:
+        # The forger claims the key holder's stream, an hour ahead of its clock.
+        forger = Stranger(fleet.vehicle_port(0), key=KEY_B, link_id=4, ahead_s=3600.0)
+        holder = Stranger(fleet.vehicle_port(0), key=KEY_A, link_id=4)
+        try:
+            for _ in range(3):
+                forger.command(1, *request)
+            assert not forger.acks(request[0], 0.5)
+            assert fleet.stats(0)["bad_signature"] == 3
+            holder.command(1, *request)
+            assert holder.acks(request[0], 2.0), "the forger's timestamp blocked the key holder"
+            assert fleet.stats(0)["bad_signature"] == 3
+        finally:
+            forger.close()
+            holder.close()
+
+
 @pytest.mark.timeout(30)
 def test_the_link_logs_refused_frames_sparingly(caplog: pytest.LogCaptureFixture) -> None:
     port = free_port_base(1)
