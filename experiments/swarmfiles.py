@@ -123,7 +123,7 @@ def write_swarm_files(
     fleet = [(u, False) for u in sorted(scenario.uavs, key=lambda u: u.id)]
     fleet += [(u, True) for u in reserves]
     for i, (u, reserve) in enumerate(fleet):
-        key = signing_key_path(signing, u.id) if signing is not None else None
+        key = signing_key_path(signing.resolve(), u.id) if signing is not None else None
         lines += [
             "[[uav]]",
             f"id = {u.id}",
