@@ -29,7 +29,7 @@ from agent.tlog import Tlog
 from agent.transports import Address, Framer, Transport, UdpInTransport
 from agent.urls import Url
 
-__all__ = ["HEARTBEAT_TIMEOUT_S", "ONBOARD_COMPUTER", "REBOOT_BACKSTEP_MS", "Inbound"]
+__all__ = ["HEARTBEAT_TIMEOUT_S", "ONBOARD_COMPUTER", "REBOOT_BACKSTEP_MS", "Codec", "Inbound"]
 
 log = logging.getLogger("tpmp.mavlink")
 
@@ -41,6 +41,29 @@ REBOOT_BACKSTEP_MS = 5000
 
 ONBOARD_COMPUTER = mav.MAV_COMP_ID_ONBOARD_COMPUTER
 """Our MAVLink component id (191): a companion computer, as MAVSDK and mavlink-router expect."""
+
+
+class Codec(mav.MAVLink):  # type: ignore[misc]
+    """pymavlink's MAVLink 2 codec, checking signatures in the firmware's order.
+
+    pymavlink keeps a stream's timestamp before it compares the signature, so
+    one badly signed frame naming the autopilot's stream with a future
+    timestamp (a stranger's, before ``udpin`` locks onto the autopilot) made
+    every real frame after it look replayed: the link never connected. The C
+    library compares the signature first; so does this, leaving the stream's
+    timestamp as it was when a frame is refused.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        before = self.signing.stream_timestamps.get(stream)
+        ok = bool(super().check_signature(msgbuf, srcSystem, srcComponent))
+        if not ok:
+            if before is None:
+                self.signing.stream_timestamps.pop(stream, None)
+            else:
+                self.signing.stream_timestamps[stream] = before
+        return ok
 
 
 def _header(frame: bytes) -> tuple[int, int, int, bool]:

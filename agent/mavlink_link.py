@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 from agent.autopilots import Autopilot
 from agent.commands import Microservices
 from agent.errors import LinkError
-from agent.inbound import HEARTBEAT_TIMEOUT_S, ONBOARD_COMPUTER, Inbound
+from agent.inbound import HEARTBEAT_TIMEOUT_S, ONBOARD_COMPUTER, Codec, Inbound
 from agent.params import ParamGuard
 from agent.streams import DataStream, StreamKeeper
 from agent.telemetry import Telemetry
@@ -96,7 +96,7 @@ class MavlinkLink(Inbound, Microservices):
         except (OSError, ValueError) as e:  # pyserial's SerialException is an OSError
             raise LinkError(f"cannot open MAVLink link {self.url}: {e}") from e
         self.tlog = Tlog(tlog, wall_clock=wall_clock) if tlog else None
-        self.mav = mav.MAVLink(self, srcSystem=sysid, srcComponent=ONBOARD_COMPUTER)
+        self.mav = Codec(self, srcSystem=sysid, srcComponent=ONBOARD_COMPUTER)
         self.signing_key = signing_key
         self.provision_signing = provision_signing and signing_key is not None
         if signing_key is not None:

@@ -196,6 +196,26 @@ def test_a_badly_signed_frame_does_not_block_the_key_holders_stream() -> None:
 
 
 @pytest.mark.timeout(30)
+def test_a_forged_heartbeat_before_the_lock_does_not_lock_the_agent_out() -> None:
+    """A stranger's badly signed heartbeat on the autopilot's stream, an hour ahead."""
+    port = free_port_base(1)
+    link = MavlinkLink(f"udpin://127.0.0.1:{port}", 1, signing_key=KEY_A)
+    forger = Stranger(port, key=KEY_B, sysid=1, link_id=0, ahead_s=3600.0)
+    forger.mav.srcComponent = 1
+    peer: Peer | None = None
+    try:
+        forger.send(forger.mav.heartbeat_encode(2, 3, 0, 0, 4))
+        wait_until(lambda: link.stats["bad_signature"] == 1, 5, "the forgery refused")
+        peer = Peer(agent_port=port, signing_key=KEY_A)
+        wait_until(lambda: link.flavour is not None, 5, "the real autopilot heard")
+        assert link.stats["bad_signature"] == 1
+    finally:
+        for x in (peer, forger, link):
+            if x is not None:
+                x.close()
+
+
+@pytest.mark.timeout(30)
 def test_the_link_logs_refused_frames_sparingly(caplog: pytest.LogCaptureFixture) -> None:
     port = free_port_base(1)
     with caplog.at_level(logging.WARNING, "tpmp.mavlink"):
