@@ -146,6 +146,28 @@ def test_mock_vehicles_have_their_own_keys_over_the_fleets(tmp_path: Path) -> No
         FleetConfig(count=3, vehicle_signing=(None, SigningConfig(KEY_A)))
 
 
+def test_the_mock_cli_cuts_and_restricts_per_vehicle_keys(tmp_path: Path) -> None:
+    import argparse
+
+    from sitl_mock import cli
+
+    toml = tmp_path / "sitl.toml"
+    toml.write_text(
+        "".join(
+            f'[[vehicle]]\nnorth_m = {5.0 * i}\neast_m = 0.0\nsigning_key = "{k.hex()}"\n'
+            for i, k in enumerate((KEY_A, KEY_B, KEY_A))
+        )
+    )
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    cfg = cli._config(parser.parse_args(["--config", str(toml)]))
+    assert [s.key for s in cfg.vehicle_signing if s is not None] == [KEY_A, KEY_B, KEY_A]
+    args = parser.parse_args(["--config", str(toml), "--count", "2", "--allow-unsigned", ""])
+    cfg = cli._config(args)
+    assert cfg.count == 2 and len(cfg.vehicle_signing) == 2
+    assert all(s is not None and not s.allow_unsigned for s in cfg.vehicle_signing)
+
+
 @pytest.mark.timeout(60)
 def test_a_mock_vehicle_takes_only_its_own_key() -> None:
     base = free_port_base(2)
