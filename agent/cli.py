@@ -1,4 +1,8 @@
-"""``tpmp agent --config FILE --id N [--join]``: run one UAV's agent (or print its routes)."""
+"""``tpmp agent --config FILE --id N [--join]``: run one UAV's agent (or print its routes).
+
+``--id`` repeated, or ``--ids 0-9``, hosts several agents in one process
+(:mod:`agent.host`): for simulation only; an airframe runs one agent.
+"""
 
 from __future__ import annotations
 
@@ -17,7 +21,21 @@ from agent.urls import parse_url
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Register the options of ``tpmp agent``."""
     p.add_argument("--config", required=True, help="swarm configuration (TOML)")
-    p.add_argument("--id", type=int, required=True, help="this UAV's id")
+    p.add_argument(
+        "--id",
+        type=int,
+        action="append",
+        default=[],
+        help="this UAV's id; repeated, several agents in one process (simulation only)",
+    )
+    p.add_argument(
+        "--ids",
+        action="append",
+        default=[],
+        metavar="A-B",
+        help="host these UAVs' agents in one process: a range or a list (0-9, 0,2,4); "
+        "simulation only",
+    )
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
     )
@@ -84,8 +102,31 @@ def with_link(cfg: SwarmConfig, uav: int, mavlink: str | None, tlog: str | None)
     return cfg
 
 
+def hosted_ids(cfg: SwarmConfig | None, ids: list[int], ranges: list[str]) -> list[int]:
+    """The UAV ids the command line names, checked against the swarm; :class:`ConfigError`."""
+    from agent.host import parse_ids
+
+    try:
+        out = parse_ids(ids, ranges)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    if cfg is None:
+        return out
+    known = {u.id for u in cfg.uavs}
+    unknown = [u for u in out if u not in known]
+    if unknown:
+        raise ConfigError(
+            f"no UAV with id {', '.join(map(str, unknown))} in swarm {cfg.name!r} "
+            f"(it has {', '.join(map(str, sorted(known)))})"
+        )
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
-    """Load the configuration and run the agent until SIGINT/SIGTERM."""
+    """Load the configuration and run the agent(s) until SIGINT/SIGTERM."""
+    if len(args.id) + len(args.ids) != 1 or args.ids:
+        return _run_hosted(args)
+    args.id = args.id[0]
     try:
         configure(
             args.id,
@@ -113,3 +154,43 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: node.stop())
     return node.run()
+
+
+def _run_hosted(args: argparse.Namespace) -> int:
+    """Several agents in this process (:class:`agent.host.Host`), for simulation."""
+    try:
+        configure(
+            None,
+            level=args.log_level,
+            fmt=args.log_format,
+            file=args.log_file,
+            max_bytes=args.log_max_bytes,
+            backups=args.log_backups,
+        )
+        hosted_ids(None, args.id, args.ids)  # a malformed list is refused before the file is read
+        if args.routes:
+            raise ConfigError("--routes prints one UAV's routes: give one --id")
+        if args.mavlink is not None:
+            raise ConfigError("--mavlink overrides one airframe's link: give one --id")
+        cfg = with_link(load(args.config, args.set), 0, None, args.tlog)
+        ids = hosted_ids(cfg, args.id, args.ids)
+        if args.tlog is not None and len(ids) > 1:
+            raise ConfigError("--tlog records one link: give one --id")
+        reserves = [u for u in ids if cfg.uav(u).reserve]
+        if reserves and not args.join:
+            raise ConfigError(f"UAV(s) {reserves} are reserves: start them with --join")
+    except ConfigError as e:
+        print(f"tpmp agent: error: {e}", file=sys.stderr)
+        return 2
+    from agent.host import Host
+
+    logging.getLogger("tpmp.cli").info(
+        "%d agents of swarm %r in one process (simulation; config %s)",
+        len(ids),
+        cfg.name,
+        args.config,
+    )
+    host = Host(cfg, ids, join=args.join)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: host.stop())
+    return host.run()

@@ -154,7 +154,7 @@ class Inbound:
             and comp == 1
             and msg.type not in (mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER)
         )
-        if autopilot_hb:
+        if autopilot_hb and src != self.sysid:
             self.heard.add(src)
         if src != self.sysid or comp != 1:
             return
@@ -171,8 +171,11 @@ class Inbound:
         with self._cond:
             before = self._telemetry
             t = update(before, msg, now)
+            self._telemetry = t  # before the flavour: start-up reads both without the lock
             if autopilot_hb:
                 self._on_heartbeat(msg, before, now)
+                # only now: start-up reads "heard but no flavour" as an autopilot we do not fly
+                self.heard.add(src)
             if 0 <= t.boot_ms < before.boot_ms - REBOOT_BACKSTEP_MS:
                 self.reboots += 1
                 self.last_gap_t = now
@@ -193,7 +196,6 @@ class Inbound:
                 log.info("autopilot %d: %s", self.sysid, msg.text)
             elif kind == "SYSTEM_TIME" and msg.time_unix_usec > 0:
                 self.clock_offset_s = msg.time_unix_usec / 1e6 - self.wall_clock()
-            self._telemetry = t
             self._cond.notify_all()
         for listener in list(self._listeners):
             listener(msg, now)

@@ -32,6 +32,18 @@ _SIGNED = 0x01
 _MAX_BUFFER = 1 << 16
 
 
+def _readable(fd: socket.socket | int, timeout_s: float) -> bool:
+    """Whether ``fd`` has data within ``timeout_s``.
+
+    :func:`select.poll`, not :func:`select.select`: select refuses descriptors
+    past 1023, which a process hosting many agents (each with its Zenoh
+    session's sockets) reaches.
+    """
+    poller = select.poll()
+    poller.register(fd, select.POLLIN)
+    return bool(poller.poll(max(0.0, timeout_s) * 1000.0))
+
+
 class Framer:
     """Split bytes into candidate MAVLink frames; keeps a partial frame between calls."""
 
@@ -102,7 +114,7 @@ class UdpInTransport:
 
     def recv(self, timeout_s: float) -> list[tuple[bytes, Address | None]]:
         """Every datagram that arrives within ``timeout_s``."""
-        ready, _, _ = select.select([self.sock], [], [], timeout_s)
+        ready = _readable(self.sock, timeout_s)
         out: list[tuple[bytes, Address | None]] = []
         while ready:
             try:
@@ -110,7 +122,7 @@ class UdpInTransport:
             except (BlockingIOError, InterruptedError):
                 break
             out.append((data, (addr[0], addr[1])))
-            ready, _, _ = select.select([self.sock], [], [], 0)
+            ready = _readable(self.sock, 0.0)
         return out
 
     def send(self, data: bytes) -> None:
@@ -133,14 +145,14 @@ class UdpOutTransport:
 
     def recv(self, timeout_s: float) -> list[tuple[bytes, Address | None]]:
         """Datagrams from the autopilot."""
-        ready, _, _ = select.select([self.sock], [], [], timeout_s)
+        ready = _readable(self.sock, timeout_s)
         out: list[tuple[bytes, Address | None]] = []
         while ready:
             try:
                 out.append((self.sock.recv(65535), None))
             except OSError:  # ICMP port unreachable while the autopilot is not up yet
                 break
-            ready, _, _ = select.select([self.sock], [], [], 0)
+            ready = _readable(self.sock, 0.0)
         return out
 
     def send(self, data: bytes) -> None:
@@ -184,7 +196,7 @@ class TcpTransport:
         if sock is None:
             time.sleep(timeout_s)
             return []
-        ready, _, _ = select.select([sock], [], [], timeout_s)
+        ready = _readable(sock, timeout_s)
         if not ready:
             return []
         try:
@@ -220,7 +232,7 @@ class SerialTransport:
 
     def recv(self, timeout_s: float) -> list[tuple[bytes, Address | None]]:
         """Bytes that arrived within ``timeout_s``."""
-        ready, _, _ = select.select([self.port.fileno()], [], [], timeout_s)
+        ready = _readable(self.port.fileno(), timeout_s)
         if not ready:
             return []
         data = self.port.read(4096)

@@ -143,8 +143,8 @@ def bench(k: int, n_targets: int, seed: int, mode: str, secure: bool = False) ->
                 m.uav for _, _, m, _ in s.drain(0.2) if isinstance(m, State) and m.phase == "ready"
             }
         time.sleep(2.0)
-        agents = swarm.agents.values() if isinstance(swarm.agents, dict) else swarm.agents
-        pids = [p.pid for p in agents]
+        procs = swarm.processes() if mode == "full" else swarm.agents  # LocalSwarm: a dict
+        pids = [p.pid for p in procs]
         cpu0, t0 = [_cpu_s(p) for p in pids], time.time()
         lat, stages = [], []
         for _ in tqdm(range(n_targets), desc=f"{mode} K={k}", leave=False):

@@ -7,6 +7,11 @@ mock's ground truth) and, once every target has an outcome, prints a summary
 and draws the plot. Everything it started is stopped on the way out, on
 success, failure or Ctrl-C.
 
+When the swarm is larger than the machine carries one process per agent
+(:func:`gcs.local.agents_per_process`: more than 5 agents per core), the
+agents are hosted in groups, ``tpmp agent --ids A-B`` per group, and the demo
+says so; ``--per-process N`` sets the group size (1: a process each).
+
 With ``--web`` the live map (``tpmp gcs web``) is served from the demo's own
 session on ``--web-port`` while it runs; its address is printed first.
 
@@ -28,6 +33,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -36,9 +42,10 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from agent.messages import Decision, Message, TargetStatus, TargetSubmit
+from agent.host import HOSTED_ENDS
+from agent.messages import Decision, Event, Message, TargetStatus, TargetSubmit
 from experiments.scenario import Scenario, ScenarioError, generate
-from gcs.local import LocalSwarm
+from gcs.local import LocalSwarm, agents_per_process
 from gcs.plot import plot
 from gcs.record import Recorder
 from gcs.session import GcsError, Session
@@ -67,6 +74,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--web", action="store_true", help="serve the live map (tpmp gcs web) while the demo runs"
     )
     p.add_argument("--web-port", type=int, default=8080, help="the map's port (with --web)")
+    p.add_argument(
+        "--per-process",
+        type=int,
+        default=0,
+        metavar="N",
+        help="agents hosted per process (default 0: decided from the swarm size and the cores)",
+    )
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:
@@ -90,6 +104,18 @@ def run(args: argparse.Namespace) -> int:
     if args.kill is not None and args.kill not in {u.id for u in sc.uavs}:
         console.print(f"[red]tpmp demo: error: --kill {args.kill}: no such UAV")
         return 2
+    if not 0 <= args.per_process <= 256:
+        console.print(f"[red]tpmp demo: error: --per-process {args.per_process}: expected 0 … 256")
+        return 2
+    k, cores = len(sc.uavs), os.cpu_count() or 1
+    per_process = args.per_process or agents_per_process(k, cores)
+    if per_process > 1:
+        n = math.ceil((k - (args.kill is not None)) / per_process) + (args.kill is not None)
+        console.print(
+            f"{k} UAVs on {cores} cores: hosting up to {per_process} agents per process "
+            f"({n} agent processes; simulation only, an airframe runs one agent)"
+            + (f"; UAV {args.kill}'s agent alone, to be killed" if args.kill is not None else "")
+        )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.json").write_text(json.dumps(sc.to_dict(), indent=1))
@@ -106,6 +132,8 @@ def run(args: argparse.Namespace) -> int:
                 v_max=args.v_max,
                 a_max=2.0,
                 area_half_m=args.size,
+                per_process=per_process,
+                solo=(args.kill,) if args.kill is not None else (),
             ) as swarm,
             Session(swarm.info, connect_timeout_s=30.0) as session,
             _web_map(args, swarm, session, console) as on_message,
@@ -175,6 +203,9 @@ def _fly(
     def pump(wait: float) -> None:
         for t, key, msg, raw in session.drain(wait):
             rec.write(t, key, msg, raw)
+            if isinstance(msg, Event) and msg.code in HOSTED_ENDS and msg.uav != killed.get("uav"):
+                # a hosted agent ended inside a process that lives on: as bad as an exit
+                raise GcsError(f"{msg.text}\n{swarm.log_tails()}")
             if msg is not None:
                 view.add(t, msg)
                 timeline.add(msg)

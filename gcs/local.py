@@ -1,6 +1,9 @@
 """A whole swarm on this machine: one `tpmp sitl`, one `tpmp agent` per UAV, ground truth.
 
-Used by ``tpmp demo`` and by the system tests. Every child runs in its own
+Used by ``tpmp demo`` and by the system tests. With ``per_process`` > 1 the
+agents are hosted in groups (``tpmp agent --ids A-B``, :mod:`agent.host`):
+fewer Python processes for a swarm larger than the machine carries one
+process per agent; :func:`agents_per_process` is the rule the demo uses. Every child runs in its own
 process group and is stopped (SIGTERM, then SIGKILL) on exit, whatever
 happened, so nothing is left behind. Ground truth is read from the mock's
 observer ports — the vehicles' own GLOBAL_POSITION_INT — never from the agents.
@@ -29,7 +32,26 @@ from experiments.scenario import Scenario, UavSpec
 from experiments.swarmfiles import SwarmFiles, write_swarm_files
 from gcs.session import SwarmInfo
 
-__all__ = ["GroundTruth", "LocalSwarm", "free_port_base"]
+__all__ = ["AGENTS_PER_CORE", "GroundTruth", "LocalSwarm", "agents_per_process", "free_port_base"]
+
+AGENTS_PER_CORE = 5
+"""One process per agent up to this many agents per core; more are hosted in groups."""
+PROCESSES_PER_CORE = 2
+"""With hosting, about this many agent processes per core (each one GIL)."""
+
+
+def agents_per_process(k: int, cores: int | None = None) -> int:
+    """How many of ``k`` agents to host per process on a machine with ``cores`` cores.
+
+    1 (a process each, as deployed) while ``k`` ≤ :data:`AGENTS_PER_CORE` per
+    core; above it, groups sized so that there are about
+    :data:`PROCESSES_PER_CORE` agent processes per core (see docs/results.md
+    for the measurements behind both numbers).
+    """
+    cores = max(1, cores if cores is not None else (os.cpu_count() or 1))
+    if k <= AGENTS_PER_CORE * cores:
+        return 1
+    return math.ceil(k / (PROCESSES_PER_CORE * cores))
 
 
 def free_port_base(n: int, kind: int = socket.SOCK_DGRAM) -> int:
@@ -132,7 +154,9 @@ class LocalSwarm:
     """Start the mock fleet and the agents for ``scenario``; stop them all on exit.
 
     Reserve airframes (``reserves``) get a mock vehicle but no agent until
-    :meth:`start_agent` with ``join=True``.
+    :meth:`start_agent` with ``join=True``. ``per_process`` agents share one
+    ``tpmp agent --ids`` process, except those in ``solo`` (one to be killed,
+    say), which get their own.
     """
 
     def __init__(
@@ -144,6 +168,8 @@ class LocalSwarm:
         name: str | None = None,
         on_truth: Callable[[float, int, float, float], None] | None = None,
         reserves: tuple[UavSpec, ...] = (),
+        per_process: int = 1,
+        solo: tuple[int, ...] = (),
         **swarm: object,
     ) -> None:
         k = len(scenario.uavs) + len(reserves)
@@ -159,12 +185,17 @@ class LocalSwarm:
             **swarm,  # type: ignore[arg-type]
         )
         self.reserves = {u.id for u in reserves}
+        if per_process < 1:
+            raise ValueError(f"per_process {per_process}: expected 1 or more")
+        self.per_process = per_process
+        self.solo = set(solo)
         self.control_port = free_port_base(1)
         self.info = SwarmInfo.load(self.files.swarm)
         self.workdir = workdir
         self.on_truth = on_truth
         self.procs: list[subprocess.Popen[bytes]] = []
         self.agents: dict[int, subprocess.Popen[bytes]] = {}
+        """UAV id -> the process running its agent (shared by a hosted group)."""
         self.logs: list[Path] = []
 
     def _spawn(self, name: str, *args: str) -> subprocess.Popen[bytes]:
@@ -199,9 +230,14 @@ class LocalSwarm:
             )
             self.truth = GroundTruth(self.info, f.observer_base, self.on_truth)
             self.truth.start()
-            for u in self.info.uavs:
-                if u not in self.reserves:
+            flying = [u for u in self.info.uavs if u not in self.reserves]
+            grouped = [u for u in flying if u not in self.solo]
+            for u in flying:
+                if u in self.solo or self.per_process == 1:
                     self.start_agent(u)
+            if self.per_process > 1:
+                for i in range(0, len(grouped), self.per_process):
+                    self.start_group(grouped[i : i + self.per_process])
         except BaseException:
             self.stop()
             raise
@@ -237,8 +273,25 @@ class LocalSwarm:
         self.agents[uav] = p
         return p
 
+    def start_group(self, uavs: list[int]) -> subprocess.Popen[bytes]:
+        """Start one process hosting the agents of ``uavs`` (``tpmp agent --ids``)."""
+        ids = ",".join(map(str, uavs))
+        p = self._spawn(
+            f"agents{uavs[0]}-{uavs[-1]}", "agent", "--config", str(self.files.swarm), "--ids", ids
+        )
+        for u in uavs:
+            self.agents[u] = p
+        return p
+
+    def processes(self) -> list[subprocess.Popen[bytes]]:
+        """The agent processes, each once (a hosted group is one)."""
+        return list({p.pid: p for p in self.agents.values()}.values())
+
     def kill_agent(self, uav: int) -> None:
-        """SIGKILL one agent (its vehicle flies on, without setpoints)."""
+        """SIGKILL one agent's process (its vehicle flies on, without setpoints).
+
+        A hosted agent's whole group goes with it: give it a ``solo`` process.
+        """
         with contextlib.suppress(ProcessLookupError):
             os.killpg(self.agents[uav].pid, signal.SIGKILL)
         self.agents[uav].wait()
