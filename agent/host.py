@@ -10,11 +10,13 @@ can carry as one process per agent.
 
 Isolation. An agent that raises or returns a non-zero status is logged with
 its UAV id and reported as that agent's :class:`~agent.messages.Event`
-(``agent_crashed`` / ``agent_exited``) on the events key — through a
-short-lived Zenoh session on the dead agent's own endpoint, which the ground
-station already connects to — and the others keep flying. :meth:`Host.stop`
-(SIGINT/SIGTERM in the CLI) stops them all; :meth:`Host.run` returns the
-worst status (the highest; a crash is :data:`CRASHED`).
+(``agent_crashed`` / ``agent_exited``) on its own events key — through a
+short-lived Zenoh session on the dead agent's own endpoint and with its own
+identity (so the sender checks and, with TLS, the access rules hold as for
+any of its events), which the ground station redials — and the others keep
+flying. :meth:`Host.stop` (SIGINT/SIGTERM in the CLI) stops them all;
+:meth:`Host.run` returns the worst status (the highest; a crash is
+:data:`CRASHED`).
 
 What is process-global, and what was done about it:
 
@@ -46,6 +48,7 @@ from typing import Protocol
 import zenoh
 
 from agent.config import SwarmConfig
+from agent.errors import LinkError
 from agent.keys import Keys
 from agent.logs import agent_of_thread, bind_agent, inherit_agent_threads
 from agent.messages import Event, encode
@@ -64,8 +67,21 @@ HOSTED_ENDS = ("agent_crashed", "agent_exited")
 MAX_HOSTED = 256
 """At most this many agents in one process (a bound on a CLI argument)."""
 
-REPORT_WAIT_S = 5.0
-"""How long the failure report waits for the ground station to connect before it publishes."""
+REPORT_WAIT_S = 15.0
+"""How long the failure report waits for a ground station to (re)connect before it publishes.
+
+The ground station dials the dead agent's endpoint again on Zenoh's connect
+retry (1 s, doubling to at most 4 s by default), so a few rounds of it.
+"""
+
+GROUND_PROBE = "ground"
+"""The leaf under the dead agent's events key that only a whole-swarm subscriber matches.
+
+Agents subscribe to ``uav/*/events`` and a ground station (or a recorder) to
+``tpmp/<swarm>/**``: a publisher on ``uav/<id>/events/ground`` matches the
+ground station alone, so its matching status says that the ground station,
+not merely some agent, hears us. Nothing is ever put on it.
+"""
 
 
 class Runnable(Protocol):
@@ -222,30 +238,47 @@ def report_event(
 ) -> bool:
     """Publish a dead agent's ``event`` from its own Zenoh endpoint; False if that failed.
 
-    The agent's session is closed by then; a session on its endpoint is one the
-    ground station already dials, so it hears the event once it has
-    reconnected (waited for up to :data:`REPORT_WAIT_S`).
+    The agent's session is closed by then. A session on its endpoint, under
+    its identity, is one the ground station redials; the put waits until the
+    ground station's subscriber matches (:data:`GROUND_PROBE`) — the agents
+    that the new session dials itself match within milliseconds, long before
+    the ground station is back — for up to :data:`REPORT_WAIT_S` (or until
+    ``stop``), then goes out reliably; closing the session flushes it.
     """
+    keys = Keys(cfg.name)
+    key, _ = key_of(keys, event, uav)  # the dead agent's own key
     try:
         session = zenoh.open(zenoh_config(cfg, uav))
-    except zenoh.ZError as e:
+    except (zenoh.ZError, LinkError) as e:
         log.warning("UAV %d: cannot report %s: %s", uav, event.code, e)
         return False
     try:
-        key, _ = key_of(Keys(cfg.name), event, uav)  # the dead agent's own key
-        pub = session.declare_publisher(key)
-        deadline, waiter = time.time() + REPORT_WAIT_S, stop or threading.Event()
-        while not _matching(pub) and time.time() < deadline:
-            if waiter.wait(0.1):
-                break
+        probe = session.declare_publisher(f"{key}/{GROUND_PROBE}")
+        pub = session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+        )
+        deadline, waiter = time.monotonic() + REPORT_WAIT_S, stop or threading.Event()
+        heard = _matching(probe)
+        while not heard and time.monotonic() < deadline and not waiter.wait(0.05):
+            heard = _matching(probe)
         pub.put(encode(event))
-        time.sleep(0.3)  # let the put leave before the session closes
+        if heard:
+            log.info("UAV %d: %s reported to the ground station", uav, event.code)
+        else:
+            log.warning(
+                "UAV %d: %s published, but no ground station was connected within %g s",
+                uav,
+                event.code,
+                REPORT_WAIT_S,
+            )
         return True
     except zenoh.ZError as e:
         log.warning("UAV %d: cannot report %s: %s", uav, event.code, e)
         return False
     finally:
-        session.close()  # type: ignore[no-untyped-call]
+        session.close()  # type: ignore[no-untyped-call]  # drains what is queued
 
 
 def _matching(pub: zenoh.Publisher) -> bool:
