@@ -29,6 +29,10 @@ class ParamLink(Protocol):
         """Write one parameter (waiting for the echo)."""
         ...
 
+    def alive(self) -> bool:
+        """True while the autopilot's heartbeats keep coming."""
+        ...
+
 
 class ParamGuard:
     """Set parameters through this; :meth:`restore` writes the original values back."""
@@ -50,8 +54,14 @@ class ParamGuard:
         """Write every saved value back; returns the names that could not be restored."""
         with self._lock:
             saved, self.saved = self.saved, {}
-        failed = []
+        failed: list[str] = []
         for name, value in saved.items():
+            if failed and not self.link.alive():
+                # no echo and no heartbeat: the autopilot is gone, and each try would wait
+                # out its timeout (an agent's exit took 9 s on three parameters)
+                failed.append(name)
+                log.error("could not restore parameter %s to %g: autopilot silent", name, value)
+                continue
             try:
                 self.link.set_param(name, value)
                 log.info("parameter %s restored to %g", name, value)
