@@ -51,6 +51,7 @@ __all__ = [
     "RootElected",
     "RoundStart",
     "Routes",
+    "Stage",
     "State",
     "SubmitReply",
     "TargetStatus",
@@ -302,6 +303,32 @@ class UlmcBid(_Msg, tag="ulmc_bid", frozen=True):
             raise MessageError("negative move time")
 
 
+MAX_STAGES = 8
+"""Most earlier courses a decision's blend may carry (``Decision.blend_from``)."""
+
+
+class Stage(msgspec.Struct, frozen=True, kw_only=True):
+    """One course of the motion a decision blends from (``Decision.blend_from``).
+
+    The course flies ``starts`` → ``dests`` on the common profile of
+    ``t_move`` departing at ``t_dep`` with start speed ``v0``; when
+    ``blend_s`` is set, it took over from the stages before it by a blend over
+    ``[t_dep, t_dep + blend_s]`` (:class:`planner.blend.Blend`).
+    """
+
+    t_dep: float
+    t_move: float
+    v0: float = 0.0
+    blend_s: float = 0.0
+    starts: list[XY] = []
+    dests: list[XY] = []
+
+    def __post_init__(self) -> None:
+        _finite(self, t_dep=self.t_dep, t_move=self.t_move, v0=self.v0, blend_s=self.blend_s)
+        _finite_xy(self, "starts", self.starts)
+        _finite_xy(self, "dests", self.dests)
+
+
 class Decision(_Msg, tag="decision", frozen=True):
     """The coordinator closes round ``r``.
 
@@ -335,10 +362,17 @@ class Decision(_Msg, tag="decision", frozen=True):
     t_switch: float = 0.0
     """When the topology of ``version`` takes over from the previous one."""
     change: str = ""
+    v0: float = 0.0
+    """Start speed (m/s) of the plan's profile: a flying start, hidden by the blend."""
+    blend_s: float = 0.0
+    """When non-zero, the plan takes over from the running motion (``blend_from``) without
+    stopping: a blend over ``[t_dep, t_dep + blend_s]`` (:mod:`planner.blend`)."""
+    blend_from: list[Stage] = []
+    """The running motion the plan blends from, oldest course first (empty: no blend)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _finite(self, t_dep=self.t_dep, t_move=self.t_move)
+        _finite(self, t_dep=self.t_dep, t_move=self.t_move, v0=self.v0, blend_s=self.blend_s)
         _finite(self, t_brake=self.t_brake, t_switch=self.t_switch)
         if self.version > 0 and not self.members:
             raise MessageError("a topology version without members")
@@ -834,6 +868,16 @@ def _decision(c: _Checker, m: Decision) -> None:
         c.uav(f"members[{i}]", u)
     c.edges("edges", m.edges)
     c.text("change", m.change)
+    c.number("v0", m.v0, 0.0, c.b.speed_max_m_s, " m/s")
+    c.duration("blend_s", m.blend_s)
+    c.length("blend_from", m.blend_from, MAX_STAGES)
+    for i, st in enumerate(m.blend_from):
+        c.time(f"blend_from[{i}].t_dep", st.t_dep)
+        c.duration(f"blend_from[{i}].t_move", st.t_move)
+        c.number(f"blend_from[{i}].v0", st.v0, 0.0, c.b.speed_max_m_s, " m/s")
+        c.duration(f"blend_from[{i}].blend_s", st.blend_s)
+        c.uavs_at(f"blend_from[{i}].starts", st.starts)
+        c.uavs_at(f"blend_from[{i}].dests", st.dests)
 
 
 def _command(c: _Checker, m: Command) -> None:

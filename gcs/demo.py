@@ -171,6 +171,7 @@ def _fly(
     timeline = TopologyTimeline(info.edges)
     deadline = time.time() + timeout_s
     killed: dict[str, float] = {}
+    plans: dict[int, Decision] = {}  # committed decisions by round (they are repeated)
 
     def pump(wait: float) -> None:
         for t, key, msg, raw in session.drain(wait):
@@ -178,6 +179,8 @@ def _fly(
             if msg is not None:
                 view.add(t, msg)
                 timeline.add(msg)
+                if isinstance(msg, Decision) and msg.outcome == "committed":
+                    plans.setdefault(msg.r, msg)
                 if on_message is not None:
                     on_message(t, msg)
         victim = killed.get("uav")
@@ -243,11 +246,24 @@ def _fly(
         for _ in range(10):  # a last second of ground truth after the final arrival
             pump(0.1)
     result = _metrics(sc, swarm, view, timeline, submitted, refused)
+    result |= _transitions(plans)
     if killed:
         result["killed_uav"] = killed["uav"]
         change = _change(view, killed)
         result["recovered_after_s"] = change.t_switch - killed["t"] if change else math.nan
     return result
+
+
+def _transitions(plans: dict[int, Decision]) -> dict[str, float]:
+    """How the plans took over mid-flight: blended, or braked to rest first (issue 15).
+
+    A plan that replaces one still braking into its departure (``t_brake`` at
+    its own ``t_dep``) is no new braking.
+    """
+    return {
+        "blended_transitions": float(sum(1 for d in plans.values() if d.blend_s > 0)),
+        "braked_transitions": float(sum(1 for d in plans.values() if 0 < d.t_brake < d.t_dep)),
+    }
 
 
 def _change(view: SwarmView, killed: dict[str, float]) -> Decision | None:
@@ -311,6 +327,8 @@ def _summary(console: Console, sc: Scenario, r: dict[str, float], out: Path, png
         f"refused {int(r['refused'])}",
         f"  average coverage {r['average_coverage']:.2f}, "
         f"mean coverage time {r['mean_coverage_time_s']:.1f} s",
+        f"  transitions mid-flight: blended {int(r.get('blended_transitions', 0))}, "
+        f"braked transitions {int(r.get('braked_transitions', 0))}",
         f"  longest Ẽ edge in ground truth {r['longest_edge_m']:.2f} m (r_c = {r['r_c']:g} m), "
         f"violations {int(r['violations'])} of {int(r['truth_samples'])} samples "
         f"({r['truth_rate_hz']:.0f} Hz per UAV), alarms {int(r['alarms'])}",

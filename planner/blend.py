@@ -57,6 +57,7 @@ __all__ = [
     "V_HEADROOM",
     "Blend",
     "Course",
+    "Halt",
     "Motion",
     "Transition",
     "blend_into",
@@ -64,6 +65,7 @@ __all__ = [
     "breakpoints",
     "course",
     "extremes",
+    "halt",
     "motion_from_dict",
     "motion_to_dict",
     "sample",
@@ -284,6 +286,75 @@ Motion = Course | Blend
 """What the swarm flies: one course, or a blend (possibly of blends) into a course."""
 
 
+@dataclass(frozen=True, slots=True)
+class Halt:
+    """``motion`` braked to rest along its own path: every UAV slows down on the same clock.
+
+    From ``t_brake`` the motion's clock runs at a rate falling linearly from
+    1 to 0 over ``stop_s`` seconds, so each UAV flies ``q(tau(t))`` with
+    ``tau' = 1 - (t - t_brake) / stop_s``: the configuration at every instant
+    is one ``motion`` passes through (every Ẽ edge keeps its bound), and
+    velocity stays continuous. With ``stop_s = v / a`` of the plans' profile a
+    UAV's speed along the path falls by at most ``a`` (its speed is at most
+    ``v``); the path's own turns add its acceleration times ``tau'^2``.
+
+    Examples
+    --------
+    >>> c = course({0: (0.0, 0.0)}, {0: (200.0, 0.0)}, t_dep=0.0, v_max=10.0, a_max=2.0)
+    >>> h = halt(c, 10.0)
+    >>> h.stop_s, h.t_end, h.setpoint(0, 10.0), h.setpoint(0, 20.0)
+    (5.0, 15.0, ((75.0, 0.0), (10.0, 0.0)), ((100.0, 0.0), (0.0, 0.0)))
+    """
+
+    motion: Motion
+    t_brake: float
+    stop_s: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.stop_s) and self.stop_s > 0 and math.isfinite(self.t_brake)):
+            raise InfeasibleError(f"halt needs a finite time and stop_s > 0, got {self.stop_s}")
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        """The UAVs, sorted."""
+        return self.motion.ids
+
+    @property
+    def t_end(self) -> float:
+        """When every UAV is at rest: ``stop_s`` after ``t_brake``, or when the motion ends."""
+        left = self.motion.t_end - self.t_brake  # motion time still to fly at t_brake
+        if left <= 0:
+            return self.t_brake
+        if left >= self.stop_s / 2:
+            return self.t_brake + self.stop_s
+        return self.t_brake + self.stop_s * (1 - math.sqrt(1 - 2 * left / self.stop_s))
+
+    def clock(self, t: float) -> tuple[float, float, float]:
+        """The motion's time at ``t``, its rate and the rate's derivative."""
+        dt = t - self.t_brake
+        if dt <= 0:
+            return (t, 1.0, 0.0)
+        if dt >= self.stop_s:
+            return (self.t_brake + self.stop_s / 2, 0.0, 0.0)
+        return (
+            self.t_brake + dt - dt * dt / (2 * self.stop_s),
+            1 - dt / self.stop_s,
+            -1 / self.stop_s,
+        )
+
+    def positions(self, t: float) -> dict[int, Point]:
+        """Every UAV's position at time ``t``."""
+        return _positions(self, t)
+
+    def setpoint(self, uav: int, t: float) -> tuple[Point, Point]:
+        """Position (m) and velocity (m/s) of ``uav`` at time ``t``."""
+        return _setpoint(self, uav, t)
+
+    def only(self, uavs: Iterable[int]) -> Halt:
+        """The same halt restricted to ``uavs``."""
+        return Halt(self.motion.only(uavs), self.t_brake, self.stop_s)
+
+
 def course(
     start: Mapping[int, Point],
     dest: Mapping[int, Point],
@@ -324,6 +395,26 @@ def brake(motion: Course, t: float) -> Course:
     if isinstance(p, Braked):
         return motion if p.t_brake <= t else Course(motion.start, motion.dest, Braked(p.base, t))
     return Course(motion.start, motion.dest, Braked(p, t))
+
+
+def halt(motion: Motion, t: float) -> Halt:
+    """``motion`` braked to rest along its path from ``t`` on, in ``v / a`` of its newest course.
+
+    Every UAV that halts the same motion at about the same time stops in the
+    same configuration, one the motion passes through (:class:`Halt`).
+
+    Examples
+    --------
+    >>> old = course({0: (0.0, 0.0)}, {0: (200.0, 0.0)}, t_dep=0.0, v_max=10.0, a_max=2.0)
+    >>> b = blend_into(old, {0: (150.0, 30.0)}, 10.0, v_max=10.0, a_max=2.0)
+    >>> h = halt(b, 11.0)
+    >>> h.stop_s, h.setpoint(0, 11.0) == b.setpoint(0, 11.0), h.setpoint(0, 16.0)[1]
+    (5.0, True, (0.0, 0.0))
+    """
+    newest = motion if isinstance(motion, Course) else motion.new
+    p = newest.profile
+    base = p.base if isinstance(p, Braked) else p
+    return Halt(motion, t, base.v / base.a)
 
 
 def settle(motion: Motion, t: float) -> Motion:
@@ -385,7 +476,7 @@ def _breaks(motion: Motion, out: set[float]) -> None:
     out.update((motion.t0, motion.t0 + motion.duration_s))
 
 
-def sample(motion: Motion, ts: npt.ArrayLike) -> tuple[tuple[int, ...], Array, Array, Array]:
+def sample(motion: Motion | Halt, ts: npt.ArrayLike) -> tuple[tuple[int, ...], Array, Array, Array]:
     """Positions, velocities and accelerations of every UAV at the times ``ts``.
 
     Returns ``(ids, P, V, A)`` with arrays of shape ``(len(ids), len(ts), 2)``
@@ -411,7 +502,13 @@ def _column(values: list[float]) -> Array:
     return np.array(values, dtype=float).reshape(1, -1, 1)
 
 
-def _eval(motion: Motion, ids: tuple[int, ...], t: Array) -> tuple[Array, Array, Array]:
+def _eval(motion: Motion | Halt, ids: tuple[int, ...], t: Array) -> tuple[Array, Array, Array]:
+    if isinstance(motion, Halt):
+        clocks = [motion.clock(float(x)) for x in t]
+        tau = np.array([c[0] for c in clocks], dtype=float)
+        rate, drate = (_column([c[k] for c in clocks]) for k in (1, 2))
+        P, V, A = _eval(motion.motion, ids, tau)
+        return P, rate * V, rate * rate * A + drate * V
     if isinstance(motion, Course):
         S = np.array([motion.start[u] for u in ids], dtype=float).reshape(len(ids), 1, 2)
         L = np.array([motion.dest[u] for u in ids], dtype=float).reshape(len(ids), 1, 2) - S
@@ -431,12 +528,12 @@ def _eval(motion: Motion, ids: tuple[int, ...], t: Array) -> tuple[Array, Array,
     )
 
 
-def _positions(motion: Motion, t: float) -> dict[int, Point]:
+def _positions(motion: Motion | Halt, t: float) -> dict[int, Point]:
     ids, P, _, _ = sample(motion, [t])
     return {u: (float(P[k, 0, 0]), float(P[k, 0, 1])) for k, u in enumerate(ids)}
 
 
-def _setpoint(motion: Motion, uav: int, t: float) -> tuple[Point, Point]:
+def _setpoint(motion: Motion | Halt, uav: int, t: float) -> tuple[Point, Point]:
     if uav not in motion.ids:
         raise InfeasibleError(f"UAV {uav} is not on this motion")
     P, V, _ = _eval(motion, (uav,), np.array([t], dtype=float))

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from agent.messages import Message
 from planner import Point
+from planner.blend import Blend, Halt, halt
 from planner.ulmc import Braked, Profile
 
 __all__ = [
@@ -44,17 +46,34 @@ class Leg:
     """A committed straight leg on the common profile.
 
     ``before`` is the previous leg, braked to rest, flown until this one
-    departs: a plan replaced mid-flight first stops, everyone together, so
-    that no autopilot is asked for a jump in velocity.
+    departs: a plan replaced mid-flight that cannot be blended first stops,
+    everyone together, so that no autopilot is asked for a jump in velocity.
+    ``motion``, when set, is this UAV's part of the swarm's blended motion
+    (:class:`planner.blend.Blend`, ending on this leg) or of that motion
+    halted along its path (:class:`planner.blend.Halt`): the setpoints come
+    from it, and ``start``, ``dest`` and ``profile`` describe the leg it ends on.
     """
 
     start: Point
     dest: Point
     profile: Profile | Braked
     before: Leg | None = None
+    motion: Blend | Halt | None = None
+
+    @property
+    def t_end(self) -> float:
+        """When the UAV is at rest on this leg (or where it halted)."""
+        return self.motion.t_end if self.motion is not None else self.profile.t_end
+
+    @property
+    def blending(self) -> bool:
+        """True if the setpoints come from a blend or a halt, not from the straight leg."""
+        return self.motion is not None
 
     def setpoint(self, t: float) -> tuple[Point, Point]:
         """Position and velocity (m, m/s, ENU) the UAV should have at time ``t``."""
+        if self.motion is not None:
+            return self.motion.setpoint(self.motion.ids[0], t)
         if self.before is not None and t < self.profile.t_dep:
             return self.before.setpoint(t)
         s, rate = self.profile.progress(t)
@@ -76,7 +95,18 @@ class Leg:
         (10.0, 50.0)
         >>> Leg((0.0, 0.0), (0.0, 0.0), p).lead(20.0) is None  # arrived
         True
+
+        During a blend's window every UAV would halt in ``v / a`` of the new
+        profile (:func:`planner.blend.halt`): the lead is that profile's ``v``,
+        with nothing known left (its path is not a line); during a halt, the
+        speed that stops in the time the halt has left.
         """
+        m = self.motion
+        if isinstance(m, Halt):
+            left_s = m.t_end - t
+            return (left_s / m.stop_s * self._cruise(), math.inf) if left_s > 0 else None
+        if isinstance(m, Blend) and t < m.t0 + m.duration_s:
+            return self._cruise(), math.inf
         leg = self.before if self.before is not None and t < self.profile.t_dep else self
         prof = leg.profile
         base = prof.base if isinstance(prof, Braked) else prof
@@ -86,8 +116,26 @@ class Leg:
         s_end = prof.s_stop if isinstance(prof, Braked) else 1.0
         return rate * base.length, max(0.0, s_end - s_now) * base.length
 
+    def _cruise(self) -> float:
+        """The cruise speed of this leg's profile (m/s)."""
+        return self.profile.base.v if isinstance(self.profile, Braked) else self.profile.v
+
     def braked(self, t: float) -> Leg:
-        """This leg stopped from time ``t`` on, along the same line and common profile."""
+        """This leg stopped from time ``t`` on, along the same path and common clock.
+
+        On a straight leg, its profile braked (:class:`planner.ulmc.Braked`);
+        in a blend's window, the blend halted along its path
+        (:func:`planner.blend.halt`), which every UAV does alike.
+        """
+        m = self.motion
+        if isinstance(m, Halt):
+            if m.t_brake <= t:
+                return self
+            return Leg(self.start, self.dest, self.profile, None, Halt(m.motion, t, m.stop_s))
+        if isinstance(m, Blend):
+            if t < m.t0 + m.duration_s:
+                return Leg(self.start, self.dest, self.profile, None, halt(m, t))
+            return Leg(self.start, self.dest, self.profile).braked(t)  # the blend is over
         if self.before is not None and t < self.profile.t_dep:
             return self.before  # already braking into a leg that has not started
         if isinstance(self.profile, Braked):

@@ -17,6 +17,7 @@ import math
 
 from agent.errors import RemoteProtocolError
 from agent.messages import (
+    MAX_STAGES,
     Decision,
     KmaBid,
     RootElected,
@@ -26,12 +27,23 @@ from agent.messages import (
     UlmcBid,
 )
 from agent.protocol.actions import Action, Hold, Publish
-from agent.protocol.decisions import Outcome, build
+from agent.protocol.decisions import Outcome, build, stages
 from agent.protocol.states import HoldCause, Input, Membership, Motion, RoundPhase
 from agent.protocol.targets import Targets
 from agent.protocol.view import Round, Target, pack, xy
+from planner import PlannerError, Point
+from planner.blend import Blend, Course, transition
+from planner.ulmc import Braked
 
 __all__ = ["MAX_ATTEMPTS", "Coordinator"]
+
+
+def _t_move(c: Course) -> float:
+    """The move time at ``v_max`` of a course's longest leg (what a decision carries)."""
+    p = c.profile
+    base = p.base if isinstance(p, Braked) else p
+    return base.length / base.v
+
 
 MAX_ATTEMPTS = 5
 """A target whose rounds failed by themselves this often (not by a hold) is given up."""
@@ -194,12 +206,20 @@ class Coordinator(Targets):
         t_move = max(b.t_move for b in rd.ulmc.values())
         dests = {u: (b.x, b.y) for u, b in rd.ulmc.items()}
         t_brake = 0.0
-        if c.running(t_go):
-            # Stop the running plan (together, on its common profile), then start this one.
-            t_brake = max(t_go, c.t_dep)
-            stop = c.braked(t_brake)
-            t_dep = stop.profile.t_end
-            starts = {u: stop.position(u, t_dep) for u in self.topo.ids}
+        blend: Blend | None = None
+        why = ""
+        if c.running(t_go) and c.before is not None and t_go < c.t_dep:
+            # Still braking into a plan that has not departed: this one replaces it, from the
+            # same stop (the braking goes on: t_brake at that plan's departure).
+            t_brake = t_dep = c.t_dep
+            starts = dict(c.starts)
+        elif c.running(t_go):
+            # Blend the running motion into this plan (planner.blend.transition, as `tpmp plan`
+            # does); brake to rest first only where no blend keeps the limits.
+            try:
+                starts, t_dep, t_move, t_brake, blend, why = self._switch(dests, t_go)
+            except PlannerError as e:  # (bids name every member: not expected)
+                return self._decide_deferred(now, f"no transition into the new plan: {e}")
         else:
             t_dep = t_go
             starts = {u: c.position(u, t_dep) for u in self.topo.ids}
@@ -214,8 +234,42 @@ class Coordinator(Targets):
             t_brake=t_brake,
             plan_targets=plan_targets,
             waiting=[w for w in c.waiting if w[0] != s.target_id],
+            blend=blend,
         )
-        return self.close(d, now)
+        out = self.close(d, now)
+        if why and any(isinstance(a, Publish) and a.msg is d for a in out):
+            self.braked_transitions += 1
+            text = f"round {s.r}: the swarm brakes to rest first: {why}"
+            out += self.event(now, "braked_transition", text, "warning")
+        return out
+
+    def _switch(
+        self, dests: dict[int, Point], t_go: float
+    ) -> tuple[dict[int, Point], float, float, float, Blend | None, str]:
+        """How the running plan becomes the one to ``dests`` from ``t_go``.
+
+        Returns ``(starts, t_dep, t_move, t_brake, blend, why)``: a blend
+        (``blend`` set, departing at ``t_go``), or braking from ``t_brake``
+        then departing from rest at ``t_dep`` (``why`` says why). A blend in
+        its window cannot brake along a line: when no blend fits (or blends would
+        nest deeper than the wire carries), the switch waits for the window's
+        end, where the motion is a straight course.
+        """
+        c = self.committed
+        v, a = self.cfg.v_max, self.cfg.a_max
+        t0 = t_go
+        tr = transition(c.motion, dests, t0, v_max=v, a_max=a)
+        if tr is None or (isinstance(tr.motion, Blend) and len(stages(tr.motion.old)) > MAX_STAGES):
+            t0 = max(t_go, c.blend_end)
+            tr = transition(c.motion, dests, t0, v_max=v, a_max=a)
+        assert tr is not None  # at the window's end the motion is a course, which can brake
+        if tr.then is not None:
+            then = tr.then
+            return dict(then.start), then.profile.t_dep, _t_move(then), t0, None, tr.reason
+        m = tr.motion
+        if isinstance(m, Blend):
+            return dict(m.new.start), m.t0, _t_move(m.new), 0.0, m, ""
+        return dict(m.start), t0, _t_move(m), 0.0, None, ""  # at rest: no blend needed
 
     def _decide_deferred(self, now: float, reason: str, aborted: bool = False) -> list[Action]:
         """Close the round; its target waits for the swarm to stop (Alg. 4) or for a change."""

@@ -93,8 +93,8 @@ class SwarmProtocol(Inputs):
 
     def _sync_motion(self, now: float) -> None:
         """READY while standing, MOVING while a leg runs."""
-        running = now < self.leg.profile.t_end and (
-            self.leg.start != self.leg.dest or self.leg.before is not None
+        running = now < self.leg.t_end and (
+            self.leg.start != self.leg.dest or self.leg.before is not None or self.leg.blending
         )
         if self.st.motion is Motion.READY and running:
             self.st.apply(Input.PLAN_STARTED)

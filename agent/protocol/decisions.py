@@ -14,11 +14,22 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from agent.messages import XY, Decision
+from agent.messages import MAX_STAGES, XY, Decision, Stage
 from agent.protocol.view import SwarmView, pack, xy
 from planner import Point, Topology, TopologyError
+from planner.blend import (
+    A_HEADROOM,
+    MAX_BLEND_S,
+    V_HEADROOM,
+    Blend,
+    Course,
+    Motion,
+    extremes,
+)
+from planner.errors import PlannerError
+from planner.ulmc import Profile
 
-__all__ = ["START_TOLERANCE_M", "Outcome", "build", "problem"]
+__all__ = ["START_TOLERANCE_M", "Outcome", "blend_of", "build", "problem", "stages"]
 
 Outcome = Literal["committed", "deferred", "given_up", "aborted", "topology"]
 
@@ -26,6 +37,59 @@ _EPS = 1e-6
 
 START_TOLERANCE_M = 10.0
 """A decision may start a UAV at most this far from where its leg (or its fix) puts it."""
+
+
+BLEND_TOLERANCE_M = 1e-3
+"""A blended plan must start where the motion it blends from is at its departure (m)."""
+
+
+def stages(motion: Motion) -> list[Stage]:
+    """``motion``'s courses as wire stages, oldest first (each blend's window on its course).
+
+    A blend's new course departs when its window opens (:func:`planner.blend.blend_into`).
+    """
+    if isinstance(motion, Course):
+        return [_stage(motion, 0.0)]
+    return [*stages(motion.old), _stage(motion.new, motion.duration_s)]
+
+
+def _stage(c: Course, blend_s: float) -> Stage:
+    p = c.profile
+    assert isinstance(p, Profile), "a blend joins running courses, never braked ones"
+    return Stage(
+        t_dep=p.t_dep,
+        t_move=p.length / p.v,
+        v0=p.v0,
+        blend_s=blend_s,
+        starts=pack(dict(c.start)),
+        dests=pack(dict(c.dest)),
+    )
+
+
+def _course(st: Stage, v_max: float, a_max: float) -> Course:
+    profile = Profile(st.t_dep, st.t_move * v_max, v_max, a_max, st.v0)
+    return Course(xy(st.starts), xy(st.dests), profile)
+
+
+def blend_of(m: Decision, *, v_max: float, a_max: float) -> Blend | None:
+    """The blended motion decision ``m`` flies, rebuilt from its stages; None without a blend.
+
+    Raises
+    ------
+    PlannerError
+        When the stages do not make a motion (unequal UAVs, an impossible profile).
+    """
+    if m.blend_s <= 0:
+        return None
+    top = Stage(
+        t_dep=m.t_dep, t_move=m.t_move, v0=m.v0, blend_s=m.blend_s, starts=m.starts, dests=m.dests
+    )
+    motion: Motion | None = None
+    for st in [*m.blend_from, top]:
+        course = _course(st, v_max, a_max)
+        motion = course if motion is None else Blend(motion, course, st.t_dep, st.blend_s)
+    assert isinstance(motion, Blend)  # the top stage blends into at least one stage
+    return motion
 
 
 def build(
@@ -40,11 +104,15 @@ def build(
     waiting: list[XY] | None = None,
     reason: str = "",
     change: tuple[Topology, float, str] | None = None,
+    blend: Blend | None = None,
 ) -> Decision:
     """A decision; what it does not set repeats the committed plan and the topology in force.
 
     ``move`` is ``(starts, dests, t_dep, t_move)``; ``change`` is a new
-    topology with its switch time and why (``outcome`` ``topology``).
+    topology with its switch time and why (``outcome`` ``topology``);
+    ``blend`` is the blended motion into ``move``'s course (the course's
+    profile gives the flying start ``v0``). Without ``move``, the committed
+    plan is repeated with its blend.
     """
     c = view.committed
     starts, dests, t_dep, t_move = (
@@ -57,6 +125,13 @@ def build(
             c.t_move,
         )
     )
+    if move is None:
+        blend = c.blend
+    v0, blend_s, blend_from = 0.0, 0.0, []
+    if blend is not None:
+        v0, blend_s, blend_from = _stage(blend.new, 0.0).v0, blend.duration_s, stages(blend.old)
+    elif move is None and isinstance(c.profile, Profile):
+        v0 = c.profile.v0
     if change is not None:
         new, t_switch, text = change
         return Decision(
@@ -76,6 +151,9 @@ def build(
             edges=list(new.edges),
             t_switch=t_switch,
             change=text,
+            v0=v0,
+            blend_s=blend_s,
+            blend_from=blend_from,
         )
     return Decision(
         r=r,
@@ -93,6 +171,9 @@ def build(
         members=list(view.topo.ids) if view.version > 0 else [],
         edges=list(view.topo.edges) if view.version > 0 else [],
         t_switch=view.t_switch if view.version > 0 else 0.0,
+        v0=v0,
+        blend_s=blend_s,
+        blend_from=blend_from,
     )
 
 
@@ -171,4 +252,64 @@ def problem(view: SwarmView, m: Decision, now: float) -> str | None:
             return (
                 f"edge ({a}, {b}) would be {at_dest:.1f} m, over r_c - margin = {view.r_plan:g} m"
             )
+    return _blend_problem(view, m, members, flown)
+
+
+def _blend_problem(
+    view: SwarmView, m: Decision, members: set[int], flown: list[tuple[int, int]]
+) -> str | None:
+    """Why decision ``m``'s blend must not be flown, or None.
+
+    Every stage lists every UAV and fits ``v_max``; every Ẽ edge is within
+    ``r_c`` at both ends of every course (a blend's edges are convex
+    combinations of them); the plan starts where the motion it blends from is
+    at ``t_dep``; the window keeps the blend limits; a braked plan does not
+    cut a running blend's window short.
+    """
+    cfg = view.cfg
+    if m.t_brake > 0 and m.t_brake < view.committed.blend_end - _EPS:
+        return "it brakes the running blend inside its window"
+    if not (0.0 <= m.v0 <= cfg.v_max):
+        return f"its start speed {m.v0:g} m/s is outside 0..v_max"
+    if m.blend_s <= 0:
+        if m.v0 > 0:
+            return "it starts flying without a blend (a jump in velocity)"
+        return "it carries a blend without a window" if m.blend_from else None
+    if not m.blend_from or len(m.blend_from) > MAX_STAGES:
+        return f"its blend needs 1 to {MAX_STAGES} earlier courses"
+    if m.blend_s > MAX_BLEND_S:
+        return f"its blend window {m.blend_s:g} s is longer than {MAX_BLEND_S:g} s"
+    if m.blend_from[0].blend_s != 0 or any(st.blend_s <= 0 for st in m.blend_from[1:]):
+        return "its blend's windows do not chain"
+    t_prev = -math.inf
+    for st in m.blend_from:
+        starts, dests = xy(st.starts), xy(st.dests)
+        if set(starts) != members or set(dests) != members or len(starts) != len(st.starts):
+            return "a course of its blend does not list every UAV once"
+        if not (_finite(st.t_dep, st.t_move, st.v0) and st.t_move >= 0 and st.t_dep >= t_prev):
+            return "a course of its blend has a bad time"
+        t_prev = st.t_dep
+        for u in members:
+            if not (view.plausible(*starts[u]) and view.plausible(*dests[u])):
+                return f"a course of its blend puts UAV {u} outside the operating area"
+            if math.dist(starts[u], dests[u]) > st.t_move * cfg.v_max + 1e-3:
+                return f"a course of its blend is faster than v_max = {cfg.v_max:g} m/s"
+        for a, b in flown:
+            longest = max(math.dist(starts[a], starts[b]), math.dist(dests[a], dests[b]))
+            if longest > cfg.r_c + _EPS:
+                return f"a course of its blend stretches edge ({a}, {b}) to {longest:.1f} m"
+    if m.t_dep < t_prev:
+        return "its blend starts before the motion it blends from"
+    try:
+        motion = blend_of(m, v_max=cfg.v_max, a_max=cfg.a_max)
+    except PlannerError as e:
+        return f"its blend is not a motion: {e}"
+    assert motion is not None
+    at = motion.old.positions(m.t_dep)
+    if any(math.dist(at[u], p) > BLEND_TOLERANCE_M for u, p in xy(m.starts).items()):
+        return "its plan does not start where the motion it blends from is"
+    v_peak, a_peak = extremes(motion, m.t_dep, m.t_dep + m.blend_s)
+    # the planner kept the limits on its own samples; between samples a maximum may peek out
+    if v_peak > V_HEADROOM * cfg.v_max * 1.01 or a_peak > A_HEADROOM * cfg.a_max * 1.01:
+        return f"its blend flies {v_peak:.1f} m/s, {a_peak:.2f} m/s², over the limits"
     return None

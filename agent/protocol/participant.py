@@ -25,7 +25,7 @@ from agent.messages import (
 )
 from agent.protocol.actions import Action, Fly, Publish, Send
 from agent.protocol.coordinator import Coordinator
-from agent.protocol.decisions import problem
+from agent.protocol.decisions import blend_of, problem
 from agent.protocol.states import Membership
 from agent.protocol.view import Committed, Part, Target, xy
 from agent.tpub import TpubRunner
@@ -178,9 +178,13 @@ class Participant(Coordinator):
         dests, starts = xy(m.dests), xy(m.starts)
         out = self.apply_topology(m, now) if m.version > self.version else []
         c = self.committed
-        profile = Profile(m.t_dep, m.t_move * self.cfg.v_max, self.cfg.v_max, self.cfg.a_max)
+        v, a = self.cfg.v_max, self.cfg.a_max
+        profile = Profile(m.t_dep, m.t_move * v, v, a, m.v0)  # (problem() built it already)
+        blend = blend_of(m, v_max=v, a_max=a)
         if (m.t_dep, m.t_move, starts, dests) == (c.t_dep, c.t_move, c.starts, c.dests):
             before = c.before  # the same plan, repeated by a decision that changed nothing
+        elif m.t_brake > 0 and c.before is not None and m.t_brake <= c.t_dep:
+            before = c.before  # still braking to the stop the replaced plan departed from
         elif m.t_brake > 0 and set(c.starts) >= members and set(c.dests) >= members:
             before = c.braked(m.t_brake)  # the running plan stops, then this one starts
         else:
@@ -200,6 +204,7 @@ class Participant(Coordinator):
             list(m.waiting),
             before,
             m.t_brake,
+            blend,
         )
         self.next_round = max(self.next_round, m.r + 1)
         self.applied_at = now

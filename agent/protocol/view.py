@@ -34,6 +34,8 @@ from agent.protocol.actions import Action, Leg, Log, Publish
 from agent.protocol.states import AgentState, Membership, Motion, Phase, RoundPhase
 from agent.tpub import TpubRunner
 from planner import Point, Topology
+from planner.blend import Blend, Course
+from planner.blend import Motion as Flown
 from planner.ulmc import Braked, Profile
 
 __all__ = ["SLACK_M", "Level", "Snapshot", "SwarmView"]
@@ -74,9 +76,26 @@ class Committed:
     before: Committed | None = None
     """The plan this one replaced, braked to rest, flown until ``t_dep``."""
     t_brake: float = 0.0
+    blend: Blend | None = None
+    """The swarm's blended motion into this plan's course (flown instead of the straight
+    legs), when the plan took over from a running one without stopping."""
+
+    @property
+    def motion(self) -> Flown:
+        """What the swarm flies from ``t_dep``: the blend, or the straight course."""
+        if self.blend is not None:
+            return self.blend
+        return Course(self.starts, self.dests, self.profile)
+
+    @property
+    def blend_end(self) -> float:
+        """When the blend's window closes (the plan is then its straight course)."""
+        return self.blend.t0 + self.blend.duration_s if self.blend is not None else -math.inf
 
     def position(self, uav: int, t: float) -> Point:
         """Where ``uav`` is on the committed plan at time ``t``."""
+        if self.blend is not None:
+            return self.blend.setpoint(uav, t)[0]
         if self.before is not None and t < self.t_dep:
             return self.before.position(uav, t)
         s, _ = self.profile.progress(t)
@@ -93,11 +112,12 @@ class Committed:
     def leg(self, uav: int) -> Leg:
         """The leg ``uav`` flies."""
         before = self.before.leg(uav) if self.before is not None else None
-        return Leg(self.starts[uav], self.dests[uav], self.profile, before)
+        mine = self.blend.only([uav]) if self.blend is not None else None
+        return Leg(self.starts[uav], self.dests[uav], self.profile, before, mine)
 
     def running(self, t: float) -> bool:
-        """True while the plan's common profile has not ended."""
-        return t < self.profile.t_end
+        """True while the plan's common profile (or its blend) has not ended."""
+        return t < (self.blend.t_end if self.blend is not None else self.profile.t_end)
 
 
 @dataclass(slots=True)
@@ -212,6 +232,8 @@ class SwarmView:
         self.part: Part | None = None
         home = config.formation[me]
         self.leg = Leg(home, home, still)
+        self.braked_transitions = 0
+        """Plans this coordinator decided that brake the swarm to rest first (no blend fitted)."""
         self.seq = 0
         self.next_round = 1
         self.next_target_id = 1_000_000 + 1_000 * me

@@ -1,0 +1,116 @@
+"""The plan and the flight side by side (issue 15): ``python -m benchmarks.flight_vs_plan``.
+
+For each seed, the demo's scenario (``tpmp demo``: 10 UAVs, 20 targets, a
+500 m area, 3 s mean gap, 12 m/s, 2 m/s², planning margin 5 m) runs through
+``tpmp plan``'s online simulator with blended transitions and through the
+flying swarm on the mock (:func:`gcs.demo.run`: real agent processes, Zenoh,
+MAVLink) at the same speed and acceleration. Printed per seed: mean coverage
+time (from submission to the phase-end ``covered``), average coverage,
+braked and blended transitions, the longest Ẽ edge (the plan's trajectories;
+the flight's ground truth) and violations; then the flight over the plan.
+The flight takes a few minutes of wall time per seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tempfile
+from pathlib import Path
+
+from experiments.online import simulate
+from experiments.scenario import generate
+
+V_MAX = 12.0
+A_MAX = 2.0
+MARGIN_M = 5.0
+
+
+def plan_row(seed: int, uavs: int, targets: int) -> dict[str, float]:
+    """``tpmp plan``'s figures for the demo's scenario of ``seed`` (blended transitions)."""
+    sc = generate(uavs, targets, seed, size_m=500.0, mean_interval_s=3.0, v_max=V_MAX)
+    res = simulate(sc, transition_mode="blend", a_max=A_MAX, margin=MARGIN_M)
+    m, tr = res.metrics, res.trajectories
+    longest = max(
+        math.dist(pa[1:], pb[1:])
+        for a, b in sc.topology.edges
+        for pa, pb in zip(tr[a], tr[b], strict=True)
+    )
+    return {
+        "cover_s": m["mean_coverage_time"],
+        "avg_cov": m["average_coverage"],
+        "braked": m.get("braked_transitions", 0.0),
+        "blended": m.get("blended_transitions", 0.0),
+        "longest_m": longest,
+        "violations": float(longest > sc.r_c),
+    }
+
+
+def flight_row(seed: int, uavs: int, targets: int, out: Path) -> dict[str, float]:
+    """The flying swarm's figures for the same scenario (``tpmp demo`` on the mock)."""
+    from gcs.demo import run
+
+    args = argparse.Namespace(
+        uavs=uavs,
+        targets=targets,
+        seed=seed,
+        flavour="px4",
+        scenario=None,
+        out=str(out),
+        size=500.0,
+        interval=3.0,
+        v_max=V_MAX,
+        timeout=900.0,
+        kill=None,
+        kill_at=20.0,
+        web=False,
+        web_port=8080,
+    )
+    status = run(args)
+    r = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
+    return {
+        "cover_s": r.get("mean_coverage_time_s", math.nan),
+        "avg_cov": r.get("average_coverage", math.nan),
+        "braked": r.get("braked_transitions", math.nan),
+        "blended": r.get("blended_transitions", math.nan),
+        "longest_m": r.get("longest_edge_m", math.nan),
+        "violations": r.get("violations", math.nan),
+        "covered": r.get("covered", math.nan),
+        "status": float(status),
+    }
+
+
+def main(seeds: list[int], *, uavs: int = 10, targets: int = 20, out: Path | None = None) -> int:
+    """Print the plan's and the flight's figures per seed, then the flight over the plan."""
+    head = (
+        f"{'seed':>4} {'run':>6} {'cover s':>8} {'avg cov':>7} {'braked':>6} {'blended':>7} "
+        f"{'longest m':>9} {'viol':>4}"
+    )
+    print(head, flush=True)
+    base = out or Path(tempfile.mkdtemp(prefix="flight_vs_plan_"))
+    for seed in seeds:
+        plan = plan_row(seed, uavs, targets)
+        flight = flight_row(seed, uavs, targets, base / f"seed{seed}")
+        for name, row in (("plan", plan), ("flight", flight)):
+            print(
+                f"{seed:>4} {name:>6} {row['cover_s']:>8.2f} {row['avg_cov']:>7.2f} "
+                f"{row['braked']:>6.0f} {row['blended']:>7.0f} {row['longest_m']:>9.2f} "
+                f"{row['violations']:>4.0f}",
+                flush=True,
+            )
+        print(
+            f"{seed:>4} {'ratio':>6} {flight['cover_s'] / plan['cover_s']:>8.2f} "
+            f"{flight['avg_cov'] / plan['avg_cov']:>7.2%}  (flight / plan; goal <= 1.3, >= 97 %)"
+            f"  covered {flight['covered']:.0f}/{targets}",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--seeds", type=int, nargs="+", default=[1])
+    p.add_argument("--out", type=Path, help="folder for the flights' recordings (default: temp)")
+    args = p.parse_args()
+    raise SystemExit(main(args.seeds, out=args.out))

@@ -1,0 +1,224 @@
+"""Issue 15, agent side: a midway plan blends into the running one instead of braking to rest.
+
+Scripted through the in-memory harness: the decision carries the blend
+(``Decision.blend_s``, ``blend_from``), every UAV flies the same blended
+motion with continuous velocity and every Ẽ edge within ``r_c - margin``; a
+hold inside the window halts every UAV along the blended path; forged blends
+are refused; braking stays where no blend fits, and is counted.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import msgspec
+import pytest
+
+from agent.errors import RemoteProtocolError
+from agent.messages import Bounds, Decision, Stage, decode, encode
+from agent.protocol import Leg, SwarmProtocol
+from agent.protocol.decisions import blend_of, problem
+from planner import Topology
+from planner.blend import A_HEADROOM, Blend, Course, Halt, brake
+
+from .harness import Harness, swarm_config
+
+V_MAX = 12.0
+A_MAX = 2.0
+MARGIN_M = 5.0
+
+
+def line(k: int = 5, gap: float = 60.0) -> Harness:
+    """A chain of ``k`` UAVs ``gap`` apart flying the demo's speed and acceleration."""
+    topo = Topology(range(k), [(i, i + 1) for i in range(k - 1)])
+    pos = {i: (gap * i, 0.0) for i in range(k)}
+    cfg = swarm_config(topo, pos, margin=MARGIN_M, v_max=V_MAX, a_max=A_MAX)
+    return Harness(cfg, seed=1)
+
+
+def fold(h: Harness) -> tuple[Decision, Decision]:
+    """Fly to a far target, then fold a second one in while cruising: both decisions."""
+    h.submit(600.0, 40.0)
+    h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
+    first = h.decisions[-1]
+    while h.now < first.t_dep + 6.0:  # cruising
+        h.step()
+    h.submit(560.0, -50.0)
+    h.run_until(lambda: len(h.decisions) > 1, timeout_s=10)
+    second = h.decisions[-1]
+    assert second.outcome == "committed", second.reason
+    h.run_until(lambda: all(p.committed.r == second.r for p in h.protos.values()), 2)
+    return first, second
+
+
+def test_a_midway_plan_blends_without_stopping_and_keeps_every_edge() -> None:
+    h = line()
+    first, d = fold(h)
+    assert d.blend_s > 0 and d.t_brake == 0.0 and d.blend_from, "blended, not braked"
+    assert h.protos[0].braked_transitions == 0
+    assert decode(encode(d)) == d
+    legs = {u: p.leg for u, p in h.protos.items()}
+    assert all(isinstance(leg.motion, Blend) for leg in legs.values())
+    motion = blend_of(d, v_max=V_MAX, a_max=A_MAX)
+    assert motion is not None
+    edges = h.cfg.topology.edges
+    r_plan = h.cfg.r_c - MARGIN_M
+    dt = 0.01
+    t = first.t_dep + 1.0
+    prev = {u: leg.setpoint(t) for u, leg in legs.items()}
+    slowest_lead = math.inf
+    while t < max(leg.t_end for leg in legs.values()) + 1.0:
+        t += dt
+        now = {u: leg.setpoint(t) for u, leg in legs.items()}
+        for u, ((x, y), (vx, vy)) in now.items():
+            assert (x, y) == pytest.approx(motion.setpoint(u, t)[0], abs=1e-9), "the decided blend"
+            assert math.hypot(vx, vy) <= V_MAX * (1 + 1e-6)
+            (_, (px, py)) = prev[u]
+            jump = math.hypot(vx - px, vy - py)
+            assert jump <= A_HEADROOM * A_MAX * dt * 1.05 + 1e-9, f"velocity jump at {t:.2f}"
+        for a, b in edges:
+            length = math.dist(now[a][0], now[b][0])
+            assert length <= r_plan + 1e-6, f"edge ({a}, {b}) {length:.2f} m at {t:.2f}"
+        if d.t_dep - 0.5 <= t <= d.t_dep + d.blend_s:
+            # the swarm keeps flying through the switch
+            slowest_lead = min(slowest_lead, max(math.hypot(*v) for _, v in now.values()))
+        prev = now
+    assert slowest_lead > 1.0, f"the swarm slowed to {slowest_lead:.1f} m/s"
+    # the plan arrives no later than braking to rest first would have
+    assert max(leg.t_end for leg in legs.values()) <= _braked_arrival(h, d) + 1e-6
+
+
+def _braked_arrival(h: Harness, d: Decision) -> float:
+    """When the swarm would have arrived had it braked to rest at the fold's switch."""
+    from planner.blend import course
+
+    running = blend_of(d, v_max=V_MAX, a_max=A_MAX)
+    assert running is not None
+    old = running.old
+    assert not isinstance(old, Blend)
+    stop = brake(old, d.t_dep)
+    dests = dict(h.protos[0].committed.dests)
+    return course(stop.final, dests, t_dep=stop.t_end, v_max=V_MAX, a_max=A_MAX).t_end
+
+
+def test_a_hold_inside_the_window_halts_everyone_along_the_blended_path() -> None:
+    h = line()
+    _, d = fold(h)
+    while h.now < d.t_dep + d.blend_s / 2:
+        h.step()
+    before = {u: leg for u, leg in h.legs.items()}
+    h.handle(2, h.protos[2].edge_alarm(3, 69.5, h.now))
+    h.run_until(lambda: all(h.holds[u] for u in h.protos), timeout_s=2)
+    legs = dict(h.legs)
+    assert all(isinstance(leg.motion, Halt) for leg in legs.values())
+    t_end = max(leg.t_end for leg in legs.values())
+    t_b = min(leg.motion.t_brake for leg in legs.values() if isinstance(leg.motion, Halt))
+    assert t_end - t_b <= V_MAX / A_MAX + 0.1
+    dt = 0.01
+    t = t_b - 0.5
+    prev = {u: leg.setpoint(t) for u, leg in legs.items()}
+    while t < t_end + 1.0:
+        t += dt
+        now = {u: leg.setpoint(t) for u, leg in legs.items()}
+        for u, (_, (vx, vy)) in now.items():
+            (_, (px, py)) = prev[u]
+            assert math.hypot(vx - px, vy - py) <= 2 * A_HEADROOM * A_MAX * dt * 1.05, t
+        for a, b in h.cfg.topology.edges:
+            assert math.dist(now[a][0], now[b][0]) <= h.cfg.r_c - MARGIN_M + 0.5, t
+        prev = now
+    for u, leg in legs.items():
+        assert leg.setpoint(t_end + 1.0)[1] == (0.0, 0.0), "at rest"
+        halt = leg.motion
+        assert isinstance(halt, Halt)
+        on_path = before[u].setpoint(halt.clock(t_end + 1.0)[0])[0]
+        assert math.dist(leg.setpoint(t_end + 1.0)[0], on_path) < 1e-9, "stopped on the path"
+
+
+def test_a_leg_in_a_blend_brakes_into_a_halt_and_after_it_on_its_line() -> None:
+    h = line()
+    _, d = fold(h)
+    leg = h.protos[1].leg
+    assert isinstance(leg.motion, Blend)
+    t_mid = d.t_dep + d.blend_s / 2
+    halted = leg.braked(t_mid)
+    assert isinstance(halted.motion, Halt)
+    assert halted.setpoint(t_mid) == leg.setpoint(t_mid)
+    assert halted.braked(t_mid + 1.0) is halted, "braking later changes nothing"
+    earlier = halted.braked(t_mid - 0.5)
+    assert isinstance(earlier.motion, Halt) and earlier.motion.t_brake == t_mid - 0.5
+    lead = halted.lead(t_mid + 1.0)
+    assert lead is not None and 0 < lead[0] < V_MAX
+    assert leg.lead(t_mid) == (V_MAX, math.inf), "inside the window: each end halts in v/a"
+    after = d.t_dep + d.blend_s + 0.5
+    straight = leg.braked(after)
+    (p1, v1), (p2, v2) = straight.setpoint(after), leg.setpoint(after)
+    assert straight.motion is None and [*p1, *v1] == pytest.approx([*p2, *v2], abs=1e-9)
+    assert isinstance(straight, Leg)
+
+
+def test_forged_blends_are_refused() -> None:
+    h = line()
+    _, d = fold(h)
+    p: SwarmProtocol = h.protos[2]
+    now = h.now
+    assert problem(p, d, now) is None
+    moved = [(u, x + 0.5, y) if u == 4 else (u, x, y) for u, x, y in d.starts]
+    cases = {
+        "does not start where": msgspec.structs.replace(d, starts=moved),
+        "over the limits": msgspec.structs.replace(d, blend_s=0.3),
+        "without a blend": msgspec.structs.replace(d, blend_s=0.0, blend_from=[], v0=3.0),
+        "without a window": msgspec.structs.replace(d, blend_s=0.0, v0=0.0),
+        "do not chain": msgspec.structs.replace(
+            d, blend_from=[msgspec.structs.replace(d.blend_from[0], blend_s=1.0)]
+        ),
+        "does not list every UAV": msgspec.structs.replace(
+            d, blend_from=[msgspec.structs.replace(d.blend_from[0], starts=d.starts[:-1])]
+        ),
+    }
+    for want, forged in cases.items():
+        why = problem(p, forged, now)
+        assert why is not None and want in why, (want, why)
+
+
+def test_the_wire_bounds_every_stage() -> None:
+    h = line()
+    b = Bounds(-6000.0, 6000.0, -6000.0, 6000.0, frozenset(range(5)), 50.0)
+    st = Stage(t_dep=h.now, t_move=10.0, starts=[(0, 0.0, 0.0)], dests=[(0, 10.0, 0.0)])
+    ok = Decision(r=1, outcome="committed", target_id=1, blend_s=2.0, blend_from=[st])
+    b.check(ok)
+    bad = {
+        "blend_from": msgspec.structs.replace(ok, blend_from=[st] * 9),
+        "blend_from[0].starts[0]": msgspec.structs.replace(
+            ok, blend_from=[msgspec.structs.replace(st, starts=[(9, 0.0, 0.0)])]
+        ),
+        "blend_from[0].dests[0].x": msgspec.structs.replace(
+            ok, blend_from=[msgspec.structs.replace(st, dests=[(0, 1e7, 0.0)])]
+        ),
+        "v0": msgspec.structs.replace(ok, v0=400.0),
+        "blend_s": msgspec.structs.replace(ok, blend_s=-1.0),
+    }
+    for field, msg in bad.items():
+        with pytest.raises(RemoteProtocolError, match=re.escape(f"Decision.{field}")):
+            b.check(msg)
+    with pytest.raises(RemoteProtocolError):  # a non-finite stage never decodes
+        decode(encode(ok).replace(b'"t_move":10.0', b'"t_move":1e999'))
+
+
+def test_braking_stays_where_no_blend_fits_and_is_counted() -> None:
+    h = line()
+    h.submit(600.0, 40.0)
+    h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
+    first = h.decisions[-1]
+    while h.now < first.t_dep + 8.0:
+        h.step()
+    coord = h.protos[0]
+    c = coord.committed
+    assert isinstance(c.motion, Course)
+    back = {u: (p[0] - 500.0, p[1]) for u, p in c.dests.items()}  # a reversal
+    starts, t_dep, _, t_brake, blend, why = coord._switch(back, h.now)
+    assert blend is None and why and t_brake == h.now and t_dep > t_brake
+    assert starts == brake(c.motion, h.now).final, "the new plan departs where the swarm stops"
+    ahead = {u: (p[0] + 20.0, p[1] + 20.0) for u, p in c.dests.items()}
+    *_, blend, why = coord._switch(ahead, h.now)
+    assert isinstance(blend, Blend) and not why
