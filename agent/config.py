@@ -205,6 +205,10 @@ class SwarmConfig:
     """The autopilot link's behaviour (section ``[mavlink]``)."""
     autostart: bool = False
     """Launch as soon as the autopilot is connected, without waiting for ``takeoff``."""
+    blend: bool = False
+    """Fold a midway target in by blending the running motion into the new plan (issue 15)
+    instead of braking to rest first. Off by default: the safety monitor still alarms on
+    some sound blends (it extrapolates braking along straight lines)."""
 
     @property
     def topology(self) -> Topology:
@@ -309,6 +313,7 @@ _KNOWN = {
         "edges",
         "signing_key_file",
         "autostart",
+        "blend",
     },
     "zenoh": {
         "mode",
@@ -445,6 +450,7 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
         signing_key_file=key_file,
         link=link,
         autostart=_get(s, "autostart", "swarm", bool, default_of(SwarmConfig, "autostart")),
+        blend=_get(s, "blend", "swarm", bool, default_of(SwarmConfig, "blend")),
     )
     try:
         topo = cfg.topology

@@ -213,6 +213,13 @@ class Coordinator(Targets):
             # same stop (the braking goes on: t_brake at that plan's departure).
             t_brake = t_dep = c.t_dep
             starts = dict(c.starts)
+        elif c.running(t_go) and not self.cfg.blend:
+            # Stop the running plan (together, on its common profile), then start this one.
+            t_brake = max(t_go, c.t_dep)
+            stop = c.braked(t_brake)
+            t_dep = stop.profile.t_end
+            starts = {u: stop.position(u, t_dep) for u in self.topo.ids}
+            why = "blending is off (swarm.blend)"
         elif c.running(t_go):
             # Blend the running motion into this plan (planner.blend.transition, as `tpmp plan`
             # does); brake to rest first only where no blend keeps the limits.

@@ -33,7 +33,7 @@ def line(k: int = 5, gap: float = 60.0) -> Harness:
     """A chain of ``k`` UAVs ``gap`` apart flying the demo's speed and acceleration."""
     topo = Topology(range(k), [(i, i + 1) for i in range(k - 1)])
     pos = {i: (gap * i, 0.0) for i in range(k)}
-    cfg = swarm_config(topo, pos, margin=MARGIN_M, v_max=V_MAX, a_max=A_MAX)
+    cfg = swarm_config(topo, pos, margin=MARGIN_M, v_max=V_MAX, a_max=A_MAX, blend=True)
     return Harness(cfg, seed=1)
 
 

@@ -10,6 +10,7 @@ demo's own scenario (10 UAVs, 20 targets, seed 1) through the protocol.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -149,7 +150,7 @@ def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
     """The demo's scenario through the protocol on ideal airframes, every edge watched."""
     sc = generate(10, 20, 1, size_m=500.0, mean_interval_s=3.0)
     files = write_swarm_files(sc, tmp_path, v_max=12.0, a_max=2.0, area_half_m=500.0)
-    cfg = load(files.swarm)
+    cfg = dataclasses.replace(load(files.swarm), blend=True)
     h = Harness(cfg, seed=1, dt=PERIOD_S, fly=True)
     monitors = {
         u: SafetyMonitor(
