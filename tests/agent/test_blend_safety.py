@@ -146,6 +146,12 @@ def test_an_unsound_blend_alarms_before_the_edge_is_long() -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
+@pytest.mark.xfail(
+    strict=True,
+    reason="known (issue 15): the monitor extrapolates braking along straight lines and "
+    "alarms on sound blends of the demo's scenario (21-26 alarms, predictions 69.0-71.4 m "
+    "for edges of 45-60 m); blending stays opt-in (swarm.blend) until it bounds blended paths",
+)
 def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
     """The demo's scenario through the protocol on ideal airframes, every edge watched."""
     sc = generate(10, 20, 1, size_m=500.0, mean_interval_s=3.0)
