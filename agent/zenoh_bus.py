@@ -20,7 +20,13 @@ tick. That keeps the K² state traffic of a large swarm from delaying the round
 messages behind it. State, routes and events are put with congestion control
 ``DROP`` (a congested link loses a sample, the next one follows); protocol
 traffic and alarms ``BLOCK`` at a higher priority, which Zenoh bounds by closing
-a link blocked longer than ``wait_before_close``.
+a link blocked longer than ``wait_before_close`` (5 s). Those puts, the
+replies to submissions and the coordinator's queryable declarations go
+through an :class:`~agent.outbox.Outbox`: one sender thread waits on a
+congested link, never the agent's loop, which must go on reading its
+neighbours and braking by itself (``docs/protocol.md``, "Partitions"). The
+outbox is bounded and drops the oldest protocol message first (they are
+repeated); it never drops an alarm or a declaration.
 
 Presence rides on liveliness tokens and state is republished periodically,
 because a one-shot put right after opening a session is often lost.
@@ -39,6 +45,7 @@ from agent.config import SwarmConfig
 from agent.errors import LinkError, RemoteProtocolError
 from agent.keys import Keys, Sender
 from agent.messages import (
+    Alarm,
     Command,
     Message,
     Reconfigure,
@@ -48,6 +55,7 @@ from agent.messages import (
     decode,
     encode,
 )
+from agent.outbox import Outbox
 from agent.replay import RateLimit, ReplayGuard, Verdict
 from agent.security import session_config
 from agent.wire import check_sender, key_of
@@ -78,13 +86,6 @@ def zenoh_config(cfg: SwarmConfig, me: int | None, identity: str | None = None) 
     )
 
 
-_DROP = {"congestion_control": zenoh.CongestionControl.DROP, "priority": zenoh.Priority.DATA}
-_BLOCK = {
-    "congestion_control": zenoh.CongestionControl.BLOCK,
-    "priority": zenoh.Priority.INTERACTIVE_HIGH,
-}
-
-
 class ZenohBus:
     """One Zenoh session for one agent (``me``) or an observer (``me=None``)."""
 
@@ -106,6 +107,7 @@ class ZenohBus:
             self.session = zenoh.open(zenoh_config(cfg, me))
         except zenoh.ZError as e:
             raise LinkError(f"cannot open Zenoh session: {e}") from e
+        self.outbox = Outbox(f"uav-{me}" if me is not None else "observer")
         remote = zenoh.Locality.REMOTE
         k = self.keys
         subs = [k.state(), k.plan(), k.targets(), k.events(), k.command(), k.reconfigure()]
@@ -123,7 +125,8 @@ class ZenohBus:
         self._token = (
             self.session.liveliness().declare_token(k.alive(me)) if me is not None else None
         )
-        self._queryable: Any = None
+        self._queryable: Any = None  # touched by the outbox's thread only
+        self._serving = False
 
     # -- inbound ----------------------------------------------------------------------
 
@@ -192,7 +195,17 @@ class ZenohBus:
         self.inbox.put((kind, uav))
 
     def serve_submissions(self, on: bool) -> None:
-        """Declare (or undeclare) the coordinator's queryable of every ground station's targets."""
+        """Declare (or undeclare) the coordinator's queryable of every ground station's targets.
+
+        A declaration goes out to every peer, so the outbox's thread makes it
+        (never dropped): a congested link must not stall the loop here either.
+        """
+        if on != self._serving:
+            self._serving = on
+            self.outbox.put("queryable", lambda: self._declare(on), keep=True)
+
+    def _declare(self, on: bool) -> None:
+        """On the outbox's thread: make the queryable's state ``on``."""
         if on and self._queryable is None:
             self._queryable = self.session.declare_queryable(self.keys.submit(), self._on_query)
         elif not on and self._queryable is not None:
@@ -204,7 +217,8 @@ class ZenohBus:
         sender = self.keys.sender(key)
 
         def reply(answer: SubmitReply) -> None:
-            query.reply(key, encode(answer))
+            payload = encode(answer)  # here, so that a bad reply fails its caller
+            self.outbox.put("submit reply", lambda: query.reply(key, payload))
 
         if not isinstance(sender, str):
             reply(SubmitReply(accepted=False, reason="submissions come from ground stations"))
@@ -246,16 +260,40 @@ class ZenohBus:
         if self.me is None:
             raise LinkError("an observer session publishes nothing")
         key, bulk = key_of(self.keys, msg, self.me)
-        self.session.put(key, encode(msg), **(_DROP if bulk else _BLOCK), express=bulk)
+        payload = encode(msg)
+        if bulk:  # DROP waits at most wait_before_drop (1 ms) for room, then drops
+            self.session.put(
+                key,
+                payload,
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA,
+                express=True,
+            )
+            return
+        self._later(key, payload, type(msg).__name__, keep=isinstance(msg, Alarm))
 
     def send(self, uav: int, msg: Message) -> None:
         """Put on one UAV's inbox, from us."""
         if self.me is None:
             raise LinkError("an observer session sends nothing")
-        self.session.put(self.keys.inbox(uav, self.me), encode(msg), **_BLOCK)
+        self._later(self.keys.inbox(uav, self.me), encode(msg), type(msg).__name__, keep=False)
+
+    def _later(self, key: str, payload: bytes, what: str, *, keep: bool) -> None:
+        """A reliable put, made by the outbox's thread: a congested link never stalls the caller."""
+
+        def put() -> None:
+            self.session.put(
+                key,
+                payload,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+            )
+
+        self.outbox.put(what, put, keep=keep)
 
     def close(self) -> None:
-        """Undeclare everything and close the session."""
+        """Send what waits (1 s at most), undeclare everything and close the session."""
+        self.outbox.close(drain_s=1.0)
         try:
             self.session.close()
         except zenoh.ZError as e:  # closing twice, or a dead router
