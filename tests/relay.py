@@ -74,6 +74,7 @@ class Relay:
         self._buffers: dict[socket.socket, int | None] = {}
         self._pairs: list[_Pair] = []
         self._frozen = threading.Event()
+        self._busy = threading.Lock()  # held while the thread moves bytes
         self._halt = threading.Event()
         self._thread = threading.Thread(target=self._run, name="relay", daemon=True)
         self.frozen_at: float | None = None
@@ -106,9 +107,10 @@ class Relay:
         return int(lsock.getsockname()[1])
 
     def freeze(self) -> None:
-        """Stop carrying bytes on every route (connections stay open)."""
-        self.frozen_at = time.time()
-        self._frozen.set()
+        """Stop carrying bytes on every route (connections stay open); not one byte after this."""
+        with self._busy:  # the batch being pumped ends first
+            self.frozen_at = time.time()
+            self._frozen.set()
 
     def thaw(self) -> None:
         """Carry bytes again: what waited in the buffers goes on first."""
@@ -164,22 +166,26 @@ class Relay:
 
     def _run(self) -> None:
         while not self._halt.is_set():
-            if self._frozen.is_set():
-                self._halt.wait(0.01)  # touch nothing: the bytes stay where they are
-                continue
-            self._register()
-            if not self._sel.get_map():
-                self._halt.wait(0.01)
-                continue
-            for key, events in self._sel.select(timeout=0.01):
-                if self._frozen.is_set():
-                    break  # frozen between select and here: not one more byte
-                sock = key.fileobj
-                assert isinstance(sock, socket.socket)
-                if key.data is None:
-                    self._accept(sock)
-                else:
-                    self._pump(key.data, sock, events)
+            idle = False
+            with self._busy:
+                frozen = self._frozen.is_set()
+                if not frozen:
+                    self._register()
+                    idle = not self._sel.get_map()
+                    if not idle:
+                        self._batch()
+            if frozen or idle:
+                self._halt.wait(0.01)  # frozen: touch nothing, the bytes stay where they are
+
+    def _batch(self) -> None:
+        """One select and what it found to do."""
+        for key, events in self._sel.select(timeout=0.01):
+            sock = key.fileobj
+            assert isinstance(sock, socket.socket)
+            if key.data is None:
+                self._accept(sock)
+            else:
+                self._pump(key.data, sock, events)
 
     def _register(self) -> None:
         """What to wait for now: new clients, readable sources, writable destinations."""

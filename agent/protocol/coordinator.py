@@ -94,6 +94,8 @@ class Coordinator(Targets):
         if not self.is_coordinator or self.round is not None or now < self.decide_after:
             return []
         if self.gone:
+            if not self.quorum():
+                return []  # cut off from most of the swarm: hold, decide nothing (a partition)
             if self.interrupted:
                 return self.coord_complete(now)
             return self.coord_recover(now)

@@ -208,7 +208,23 @@ class Inbox(Participant):
             out += self._duplicate(now, "the swarm is already flying")
         for m in self.confirmed_leaves():
             out += self._member_gone(m.uav, (m.x, m.y), now, f"leaves ({m.reason})")
+        if self.lost.get(msg.uav) and msg.uav in self.gone and msg.uav in self.topo:
+            out += self._member_back(msg, now)
         return out
+
+    def _member_back(self, msg: State, now: float) -> list[Action]:
+        """A member counted lost flies on, in our topology, its token back: a healed partition.
+
+        Until a recovery decision has taken it out of Ẽ it is a member again,
+        and it learns any later decision from the coordinator it hears again.
+        Its token must be back first: a state delivered late, from before the
+        loss, brings back nobody.
+        """
+        if msg.phase not in ("ready", "moving", "hold") or msg.version < self.version:
+            return []  # a restarted agent (starting, joining) or one behind: still gone
+        del self.gone[msg.uav]
+        del self.lost[msg.uav]
+        return self.event(now, "member_back", f"UAV {msg.uav} is heard again: a member still")
 
     def _duplicate(self, now: float, why: str) -> list[Action]:
         """A swarm that already holds our id: refuse to start (before launching only)."""
@@ -222,6 +238,7 @@ class Inbox(Participant):
     def _member_gone(self, uav: int, last: Point, now: float, how: str) -> list[Action]:
         """A member is out (failed or leaving): hold everyone, keep its targets, recover."""
         self.gone[uav] = last
+        self.lost.pop(uav, None)  # peer_lost marks it again when only the token vanished
         if not self.member:
             return []
         return self.hold(now, f"UAV {uav} {how}; recovering the topology")

@@ -35,6 +35,8 @@ class Inputs(Inbox):
         if uav not in self.known:
             return self.event(now, "unknown_uav", f"liveliness from unknown UAV {uav}", "warning")
         self.alive.add(uav)
+        if uav in self.lost:
+            self.lost[uav] = True  # its next state may bring it back (_member_back)
         return []
 
     def peer_lost(self, uav: int, now: float) -> list[Action]:
@@ -52,7 +54,9 @@ class Inputs(Inbox):
         out: list[Action] = []
         if self.member and uav in self.topology_at(now).neighbors(self.me):
             out.append(Publish(Alarm(t=now, uav=self.me, kind="neighbour_lost", peer=uav)))
-        return self._loopback(out + self._member_gone(uav, here, now, "lost"), now)
+        out += self._member_gone(uav, here, now, "lost")
+        self.lost[uav] = False  # its token has gone, and not come back yet
+        return self._loopback(out, now)
 
     # -- the flight layer's reports ---------------------------------------------------------
 

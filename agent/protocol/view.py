@@ -184,6 +184,7 @@ class SwarmView:
         self.t_switch = -math.inf
         self.interrupted = False  # a hold cut the change's move short: no switch yet
         self.gone: dict[int, Point] = {}  # members lost or leaving, and their last positions
+        self.lost: dict[int, bool] = {}  # of those, lost by their token only: is it back?
         self.leave_reason: str | None = None
         self.leave_claims: dict[int, Leaving] = {}  # heard, not yet confirmed by the leaver
         self._leave_announced: float | None = None
@@ -284,6 +285,17 @@ class SwarmView:
         """The coordinator: the lowest live id among the members (-1 if none is heard)."""
         live = [u for u in self.topo.ids if u in self.alive and u not in self.gone]
         return min(live, default=-1)
+
+    def quorum(self) -> bool:
+        """True while the members we hear (us included) outnumber those lost by their tokens alone.
+
+        A lost token may be a partition; a partition's minority must not
+        decide the others failed: its decisions would fly it alone and split
+        the swarm's topology versions. A member that announced its leave is
+        out for sure and counts on neither side.
+        """
+        live = [u for u in self.topo.ids if u in self.alive and u not in self.gone]
+        return len(live) > len([u for u in self.lost if u in self.topo])
 
     @property
     def is_coordinator(self) -> bool:
