@@ -65,7 +65,7 @@ def test_reboot_forgets_stream_requests_and_restarts_boot_time() -> None:
     base, control = free_port_base(1), free_port_base(1)
     cfg = FleetConfig(
         count=1, flavour="ardupilot", base_port=base, ekf_delay_s=8.0, speedup=4.0,
-        control_port=control, reboot_s=2.0,
+        control_port=control, reboot_s=6.0,  # 1.5 s of wall-clock silence to observe
     )
     with Fleet(cfg) as fleet:
         c = Client(base)
