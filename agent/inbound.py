@@ -29,7 +29,7 @@ from agent.tlog import Tlog
 from agent.transports import Address, Framer, Transport, UdpInTransport
 from agent.urls import Url
 
-__all__ = ["HEARTBEAT_TIMEOUT_S", "ONBOARD_COMPUTER", "REBOOT_BACKSTEP_MS", "Inbound"]
+__all__ = ["HEARTBEAT_TIMEOUT_S", "ONBOARD_COMPUTER", "REBOOT_BACKSTEP_MS", "Codec", "Inbound"]
 
 log = logging.getLogger("tpmp.mavlink")
 
@@ -41,6 +41,29 @@ REBOOT_BACKSTEP_MS = 5000
 
 ONBOARD_COMPUTER = mav.MAV_COMP_ID_ONBOARD_COMPUTER
 """Our MAVLink component id (191): a companion computer, as MAVSDK and mavlink-router expect."""
+
+
+class Codec(mav.MAVLink):  # type: ignore[misc]
+    """pymavlink's MAVLink 2 codec, checking signatures in the firmware's order.
+
+    pymavlink keeps a stream's timestamp before it compares the signature, so
+    one badly signed frame naming the autopilot's stream with a future
+    timestamp (a stranger's, before ``udpin`` locks onto the autopilot) made
+    every real frame after it look replayed: the link never connected. The C
+    library compares the signature first; so does this, leaving the stream's
+    timestamp as it was when a frame is refused.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        before = self.signing.stream_timestamps.get(stream)
+        ok = bool(super().check_signature(msgbuf, srcSystem, srcComponent))
+        if not ok:
+            if before is None:
+                self.signing.stream_timestamps.pop(stream, None)
+            else:
+                self.signing.stream_timestamps[stream] = before
+        return ok
 
 
 def _header(frame: bytes) -> tuple[int, int, int, bool]:
@@ -129,7 +152,21 @@ class Inbound:
         self, frame: bytes, addr: Address | None, udpin: UdpInTransport | None
     ) -> None:
         sysid, comp, msgid, signed = _header(frame)
-        self.stats["bad_signature" if signed else "unsigned"] += 1
+        reason = "bad_signature" if signed else "unsigned"
+        self.stats[reason] += 1
+        n = self.stats[reason]
+        if n & (n - 1) == 0:  # the 1st, 2nd, 4th, 8th ...: a flood costs a few lines
+            log.warning(
+                "%s: refused %d %s frame(s) so far (latest: system %d component %d message %d "
+                "from %s)",
+                self.url,
+                n,
+                "badly signed or replayed" if signed else "unsigned",
+                sysid,
+                comp,
+                msgid,
+                f"{addr[0]}:{addr[1]}" if addr is not None else "the link",
+            )
         if (
             not signed
             and self.provision_signing
@@ -154,7 +191,7 @@ class Inbound:
             and comp == 1
             and msg.type not in (mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER)
         )
-        if autopilot_hb:
+        if autopilot_hb and src != self.sysid:
             self.heard.add(src)
         if src != self.sysid or comp != 1:
             return
@@ -171,8 +208,11 @@ class Inbound:
         with self._cond:
             before = self._telemetry
             t = update(before, msg, now)
+            self._telemetry = t  # before the flavour: start-up reads both without the lock
             if autopilot_hb:
                 self._on_heartbeat(msg, before, now)
+                # only now: start-up reads "heard but no flavour" as an autopilot we do not fly
+                self.heard.add(src)
             if 0 <= t.boot_ms < before.boot_ms - REBOOT_BACKSTEP_MS:
                 self.reboots += 1
                 self.last_gap_t = now
@@ -193,7 +233,6 @@ class Inbound:
                 log.info("autopilot %d: %s", self.sysid, msg.text)
             elif kind == "SYSTEM_TIME" and msg.time_unix_usec > 0:
                 self.clock_offset_s = msg.time_unix_usec / 1e6 - self.wall_clock()
-            self._telemetry = t
             self._cond.notify_all()
         for listener in list(self._listeners):
             listener(msg, now)
