@@ -132,29 +132,14 @@ def build(
         v0, blend_s, blend_from = _stage(blend.new, 0.0).v0, blend.duration_s, stages(blend.old)
     elif move is None and isinstance(c.profile, Profile):
         v0 = c.profile.v0
-    if change is not None:
-        new, t_switch, text = change
-        return Decision(
-            r=r,
-            outcome=outcome,
-            target_id=target_id,
-            t_dep=t_dep,
-            t_move=t_move,
-            t_brake=t_brake,
-            starts=pack(starts),
-            dests=pack(dests),
-            plan_targets=pack(c.plan_targets if plan_targets is None else plan_targets),
-            waiting=list(c.waiting if waiting is None else waiting),
-            reason=reason,
-            version=view.version + 1,
-            members=list(new.ids),
-            edges=list(new.edges),
-            t_switch=t_switch,
-            change=text,
-            v0=v0,
-            blend_s=blend_s,
-            blend_from=blend_from,
-        )
+    if change is not None:  # a topology change: the next version, switching at t_switch
+        topo, t_switch, text = change
+        version, members, edges = view.version + 1, list(topo.ids), list(topo.edges)
+    elif view.version > 0:  # the topology in force, as changed before
+        version, members, edges = view.version, list(view.topo.ids), list(view.topo.edges)
+        t_switch, text = view.t_switch, ""
+    else:  # the configured topology: nothing to say
+        version, members, edges, t_switch, text = 0, [], [], 0.0, ""
     return Decision(
         r=r,
         outcome=outcome,
@@ -167,10 +152,11 @@ def build(
         plan_targets=pack(c.plan_targets if plan_targets is None else plan_targets),
         waiting=list(c.waiting if waiting is None else waiting),
         reason=reason,
-        version=view.version,
-        members=list(view.topo.ids) if view.version > 0 else [],
-        edges=list(view.topo.edges) if view.version > 0 else [],
-        t_switch=view.t_switch if view.version > 0 else 0.0,
+        version=version,
+        members=members,
+        edges=edges,
+        t_switch=t_switch,
+        change=text,
         v0=v0,
         blend_s=blend_s,
         blend_from=blend_from,
