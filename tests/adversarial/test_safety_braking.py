@@ -188,9 +188,24 @@ def test_two_uavs_braking_when_alarmed_never_exceed_r_c(
     assert longest <= R_C, f"edge reached {longest:.2f} m (alarmed: {alarmed})"
 
 
+FORMATION_PAD_M = 3.0
+"""How far below the limit formation flight must stay to be sure of no alarm.
+
+The neighbour's report is up to one state period old and it hears an alarm
+one latency after us, so it may have been speeding up at ``a_max`` (a plan's
+ramp) for 0.25 s longer than we have when both brake: up to 2.75 m more edge
+at 4.4 m/s and 6 m/s² (checked over a grid of speeds, accelerations and ages;
+at higher speeds the ``v_max`` cap leaves less room to speed up).
+"""
+
+
 @settings(max_examples=100, deadline=None)
+@example(  # the worst corner: the neighbour 0.2 s stale, ahead, with room to speed up
+    d0=R_C - GUARD_M - FORMATION_PAD_M, bearing=0.0, s=0.55, h=0.0, a_max=6.0,
+    phase_a=0.0, phase_b=STATE_PERIOD_S,
+)  # fmt: skip
 @given(
-    d0=st.floats(0.0, R_C - GUARD_M - 1.0),
+    d0=st.floats(0.0, R_C - GUARD_M - FORMATION_PAD_M),
     bearing=angle,
     s=st.floats(0.05, 1.0),
     h=angle,
@@ -203,9 +218,9 @@ def test_flying_in_formation_raises_no_alarm(
 ) -> None:
     """Parallel flight at the same velocity keeps every edge: the prediction must not cry wolf.
 
-    The metre below the limit is the neighbour braking one latency later
-    (0.05 s at up to 8 m/s, still speeding up at ``a_max``). Ends at rest
-    get a pad instead: they may start off in any direction.
+    Below the limit by :data:`FORMATION_PAD_M` (the neighbour speeding up
+    since its report and braking one latency later). Ends at rest get a pad
+    instead: they may start off in any direction.
     """
     v = (8.0 * s * math.cos(h), 8.0 * s * math.sin(h))
     for t in (0.0, 0.1, 0.17):
