@@ -55,6 +55,8 @@ class Autopilot:
     """Modes the autopilot's own failsafes switch to (RTL, LAND): a take-over by ``failsafe``."""
     estimator_msg: ClassVar[int | None]
     """The firmware's estimator report, requested to tell when the EKF is ready."""
+    param_bytewise: ClassVar[bool] = False
+    """Integer parameters packed bytewise into PARAM_VALUE's float (PX4), not cast (ArduPilot)."""
     params_changed: ClassVar[tuple[str, ...]] = ()
     """Parameters this flavour sets (read first, restored when the agent is done)."""
 
@@ -139,12 +141,15 @@ class ArduPilot(Autopilot):
 
         ArduCopter's default FENCE_TYPE 7 adds a circle (FENCE_RADIUS, 300 m) and
         a ceiling (FENCE_ALT_MAX, 100 m): a vehicle inside a larger area would be
-        sent home. See :func:`ardupilot_fence_type`; the owner's FENCE_TYPE comes
-        back with the other parameters.
+        sent home. See :func:`ardupilot_fence_type`; the owner's FENCE_TYPE and
+        FENCE_ENABLE come back once the fence is off and cleared
+        (:meth:`~agent.params.ParamGuard.restore_fence`).
         """
         radius = link.get_param("FENCE_RADIUS")
         alt_max = link.get_param("FENCE_ALT_MAX")
-        link.params.set("FENCE_TYPE", ardupilot_fence_type(alt_m, reach_m, alt_max, radius))
+        fence_type = ardupilot_fence_type(alt_m, reach_m, alt_max, radius)
+        link.params.set("FENCE_TYPE", fence_type, fence=True)
+        link.params.remember("FENCE_ENABLE", fence=True)  # DO_FENCE_ENABLE sets it
         link.command(mav.MAV_CMD_DO_FENCE_ENABLE, (1,))
 
     def disable_fence(self, link: MavlinkLink) -> None:
@@ -173,6 +178,7 @@ class Px4(Autopilot):
     failsafe_modes = frozenset({_px4(_PX4_AUTO, 5), _px4(_PX4_AUTO, 6)})
     estimator_msg = mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS
     params_changed = ("MIS_TAKEOFF_ALT", "MPC_XY_VEL_MAX", "GF_ACTION")
+    param_bytewise = True
 
     def takeoff_modes(self) -> frozenset[int]:
         """NAV_TAKEOFF goes through AUTO.TAKEOFF to AUTO.LOITER (HOLD) by itself."""
@@ -196,11 +202,11 @@ class Px4(Autopilot):
         link.params.set("MPC_XY_VEL_MAX", speed)
 
     def enable_fence(self, link: MavlinkLink, alt_m: float, reach_m: float) -> None:
-        """GF_ACTION 3: return on a breach (the owner's value comes back with the others)."""
-        link.params.set("GF_ACTION", 3)
+        """GF_ACTION 3: return on a breach (the owner's value comes back once it is cleared)."""
+        link.params.set("GF_ACTION", 3, fence=True)
 
     def disable_fence(self, link: MavlinkLink) -> None:
-        """Nothing to do: GF_ACTION is restored with the other parameters."""
+        """Nothing to do: PX4 has no switch; clearing the polygon disables it."""
 
 
 def flavour_for(autopilot: int) -> Autopilot:

@@ -2,7 +2,10 @@
 
 Commands are COMMAND_LONG retried until the COMMAND_ACK that matches their
 command *and* is addressed to us (the reader files those in ``_acks``);
-parameters wait for their PARAM_VALUE echo; arming is retried while the
+parameters wait for their PARAM_VALUE echo, which must show the value set (an
+autopilot that refuses a value echoes the old one), and integers travel the
+flavour's way (PX4 packs them bytewise into the float, ArduPilot casts them);
+arming is retried while the
 autopilot refuses (a real ArduCopter does until its EKF has a position),
 saying why from the autopilot's latest STATUSTEXT.
 """
@@ -10,6 +13,8 @@ saying why from the autopilot's latest STATUSTEXT.
 from __future__ import annotations
 
 import logging
+import math
+import struct
 import threading
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -27,6 +32,45 @@ __all__ = ["Microservices"]
 
 log = logging.getLogger("tpmp.mavlink")
 
+_INT_FORMATS = {
+    mav.MAV_PARAM_TYPE_UINT8: "<B", mav.MAV_PARAM_TYPE_INT8: "<b",
+    mav.MAV_PARAM_TYPE_UINT16: "<H", mav.MAV_PARAM_TYPE_INT16: "<h",
+    mav.MAV_PARAM_TYPE_UINT32: "<I", mav.MAV_PARAM_TYPE_INT32: "<i",
+}  # fmt: skip
+"""struct formats of the integer MAV_PARAM_TYPEs (bytewise encoding, little-endian)."""
+
+
+def decode_param(wire: float, param_type: int, *, bytewise: bool) -> float:
+    """The value a PARAM_VALUE's ``param_value`` stands for.
+
+    ``bytewise`` (PX4): an integer's bytes are the float's first bytes, so an
+    INT32 2 arrives as 2.8e-45; otherwise (ArduPilot) the float is the value.
+    """
+    fmt = _INT_FORMATS.get(param_type)
+    if not bytewise or fmt is None:
+        return float(wire)
+    raw = struct.pack("<f", wire)[: struct.calcsize(fmt)]
+    return float(struct.unpack(fmt, raw)[0])
+
+
+def encode_param(value: float, param_type: int, *, bytewise: bool) -> float:
+    """The ``param_value`` that sets ``value`` (the inverse of :func:`decode_param`).
+
+    Raises LinkError for an integer parameter given a fraction or a value its type cannot hold.
+    """
+    fmt = _INT_FORMATS.get(param_type)
+    if fmt is None:
+        return float(value)
+    if not (math.isfinite(value) and float(value).is_integer()):
+        raise LinkError(f"integer parameter value {value!r} is not a whole number")
+    if not bytewise:
+        return float(value)
+    try:
+        raw = struct.pack(fmt, int(value))
+    except struct.error as e:
+        raise LinkError(f"parameter value {value!r} does not fit its type: {e}") from None
+    return float(struct.unpack("<f", raw.ljust(4, b"\0"))[0])
+
 
 class Microservices:
     """Commands, modes, arming and parameters over a link that provides the attributes below."""
@@ -39,7 +83,7 @@ class Microservices:
     statustexts: deque[tuple[float, int, str]]
     _telemetry: Telemetry
     _acks: dict[int, int]
-    _params: dict[str, float]
+    _params: dict[str, tuple[float, int]]
     _cond: threading.Condition
     _stop: threading.Event
     send: Callable[[Any], None]
@@ -162,19 +206,33 @@ class Microservices:
         """PARAM_REQUEST_READ; the value, or LinkError if the autopilot does not answer."""
         return self._param(
             name, timeout_s, self.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1)
-        )
+        )[0]
 
     def set_param(self, name: str, value: float, *, timeout_s: float = 3.0) -> None:
-        """PARAM_SET, waiting for the PARAM_VALUE echo."""
-        self._param(
-            name,
-            timeout_s,
-            self.mav.param_set_encode(
-                self.sysid, 1, name.encode(), float(value), mav.MAV_PARAM_TYPE_REAL32
-            ),
-        )
+        """PARAM_SET in the parameter's own type, waiting for the echo of ``value``.
 
-    def _param(self, name: str, timeout_s: float, msg: Any) -> float:
+        The type comes from a read (done first if there was none). LinkError if
+        there is no echo, or the echo shows another value (the autopilot refused it).
+        """
+        with self._cond:
+            known = self._params.get(name)
+        param_type = (
+            known[1]
+            if known is not None
+            else self._param(name, timeout_s, self.mav.param_request_read_encode(
+                self.sysid, 1, name.encode(), -1))[1]
+        )  # fmt: skip
+        wire = encode_param(value, param_type, bytewise=self._bytewise())
+        msg = self.mav.param_set_encode(self.sysid, 1, name.encode(), wire, param_type)
+        echoed, _ = self._param(name, timeout_s, msg)
+        if not math.isclose(echoed, value, rel_tol=1e-6, abs_tol=1e-6):
+            raise LinkError(f"system {self.sysid} refused {name} = {value:g} (it stays {echoed:g})")
+
+    def _bytewise(self) -> bool:
+        return self.flavour is not None and self.flavour.param_bytewise
+
+    def _param(self, name: str, timeout_s: float, msg: Any) -> tuple[float, int]:
+        """Send ``msg`` until a PARAM_VALUE of ``name`` comes: (decoded value, param_type)."""
         for _ in range(3):
             with self._cond:
                 self._params.pop(name, None)
@@ -184,5 +242,6 @@ class Microservices:
                 while name not in self._params and self.clock() < deadline:
                     self._cond.wait(0.1)
                 if name in self._params:
-                    return self._params[name]
+                    wire, param_type = self._params[name]
+                    return decode_param(wire, param_type, bytewise=self._bytewise()), param_type
         raise LinkError(f"parameter {name} was not echoed by system {self.sysid}")

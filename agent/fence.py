@@ -8,9 +8,9 @@ the last message is re-sent when the autopilot goes quiet (lossy links).
 Enabling is the flavour's (:meth:`~agent.autopilots.Autopilot.enable_fence`):
 ArduPilot's FENCE_TYPE (polygon; circle and ceiling only where they
 cannot bite inside the area; restored afterwards) and DO_FENCE_ENABLE, PX4's
-GF_ACTION. Removal is MISSION_CLEAR_ALL
-of the fence type. A refusal raises :class:`~agent.errors.LinkError`; the
-flight layer logs and reports it and flies on.
+GF_ACTION. Removal is the flavour's disable, MISSION_CLEAR_ALL of the fence
+type, and only then the fence's parameters restored. A refusal raises
+:class:`~agent.errors.LinkError`; the flight layer logs and reports it and flies on.
 """
 
 from __future__ import annotations
@@ -115,7 +115,15 @@ def install_fence(
 
 
 def remove_fence(link: MavlinkLink) -> None:
-    """Disable the fence the flavour's way and clear it; LinkError if the autopilot refuses."""
+    """Disable the fence the flavour's way, clear it, then put the fence's parameters back.
+
+    In that order, so that the autopilot never enforces a fence half restored
+    (our polygon with the owner's FENCE_TYPE or GF_ACTION). LinkError if the
+    autopilot refuses a step; the parameters then stay as they were set.
+    """
     if link.flavour is not None:
         link.flavour.disable_fence(link)
     clear_fence(link)
+    failed = link.params.restore_fence()
+    if failed:
+        raise LinkError(f"fence parameters not restored: {', '.join(failed)}")

@@ -238,11 +238,21 @@ class Flight:
                       self.fence)  # fmt: skip
 
     def _remove_fence(self) -> None:
-        """Disable and clear our fence, once the vehicle is on the ground and still ours."""
-        if self.fence != "enabled" or self.link.released:
+        """Disable and clear our fence, once the vehicle is on the ground and still ours.
+
+        Its parameters come back only after that (:func:`~agent.fence.remove_fence`);
+        a fence that was never enabled gets its half-set parameters back at once.
+        """
+        if self.fence != "enabled":
+            with contextlib.suppress(LinkError):
+                if not self.link.released:
+                    self.link.params.restore_fence()
             return
-        if self.link.telemetry.armed:
-            log.warning("UAV %d: still armed: the geofence stays as a safety net", self.me)
+        if self.link.released or self.link.telemetry.armed:
+            log.warning("UAV %d: %s: the geofence stays as a safety net, with its parameters "
+                        "(%s) as the agent set them", self.me,
+                        "taken over" if self.link.released else "still armed",
+                        ", ".join(self.link.params.held()) or "none")  # fmt: skip
             return
         try:
             remove_fence(self.link)

@@ -98,7 +98,7 @@ class Inbound:
     last_gap_t: float
     _telemetry: Telemetry
     _acks: dict[int, int]
-    _params: dict[str, float]
+    _params: dict[str, tuple[float, int]]
     _listeners: list[Callable[[Any, float], None]]
     _cond: threading.Condition
     _framers: dict[Address | None, Framer]
@@ -227,7 +227,7 @@ class Inbound:
                 ):
                     self._acks[msg.command] = msg.result
             elif kind == "PARAM_VALUE":
-                self._params[msg.param_id] = msg.param_value
+                self._params[msg.param_id] = (msg.param_value, msg.param_type)
             elif kind == "STATUSTEXT":
                 self.statustexts.append((now, msg.severity, msg.text))
                 log.info("autopilot %d: %s", self.sysid, msg.text)

@@ -122,7 +122,8 @@ class MavlinkLink(Inbound, Microservices):
         """Parameters the agent changed, restored with ``params.restore()``."""
         self._telemetry = Telemetry()
         self._acks: dict[int, int] = {}
-        self._params: dict[str, float] = {}
+        self._params: dict[str, tuple[float, int]] = {}
+        """The latest PARAM_VALUE of each name: (param_value as sent, param_type)."""
         self._listeners: list[Callable[[Any, float], None]] = []
         self._cond = threading.Condition()
         self._tx = threading.Lock()

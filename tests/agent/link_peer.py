@@ -100,8 +100,12 @@ class Peer:
         self.refuse_fence = False
         self.undo_mode_sets = 0
         """Accept this many DO_SET_MODE and undo each at once (ArduCopter's start-up revert)."""
-        self.params: dict[str, float] = {"FENCE_TYPE": 7, "FENCE_RADIUS": 300, "FENCE_ALT_MAX": 100}
+        self.params: dict[str, float] = {
+            "FENCE_TYPE": 7, "FENCE_RADIUS": 300, "FENCE_ALT_MAX": 100, "FENCE_ENABLE": 0
+        }  # fmt: skip
         """ArduCopter's fence defaults, read and written by PARAM_REQUEST_READ / PARAM_SET."""
+        self.refuse_params: set[str] = set()
+        """PARAM_SETs of these are answered with the unchanged value (out of range)."""
         self._fence_count = 0
         self.ack_to: tuple[int, int] | None = None
         """Address ACKs to this (system, component) instead of the sender (a wrong target)."""
@@ -225,6 +229,7 @@ class Peer:
                     self.custom_mode = int(msg.param2)
             elif msg.command == mav.MAV_CMD_DO_FENCE_ENABLE:
                 self.fence_enabled = msg.param1 == 1
+                self.params["FENCE_ENABLE"] = float(self.fence_enabled)
             to = self.ack_to or (msg.get_srcSystem(), msg.get_srcComponent())
             self.send(self.mav.command_ack_encode(msg.command, result, 0, 0, *to))
         elif kind == "MISSION_COUNT" and msg.mission_type == mav.MAV_MISSION_TYPE_FENCE:
@@ -245,8 +250,9 @@ class Peer:
             self.fence = []
             self.send(self.mav.mission_ack_encode(msg.get_srcSystem(), 191, 0, 1))
         elif kind in ("PARAM_REQUEST_READ", "PARAM_SET") and msg.param_id in self.params:
-            if kind == "PARAM_SET":
+            if kind == "PARAM_SET" and msg.param_id not in self.refuse_params:
                 self.params[msg.param_id] = msg.param_value
+                self.fence_enabled = self.params["FENCE_ENABLE"] == 1
             value = self.params[msg.param_id]
             pid = msg.param_id.encode()
             self.send(self.mav.param_value_encode(pid, value, mav.MAV_PARAM_TYPE_REAL32, 3, 0))

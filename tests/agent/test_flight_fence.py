@@ -46,6 +46,91 @@ def test_the_area_is_uploaded_enabled_and_removed_on_the_ground() -> None:
         peer.close()
 
 
+def fence_steps(peer: Peer) -> list[tuple[str, float]]:
+    """The fence-related messages the peer received, in order, with the value each set;
+    asserts that no FENCE_TYPE other than the agent's (5) was ever in force while the fence
+    was enabled with the agent's polygon uploaded."""
+    enabled, polygon, fence_type = False, False, 7.0
+    steps: list[tuple[str, float]] = []
+    for _, m, _ in list(peer.received):
+        kind = m.get_type()
+        if kind == "COMMAND_LONG" and m.command == mav.MAV_CMD_DO_FENCE_ENABLE:
+            enabled = m.param1 == 1
+            steps.append(("DO_FENCE_ENABLE", m.param1))
+        elif kind == "PARAM_SET":
+            if m.param_id == "FENCE_TYPE":
+                fence_type = m.param_value
+            elif m.param_id == "FENCE_ENABLE":
+                enabled = m.param_value == 1
+            steps.append((m.param_id, m.param_value))
+        elif kind == "MISSION_ITEM_INT":
+            polygon = True
+        elif kind == "MISSION_CLEAR_ALL":
+            polygon = False
+            steps.append(("MISSION_CLEAR_ALL", 0.0))
+        else:
+            continue
+        assert not (enabled and polygon and fence_type != 5), (
+            f"an enabled fence half restored (FENCE_TYPE {fence_type:g}) after {steps}"
+        )
+    return [s for i, s in enumerate(steps) if i == 0 or s != steps[i - 1]]  # retries once
+
+
+@pytest.mark.parametrize("owner_enabled", [False, True])
+def test_fence_parameters_come_back_only_once_the_fence_is_off_and_cleared(
+    owner_enabled: bool,
+) -> None:
+    """Landing (in flight) restores nothing of the fence's; stopping on the ground
+    disables, clears, then puts FENCE_TYPE and then FENCE_ENABLE back."""
+    port = free_port_base(1)
+    link = MavlinkLink(f"udpin://127.0.0.1:{port}", 1)
+    peer = Peer(agent_port=port)
+    peer.params["FENCE_ENABLE"] = float(owner_enabled)
+    try:
+        flight = Flight(load("config/demo.toml", ["mavlink.startup_timeout_s=8"]), 0, link)
+        flight.connect()
+        assert flight.fence == "enabled"
+        peer.armed = True  # in the air: landing must leave the fence whole
+        flight.land()
+        assert peer.params["FENCE_TYPE"] == 5 and peer.fence_enabled and peer.fence
+        assert link.params.held() == ["FENCE_TYPE", "FENCE_ENABLE"]
+        peer.armed = False
+        wait_until(lambda: not link.telemetry.armed, 5, "disarmed in telemetry")
+        flight.close()
+        assert flight.fence == "removed"
+        assert fence_steps(peer) == [
+            ("FENCE_TYPE", 5.0), ("DO_FENCE_ENABLE", 1.0),  # on: polygon type first
+            ("DO_FENCE_ENABLE", 0.0), ("MISSION_CLEAR_ALL", 0.0),  # off, then cleared
+            ("FENCE_TYPE", 7.0), ("FENCE_ENABLE", float(owner_enabled)),  # the owner's back
+        ]  # fmt: skip
+        assert peer.params["FENCE_TYPE"] == 7 and peer.fence_enabled == owner_enabled
+        assert link.params.held() == []
+    finally:
+        link.close()
+        peer.close()
+
+
+def test_a_vehicle_taken_over_keeps_the_fence_with_the_agents_parameters() -> None:
+    """After a take-over the fence stays as a safety net: its FENCE_TYPE is not restored
+    under it (the owner's circle could send home a vehicle out in the area)."""
+    port = free_port_base(1)
+    link = MavlinkLink(f"udpin://127.0.0.1:{port}", 1)
+    peer = Peer(agent_port=port)
+    try:
+        flight = Flight(load("config/demo.toml", ["mavlink.startup_timeout_s=8"]), 0, link)
+        flight.connect()
+        assert flight.fence == "enabled"
+        peer.armed = True
+        flight.release()
+        flight.close()
+        time.sleep(0.3)  # the restore runs on a thread: let it send anything it would
+        assert peer.fence_enabled and peer.fence and peer.params["FENCE_TYPE"] == 5
+        assert fence_steps(peer) == [("FENCE_TYPE", 5.0), ("DO_FENCE_ENABLE", 1.0)]
+    finally:
+        link.close()
+        peer.close()
+
+
 def test_a_refused_fence_is_logged_and_not_fatal(caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.INFO)
     port = free_port_base(1)
@@ -92,7 +177,11 @@ def test_ardupilot_circle_fence_does_not_send_home_a_vehicle_inside_the_area() -
             time.sleep(1.0)  # a breach would have switched to RTL by now
             assert flight.in_setpoint_mode(), link.telemetry.custom_mode
             flight.land()
+            assert link.get_param("FENCE_TYPE") == 5, "held: the fence is up while it lands"
+            wait_until(lambda: not link.telemetry.armed, 120, "landed and disarmed")
+            flight.close()
             assert link.get_param("FENCE_TYPE") == 7, "the owner's FENCE_TYPE is back"
+            assert link.get_param("FENCE_ENABLE") == 0, "and the owner's FENCE_ENABLE"
         finally:
             flight.close()
             link.close()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from agent.config import load
@@ -29,16 +31,28 @@ def test_px4_parameters_are_read_first_and_restored_on_landing() -> None:
             flight.connect()
             assert flight.failed is None, flight.failed
             before = {n: link.get_param(n) for n in CHANGED}
+            before["GF_ACTION"] = link.params.saved["GF_ACTION"]  # the fence is already on
+            assert before["GF_ACTION"] == 2, "PX4's default breach action: hold"
             flight.launch(60)
             assert flight.ready.is_set(), flight.failed
-            during = {n: link.get_param(n) for n in CHANGED}
+            during = {n: link.get_param(n) for n in (*CHANGED, "GF_ACTION")}
             assert during["MIS_TAKEOFF_ALT"] == pytest.approx(6.0)
             assert during["MPC_XY_VEL_MAX"] == pytest.approx(cfg.v_max * 1.5)
             assert all(during[n] != before[n] for n in CHANGED), (before, during)
             assert set(link.params.saved) >= set(CHANGED)
+            assert during["GF_ACTION"] == 3
             flight.land()
             after = {n: link.get_param(n) for n in CHANGED}
-            assert after == before, "the owner's values are back"
+            assert after == {n: before[n] for n in CHANGED}, "the owner's values are back"
+            assert link.get_param("GF_ACTION") == 3, "the fence's stay while it is up"
+            assert list(link.params.saved) == ["GF_ACTION"]
+            deadline = time.monotonic() + 60
+            while link.telemetry.armed and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert not link.telemetry.armed, "landed and disarmed"
+            flight.close()  # on the ground: fence cleared, then GF_ACTION back
+            assert flight.fence == "removed"
+            assert link.get_param("GF_ACTION") == before["GF_ACTION"]
             assert link.params.saved == {}
         finally:
             flight.close()

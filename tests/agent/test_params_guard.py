@@ -46,3 +46,39 @@ def test_a_silent_autopilot_costs_one_timeout_not_one_per_parameter() -> None:
     link.gone = True
     assert guard.restore() == ["A", "B", "C"]  # all reported as not restored
     assert link.writes == ["A"]  # but only one waited for
+
+
+def test_the_fences_parameters_wait_for_restore_fence_and_come_back_in_order() -> None:
+    link = FakeLink()
+    guard = ParamGuard(link)
+    guard.set("A", 10.0, fence=True)  # FENCE_TYPE
+    guard.set("B", 20.0)  # MPC_XY_VEL_MAX
+    guard.remember("C", fence=True)  # FENCE_ENABLE, changed by a command
+    link.values["C"] = 30.0
+    link.writes.clear()
+    assert guard.restore() == [] and link.writes == ["B"], "the fence's are held back"
+    assert link.values == {"A": 10.0, "B": 2.0, "C": 30.0}
+    assert guard.held() == ["A", "C"]
+    link.writes.clear()
+    assert guard.restore_fence() == []
+    assert link.writes == ["A", "C"], "the type before the enable"
+    assert link.values == {"A": 1.0, "B": 2.0, "C": 3.0} and guard.held() == []
+
+
+def test_a_fence_parameter_not_restored_stops_the_rest() -> None:
+    """FENCE_ENABLE back on over a FENCE_TYPE still the agent's would be half restored."""
+
+    class RefusesA(FakeLink):
+        def set_param(self, name: str, value: float, *, timeout_s: float = 3.0) -> None:
+            if name == "A" and value == 1.0:
+                self.writes.append(name)
+                raise LinkError("parameter A was not echoed")
+            super().set_param(name, value, timeout_s=timeout_s)
+
+    link = RefusesA()
+    guard = ParamGuard(link)
+    guard.set("A", 10.0, fence=True)
+    guard.set("C", 30.0, fence=True)
+    link.writes.clear()
+    assert guard.restore_fence() == ["A", "C"]
+    assert link.writes == ["A"] and link.values["C"] == 30.0

@@ -1,0 +1,53 @@
+"""Parameters on the wire: the flavour's integer encoding, and a refused value is an error."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from agent.commands import decode_param, encode_param
+from agent.errors import LinkError
+from agent.mavlink_link import MavlinkLink
+from gcs.local import free_port_base
+
+from .link_peer import Peer, wait_until
+
+pytestmark = pytest.mark.timeout(30)
+
+INT32, REAL32 = mav.MAV_PARAM_TYPE_INT32, mav.MAV_PARAM_TYPE_REAL32
+
+
+def test_px4_integers_travel_bytewise_and_ardupilots_cast() -> None:
+    wire = encode_param(3, INT32, bytewise=True)
+    assert struct.pack("<f", wire) == struct.pack("<i", 3), "PX4: the int's bytes"
+    assert decode_param(wire, INT32, bytewise=True) == 3.0
+    assert decode_param(struct.unpack("<f", struct.pack("<i", -1))[0], INT32, bytewise=True) == -1
+    assert encode_param(3, INT32, bytewise=False) == 3.0, "ArduPilot: the value itself"
+    assert decode_param(3.0, INT32, bytewise=False) == 3.0
+    assert encode_param(2.5, REAL32, bytewise=True) == 2.5, "floats are floats everywhere"
+    uint8 = mav.MAV_PARAM_TYPE_UINT8
+    assert decode_param(encode_param(200, uint8, bytewise=True), uint8, bytewise=True) == 200
+
+
+@pytest.mark.parametrize("value", [2.5, float("nan"), 2.0**40])
+def test_a_value_an_integer_parameter_cannot_hold_is_refused_before_sending(value: float) -> None:
+    with pytest.raises(LinkError):
+        encode_param(value, INT32, bytewise=True)
+
+
+def test_a_refused_parameter_value_is_an_error_not_a_silent_success() -> None:
+    port = free_port_base(1)
+    link = MavlinkLink(f"udpin://127.0.0.1:{port}", 1)
+    peer = Peer(agent_port=port)
+    peer.refuse_params.add("FENCE_RADIUS")
+    try:
+        wait_until(lambda: link.flavour is not None, 5, "heartbeat")
+        link.set_param("FENCE_TYPE", 4)
+        assert peer.params["FENCE_TYPE"] == 4
+        with pytest.raises(LinkError, match=r"refused FENCE_RADIUS = 50 \(it stays 300"):
+            link.set_param("FENCE_RADIUS", 50)
+    finally:
+        link.close()
+        peer.close()
