@@ -56,6 +56,10 @@ class Keys:
         """Refusals, alarms and notable events of ``uav``, for the ground station."""
         return self._uav(uav, "events")
 
+    def in_view(self, uav: int | str = "*") -> str:
+        """Targets ``uav`` first had within sensing range (``in_view``), for the ground station."""
+        return self._uav(uav, "in_view")
+
     def inbox(self, dst: int | str = "*", src: int | str = "*") -> str:
         """Point-to-point protocol messages from ``src`` to ``dst``."""
         return f"{self._uav(dst, 'inbox')}/{_segment(src, 'UAV id')}"

@@ -42,6 +42,7 @@ __all__ = [
     "Event",
     "HelpReply",
     "HelpRequest",
+    "InView",
     "JoinRequest",
     "KmaBid",
     "Leaving",
@@ -483,6 +484,24 @@ class Alarm(_Msg, tag="alarm", frozen=True):
         _finite(self, t=self.t, length=self.length)
 
 
+class InView(_Msg, tag="in_view", frozen=True):
+    """UAV ``uav`` first had target ``target_id`` within sensing range at ``t``, at ``(x, y)``.
+
+    Coverage as it happens (issue 15), besides the coordinator's phase-end
+    ``covered``: each UAV reports a target at most once, under its own key.
+    """
+
+    target_id: int
+    uav: int
+    t: float
+    x: float
+    y: float
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _finite(self, t=self.t, x=self.x, y=self.y)
+
+
 class Routes(_Msg, tag="routes", frozen=True):
     """A UAV's static routing table over Ẽ: ``[destination, next hop]`` pairs."""
 
@@ -511,6 +530,7 @@ Message = (
     | Reconfigure
     | Leaving
     | JoinRequest
+    | InView
 )
 """Any wire message."""
 
@@ -920,6 +940,13 @@ def _alarm(c: _Checker, m: Alarm) -> None:
     c.number("length", m.length, 0.0, _diagonal(c.b), " m")
 
 
+def _in_view(c: _Checker, m: InView) -> None:
+    c.target_id("target_id", m.target_id)
+    c.uav("uav", m.uav)
+    c.time("t", m.t)
+    c.position("", m.x, m.y)
+
+
 def _routes(c: _Checker, m: Routes) -> None:
     c.uav("uav", m.uav)
     c.edges("table", m.table)
@@ -950,5 +977,6 @@ _CHECKS: dict[type, Callable[[_Checker, Any], None]] = {
     Event: _event,
     Alarm: _alarm,
     Routes: _routes,
+    InView: _in_view,
 }
 """One check per message type; every type of :data:`Message` has one."""

@@ -22,6 +22,7 @@ from agent.messages import (
     Event,
     HelpReply,
     HelpRequest,
+    InView,
     JoinRequest,
     KmaBid,
     Leaving,
@@ -49,6 +50,7 @@ _LEAF: dict[str, tuple[type, ...]] = {
     "inbox": (HelpRequest, HelpReply),
     "command": (Command,),
     "reconfigure": (Reconfigure,),
+    "in_view": (InView,),
 }
 """The message kinds each key leaf carries."""
 
@@ -74,12 +76,14 @@ def key_of(keys: Keys, msg: Message, me: int) -> tuple[str, bool]:
         return keys.events(me), False  # an alarm holds the swarm: never dropped
     if isinstance(msg, Event):
         return keys.events(me), True
+    if isinstance(msg, InView):
+        return keys.in_view(me), False  # once per UAV and target: rare, and never dropped
     raise ValueError(f"{type(msg).__name__} is not broadcast by a UAV")
 
 
 def _own_ids(msg: Message) -> list[int]:
     """The UAV ids a message claims as its sender's."""
-    if isinstance(msg, State | Routes | KmaBid | UlmcBid | Leaving | JoinRequest | Alarm):
+    if isinstance(msg, State | Routes | KmaBid | UlmcBid | Leaving | JoinRequest | Alarm | InView):
         return [msg.uav]
     if isinstance(msg, Event):
         return [] if msg.uav is None else [msg.uav]

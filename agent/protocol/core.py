@@ -73,6 +73,7 @@ class SwarmProtocol(Inputs):
         """Advance time: timers, retransmissions, timeouts, the coordinator's work."""
         out = self._timers(now)
         out += self.leaving_tick(now) + self.joining_tick(now)
+        out += self.sense(now)  # before the coordinator's covered reports of this tick
         if self.is_coordinator:
             out += self.coord_tick(now)
         if now - self._last_retransmit >= self.cfg.timing.retransmit_s:

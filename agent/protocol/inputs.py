@@ -14,6 +14,7 @@ import math
 from agent.errors import LocalProtocolError
 from agent.messages import (
     Alarm,
+    InView,
     State,
 )
 from agent.protocol.actions import Action, Depart, Hold, Publish, Release, Stop
@@ -106,6 +107,36 @@ class Inputs(Inbox):
         self.velocity = (vx, vy) if math.isfinite(vx) and math.isfinite(vy) else (0.0, 0.0)
         self.battery = battery if math.isfinite(battery) else -1.0
         self.armed = armed
+
+    def sense(self, now: float) -> list[Action]:
+        """Open targets this UAV's telemetry has just put within sensing range: ``in_view``.
+
+        Coverage as it happens (issue 15), besides the coordinator's
+        phase-end ``covered``. Each target is reported at most once by this
+        UAV, and only while it flies in the swarm on a live autopilot link
+        (its position is then the autopilot's). The range is ``r_s`` plus
+        ``arrival_tolerance_m``: the slack the ``covered`` report grants the
+        covering UAV (``docs/interpretations.md``), so a covered target is
+        never in view later than covered. A target forgotten here once it
+        has a final status: memory stays bounded by the open targets.
+        """
+        flying = self.st.motion in (Motion.READY, Motion.MOVING, Motion.HOLD)
+        if self.in_view_sent:
+            self.in_view_sent = {t for t in self.in_view_sent if t not in self.final}
+        if not flying or self.released or not self.link_ok or self.departed is not None:
+            return []
+        if self.st.membership is Membership.LEFT:
+            return []
+        reach = self.cfg.r_s + self.cfg.timing.arrival_tolerance_m
+        x, y = self.position
+        out: list[Action] = []
+        for t in self.targets.values():
+            if t.id in self.final or t.id in self.in_view_sent:
+                continue
+            if math.hypot(t.x - x, t.y - y) <= reach:
+                self.in_view_sent.add(t.id)
+                out.append(Publish(InView(target_id=t.id, uav=self.me, t=now, x=x, y=y)))
+        return out
 
     def link_lost(self, now: float) -> list[Action]:
         """The autopilot link is gone: stop planning and tell the swarm."""

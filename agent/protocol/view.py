@@ -231,6 +231,7 @@ class SwarmView:
         self.fold_backlog: list[int] = []
         self.covered_reported: set[int] = set()
         self.final: dict[int, str] = {}  # targets with a final status: covered, given_up, refused
+        self.in_view_sent: set[int] = set()  # open targets this UAV has reported in view
         self.round: Round | None = None  # when coordinator
         self.part: Part | None = None
         home = config.formation[me]

@@ -19,6 +19,7 @@ from agent.messages import (
     Event,
     HelpReply,
     HelpRequest,
+    InView,
     JoinRequest,
     KmaBid,
     Leaving,
@@ -88,6 +89,7 @@ def good() -> list[Message]:
         Event(t=T, code="refused", text="why", uav=2),
         Alarm(t=T, uav=1, kind="edge", peer=2, length=69.5),
         Routes(uav=1, table=[(0, 0), (2, 2)]),
+        InView(target_id=3, uav=2, t=T, x=60.0, y=40.0),
     ]
 
 
@@ -191,6 +193,10 @@ BAD: list[tuple[Message, str]] = [
     (Alarm(t=T, uav=1, kind="edge", peer=20), "Alarm.peer"),
     (Routes(uav=1, table=[(0, 70)]), "Routes.table[0]: unknown UAV 70"),
     (SubmitReply(accepted=False, reason="r" * 3000), "SubmitReply.reason"),
+    (InView(target_id=3, uav=9, t=T, x=1.0, y=2.0), "InView.uav: unknown UAV 9"),
+    (InView(target_id=-5, uav=1, t=T, x=1.0, y=2.0), "InView.target_id"),
+    (InView(target_id=3, uav=1, t=1e300, x=1.0, y=2.0), "InView.t"),
+    (InView(target_id=3, uav=1, t=T, x=1.0, y=-1e9), "InView.y"),
 ]
 
 

@@ -12,6 +12,7 @@ from agent.messages import (
     Event,
     HelpReply,
     HelpRequest,
+    InView,
     KmaBid,
     Leaving,
     Message,
@@ -43,6 +44,12 @@ HELP = HelpRequest(r=1, req=1, src=3, dst=0, aim_x=0, aim_y=0, src_x=0, src_y=0)
         (K.events(3), Event(t=1, code="x", text="y"), None),
         (K.events(3), Event(t=1, code="x", text="y", uav=1), "names UAV 1"),
         (K.targets(3), TargetStatus(target_id=1, status="covered", t=1), None),
+        (K.in_view(3), InView(target_id=1, uav=3, t=1, x=0, y=0), None),
+        # a stranger (or UAV 2) cannot report UAV 3's sighting, nor on another key
+        (K.in_view(2), InView(target_id=1, uav=3, t=1, x=0, y=0), "names UAV 3 but came from"),
+        (K.events(3), InView(target_id=1, uav=3, t=1, x=0, y=0), "does not belong on .../events"),
+        ("tpmp/s/gcs/ops/in_view", InView(target_id=1, uav=3, t=1, x=0, y=0), "not a UAV"),
+        ("tpmp/t/uav/3/in_view", InView(target_id=1, uav=3, t=1, x=0, y=0), "a key of no one"),
         (K.inbox(0, 3), HELP, None),
         (K.inbox(0, 2), HELP, "names UAV 3 but came from UAV 2"),
         (K.command("ops"), Command(cmd="hold"), None),
@@ -74,11 +81,13 @@ def test_every_broadcast_goes_under_the_senders_key() -> None:
         Decision(r=1, outcome="aborted", target_id=1),
         TargetStatus(target_id=1, status="covered", t=1),
         Alarm(t=1, uav=2, kind="edge"),
+        InView(target_id=1, uav=2, t=1, x=0, y=0),
     ):
         key, _ = key_of(K, msg, 2)
         assert K.sender(key) == 2
         assert check_sender(key, 2, msg, 0) is None
     assert key_of(K, State(uav=2, t=1, phase="ready"), 2)[1] is True  # bulk: may drop
     assert key_of(K, Alarm(t=1, uav=2, kind="edge"), 2)[1] is False  # alarms never drop
+    assert key_of(K, InView(target_id=1, uav=2, t=1, x=0, y=0), 2) == (K.in_view(2), False)
     with pytest.raises(ValueError, match="not broadcast"):
         key_of(K, Command(cmd="hold"), 2)
