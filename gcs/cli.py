@@ -23,6 +23,7 @@ from agent.messages import (
     Command,
     Decision,
     Event,
+    InView,
     Reconfigure,
     TargetStatus,
     TargetSubmit,
@@ -168,10 +169,16 @@ def _await(session: Session, pending: dict[int | None, object], timeout_s: float
     """Print outcomes until every pending target is covered or given up."""
     deadline = time.time() + timeout_s
     done: set[int] = set()
+    seen: set[int] = set()
     t_start = time.time()
     failed = 0
     while time.time() < deadline and len(done) < len(pending):
         for _, _, msg, _ in session.drain(0.2):
+            if isinstance(msg, InView) and msg.target_id in pending and msg.target_id not in seen:
+                seen.add(msg.target_id)
+                after = msg.t - t_start
+                print(f"in view: target {msg.target_id} by UAV {msg.uav} after {after:.1f} s")
+                continue
             if (
                 not isinstance(msg, TargetStatus)
                 or msg.target_id not in pending
@@ -231,7 +238,8 @@ def _status_table(view: SwarmView, now: float) -> Table:
     pending = view.count("accepted") + view.count("waiting")
     tab = Table(
         title=f"epoch {view.epoch} · topology v{view.version} · "
-        f"targets: {view.count('covered')} covered, {pending} pending, "
+        f"targets: {view.count('covered')} covered, {view.count('in_view')} in view, "
+        f"{pending} pending, "
         f"{view.count('given_up')} given up, {len(view.refused)} refused · "
         f"alarms {len(view.alarms)} · r_c {view.r_c:g} m"
     )

@@ -25,6 +25,12 @@ in ground truth: for the i-th target to appear, ``n_i`` is the number of
 earlier targets within ``r_s`` of some UAV at the moment target i was
 reported covered (the end of its phase); average coverage is
 ``Σ n_i / |T|``. Coverage time is from submission to that report.
+
+Besides that phase-end coverage, each UAV reports a target the moment its
+telemetry has it within ``r_s`` (``in_view``, issue 15): the summary and
+``summary.json`` also give ``mean_in_view_time``, from submission to the
+first such report (0 for a target in view before it was submitted), over the
+covered targets, and ``in_view``, how many targets were reported in view.
 """
 
 from __future__ import annotations
@@ -322,12 +328,15 @@ def _metrics(
     lengths = truth.edge_lengths(timeline.edges_at)
     r_c = swarm.info.r_c
     order = [t for t in sorted(sc.targets, key=lambda t: (t.t, t.id)) if t.id in submitted]
-    n_sum, times = 0, []
+    n_sum, times, seen_times = 0, [], []
     for i, spec in enumerate(order):
         st: TargetStatus | None = view.targets.get(spec.id)
         if st is None or st.status != "covered":
             continue
         times.append(st.t - submitted[spec.id])
+        seen = view.in_view.get(spec.id)
+        if seen is not None:
+            seen_times.append(max(0.0, seen.t - submitted[spec.id]))
         at = truth.positions_at(st.t)
         n_sum += sum(
             1 for e in order[:i] if any(math.dist((e.x, e.y), p) <= sc.r_s for p in at.values())
@@ -339,6 +348,8 @@ def _metrics(
         "refused": float(len(refused)),
         "average_coverage": n_sum / len(sc.targets) if sc.targets else 0.0,
         "mean_coverage_time_s": sum(times) / len(times) if times else 0.0,
+        "in_view": float(sum(1 for spec in order if spec.id in view.in_view)),
+        "mean_in_view_time": sum(seen_times) / len(seen_times) if seen_times else 0.0,
         "longest_edge_m": max((length for _, length in lengths), default=0.0),
         "r_c": r_c,
         "violations": float(sum(1 for _, length in lengths if length > r_c)),
@@ -357,7 +368,9 @@ def _summary(console: Console, sc: Scenario, r: dict[str, float], out: Path, png
         f"  covered {int(r['covered'])}, given up {int(r['given_up'])}, "
         f"refused {int(r['refused'])}",
         f"  average coverage {r['average_coverage']:.2f}, "
-        f"mean coverage time {r['mean_coverage_time_s']:.1f} s",
+        f"mean coverage time {r['mean_coverage_time_s']:.1f} s (phase end), "
+        f"{r.get('mean_in_view_time', 0.0):.1f} s (in view; {int(r.get('in_view', 0))} "
+        f"targets seen)",
         f"  transitions mid-flight: blended {int(r.get('blended_transitions', 0))}, "
         f"braked transitions {int(r.get('braked_transitions', 0))}",
         f"  longest Ẽ edge in ground truth {r['longest_edge_m']:.2f} m (r_c = {r['r_c']:g} m), "

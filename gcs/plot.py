@@ -1,4 +1,10 @@
-"""Plot a recording: trajectories, Ẽ and targets on a map; coverage and edge lengths over time."""
+"""Plot a recording: trajectories, Ẽ and targets on a map; coverage and edge lengths over time.
+
+Both coverages are drawn: the coordinator's phase-end ``covered`` (the
+targets' colour, the blue step) and the first ``in_view`` report of each
+target (a ring where the reporting UAV was, joined to its target, and the
+cyan step).
+"""
 
 from __future__ import annotations
 
@@ -10,7 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from agent.messages import State, TargetStatus
+from agent.messages import InView, State, TargetStatus
 from gcs.record import read
 from gcs.session import GcsError, SwarmInfo
 from gcs.view import TopologyTimeline
@@ -25,6 +31,7 @@ def plot(
     tracks: dict[int, list[tuple[float, float, float]]] = {u: [] for u in info.uavs}
     truth = False
     covered: dict[int, tuple[float, float, float]] = {}
+    seen: dict[int, InView] = {}
     targets: dict[int, tuple[float, float]] = {}
     timeline = TopologyTimeline(info.edges)
     for t, key, msg in read(recording):
@@ -37,6 +44,9 @@ def plot(
             tracks.setdefault(int(msg["uav"]), []).append((t, float(msg["x"]), float(msg["y"])))
         elif isinstance(msg, State) and not truth:
             tracks.setdefault(msg.uav, []).append((t, msg.x, msg.y))
+        elif isinstance(msg, InView) and msg.uav in info.uavs:
+            if msg.target_id not in seen or msg.t < seen[msg.target_id].t:
+                seen[msg.target_id] = msg
         elif isinstance(msg, TargetStatus) and msg.target_id is not None:
             targets[msg.target_id] = (msg.x, msg.y)
             if msg.status == "covered":
@@ -80,6 +90,23 @@ def plot(
         ys = [p[1] for p in targets.values()]
         sc = ax.scatter(xs, ys, c=ct, cmap="viridis", marker="*", s=140, edgecolor="k", zorder=4)
         fig.colorbar(sc, ax=ax, label="covered at (s)")
+        rings = [k for k in targets if k in seen]
+        for k in rings:
+            ax.plot(
+                [seen[k].x, targets[k][0]], [seen[k].y, targets[k][1]], c="#0ea5e9", lw=0.7, ls=":"
+            )
+        if rings:
+            ax.scatter(
+                [seen[k].x for k in rings],
+                [seen[k].y for k in rings],
+                marker="o",
+                facecolors="none",
+                edgecolors="#0ea5e9",
+                s=60,
+                lw=1.4,
+                label="first in view (UAV there)",
+                zorder=5,
+            )
         missed = [k for k in targets if k not in covered]
         if missed:
             ax.scatter(
@@ -100,7 +127,19 @@ def plot(
     ax.legend(loc="upper left", fontsize=8)
 
     times = sorted(c[0] - t0 for c in covered.values())
-    ax2.step([0.0, *times], list(range(len(times) + 1)), where="post", color="tab:blue")
+    ax2.step(
+        [0.0, *times], list(range(len(times) + 1)), where="post", color="tab:blue", label="covered"
+    )
+    view_times = sorted(m.t - t0 for k, m in seen.items() if k in targets)
+    ax2.step(
+        [0.0, *view_times],
+        list(range(len(view_times) + 1)),
+        where="post",
+        color="#0ea5e9",
+        ls="--",
+        label="in view",
+    )
+    ax2.legend(loc="upper left", fontsize=8)
     ax2.set_xlabel("time (s)")
     ax2.set_ylabel("targets covered", color="tab:blue")
     ax3 = ax2.twinx()
@@ -118,4 +157,8 @@ def plot(
     except OSError as e:
         raise GcsError(f"{out}: cannot write: {e.strerror}") from None
     plt.close(fig)
-    return {"longest_edge": max(edge_len, default=0.0), "covered": float(len(covered))}
+    return {
+        "longest_edge": max(edge_len, default=0.0),
+        "covered": float(len(covered)),
+        "in_view": float(len([k for k in seen if k in targets])),
+    }

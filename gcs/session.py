@@ -32,6 +32,7 @@ from agent.errors import ConfigError, LinkError, RemoteProtocolError
 from agent.keys import Keys
 from agent.messages import (
     Command,
+    InView,
     Message,
     Reconfigure,
     SubmitReply,
@@ -39,6 +40,7 @@ from agent.messages import (
     decode,
     encode,
 )
+from agent.wire import check_sender
 
 __all__ = ["REPEAT_S", "GcsError", "Session", "SwarmInfo"]
 
@@ -158,11 +160,14 @@ class Session:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         raw = sample.payload.to_bytes()
+        key = str(sample.key_expr)
         try:
             msg: Message | None = decode(raw)
         except RemoteProtocolError:
             msg = None
-        self.inbox.put((time.time(), str(sample.key_expr), msg, raw))
+        if isinstance(msg, InView) and check_sender(key, self.keys.sender(key), msg, None):
+            msg = None  # a sighting reported for another UAV, or on a key not its own
+        self.inbox.put((time.time(), key, msg, raw))
 
     def _on_live(self, sample: zenoh.Sample) -> None:
         try:

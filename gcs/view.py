@@ -13,7 +13,18 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from agent.messages import Alarm, Decision, Event, Leaving, Message, Routes, State, TargetStatus
+from agent.messages import (
+    MAX_TARGETS,
+    Alarm,
+    Decision,
+    Event,
+    InView,
+    Leaving,
+    Message,
+    Routes,
+    State,
+    TargetStatus,
+)
 
 __all__ = ["SwarmView", "TopologyTimeline", "edge_band", "heading_deg", "snapshot"]
 
@@ -86,6 +97,8 @@ class SwarmView:
     heard: dict[int, float] = field(default_factory=dict)
     routes: dict[int, Routes] = field(default_factory=dict)
     targets: dict[int, TargetStatus] = field(default_factory=dict)
+    in_view: dict[int, InView] = field(default_factory=dict)
+    """Per target, the earliest report of a UAV that had it within ``r_s`` (issue 15)."""
     refused: list[TargetStatus] = field(default_factory=list)
     alarms: list[Alarm] = field(default_factory=list)
     events: list[Event] = field(default_factory=list)
@@ -124,6 +137,11 @@ class SwarmView:
                 old = self.targets.get(msg.target_id)
                 if old is None or old.status != "covered":
                     self.targets[msg.target_id] = msg
+        elif isinstance(msg, InView):
+            old_view = self.in_view.get(msg.target_id)
+            room = old_view is not None or len(self.in_view) < MAX_TARGETS
+            if msg.uav in self.uavs and room and (old_view is None or msg.t < old_view.t):
+                self.in_view[msg.target_id] = msg
         elif isinstance(msg, Alarm):
             self.alarms.append(msg)
         elif isinstance(msg, Event):
@@ -145,9 +163,20 @@ class SwarmView:
                 out[(a, b)] = math.dist((sa.x, sa.y), (sb.x, sb.y))
         return out
 
+    def status(self, target_id: int) -> str:
+        """A target's latest status; ``in_view`` for an open one some UAV has reported in view.
+
+        ``covered`` stays the coordinator's phase-end word: a target may be in
+        view long before it is covered.
+        """
+        st = self.targets[target_id].status
+        if st in ("accepted", "waiting") and target_id in self.in_view:
+            return "in_view"
+        return st
+
     def count(self, status: str) -> int:
-        """Targets whose latest status is ``status``."""
-        return sum(1 for s in self.targets.values() if s.status == status)
+        """Targets whose latest status (:meth:`status`) is ``status``."""
+        return sum(1 for tid in self.targets if self.status(tid) == status)
 
 
 def heading_deg(vx: float, vy: float) -> float | None:
@@ -236,18 +265,22 @@ def snapshot(
                 "band": edge_band(length, view.r_c, margin_m),
             }
         )
-    targets = [
-        {
-            "id": st.target_id,
-            "status": st.status,
-            "x": _num(st.x),
-            "y": _num(st.y),
-            "by": st.by,
-            "reason": st.reason,
-            "t": st.t,
-        }
-        for st in sorted(view.targets.values(), key=lambda st: st.target_id or 0)
-    ]
+    targets = []
+    for st in sorted(view.targets.values(), key=lambda st: st.target_id or 0):
+        seen = view.in_view.get(st.target_id) if st.target_id is not None else None
+        targets.append(
+            {
+                "id": st.target_id,
+                "status": view.status(st.target_id) if st.target_id is not None else st.status,
+                "x": _num(st.x),
+                "y": _num(st.y),
+                "by": st.by,
+                "reason": st.reason,
+                "t": st.t,
+                "in_view_t": seen.t if seen is not None else None,
+                "in_view_by": seen.uav if seen is not None else None,
+            }
+        )
     refused = [
         {"id": st.target_id, "x": _num(st.x), "y": _num(st.y), "reason": st.reason, "t": st.t}
         for st in view.refused[-MAX_REFUSED:]
