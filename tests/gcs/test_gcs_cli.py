@@ -66,6 +66,7 @@ def test_gcs_commands_against_a_live_swarm(tmp_path: Path) -> None:
         r = tpmp("gcs", "--swarm", swarm, "target", "60", "-60", "--timeout", "150", timeout=200)
         assert r.returncode == 0, r.stdout + r.stderr
         assert "accepted: target" in r.stdout and "covered: target" in r.stdout
+        assert "in view: target" in r.stdout, r.stdout
 
         r = tpmp("gcs", "--swarm", swarm, "routes")
         assert r.returncode == 0, r.stdout
@@ -76,6 +77,7 @@ def test_gcs_commands_against_a_live_swarm(tmp_path: Path) -> None:
         lines = rec.read_text().splitlines()
         assert len(lines) > 100
         assert any(json.loads(line)["key"].endswith("/targets") for line in lines)
+        assert any(json.loads(line)["key"].endswith("/in_view") for line in lines)
         png = tmp_path / "rec.png"
         r = tpmp("gcs", "--swarm", swarm, "plot", str(rec), "--out", str(png))
         assert r.returncode == 0, r.stderr
@@ -96,6 +98,21 @@ def test_gcs_bad_input(tmp_path: Path) -> None:
     assert r.returncode == 2 and "not a recording line" in r.stderr
 
 
+def first_in_view_and_covered(recording: Path) -> tuple[dict[int, float], dict[int, float]]:
+    """Per target, when some UAV first reported it in view, and when it was reported covered."""
+    from agent.messages import InView, TargetStatus
+    from gcs.record import read
+
+    seen: dict[int, float] = {}
+    covered: dict[int, float] = {}
+    for _, _, msg in read(recording):
+        if isinstance(msg, InView):
+            seen[msg.target_id] = min(msg.t, seen.get(msg.target_id, msg.t))
+        elif isinstance(msg, TargetStatus) and msg.status == "covered":
+            covered.setdefault(msg.target_id or 0, msg.t)
+    return seen, covered
+
+
 def test_demo_five_uavs_five_targets(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     r = tpmp("demo", "--uavs", "5", "--targets", "5", "--seed", "2", "--out", str(out), timeout=400)
@@ -105,6 +122,14 @@ def test_demo_five_uavs_five_targets(tmp_path: Path) -> None:
     assert summary["longest_edge_m"] <= 70.0 and summary["truth_rate_hz"] >= 10
     assert (out / "demo.png").stat().st_size > 10_000
     assert "demo done" in r.stdout
+    # coverage as it happens (issue 15): every covered target was in view first
+    seen, covered = first_in_view_and_covered(out / "recording.jsonl")
+    assert len(covered) == 5 and set(covered) <= set(seen), (seen, covered)
+    for tid, t in covered.items():
+        assert seen[tid] <= t, f"target {tid} in view at {seen[tid]:.2f}, covered at {t:.2f}"
+    assert summary["in_view"] == 5
+    assert 0.0 <= summary["mean_in_view_time"] <= summary["mean_coverage_time_s"]
+    assert "(in view; 5 targets seen)" in r.stdout
     # nothing left behind
     left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert left.stdout.strip() == ""
