@@ -134,8 +134,14 @@ def test_the_ground_station_refuses_a_sighting_put_for_another_uav() -> None:
         with Session(info(port)) as s:
             heard: list = []
             deadline = time.time() + 20
-            while not any(m == genuine[1] for _, _, m, _ in heard):
-                assert time.time() < deadline, "the genuine sighting never arrived"
+            forged_keys = {key for key, _ in forged}
+
+            def all_heard() -> bool:
+                raw = {key for _, key, m, _ in heard if m is None}
+                return forged_keys <= raw and any(m == genuine[1] for _, _, m, _ in heard)
+
+            while not all_heard():  # samples may be dispatched out of order: wait for them all
+                assert time.time() < deadline, "the sightings never arrived"
                 for key, msg in [*forged, genuine]:
                     peer.put(key, encode(msg))
                 heard += s.drain(0.2)
@@ -145,7 +151,7 @@ def test_the_ground_station_refuses_a_sighting_put_for_another_uav() -> None:
                     v.add(t, m)
             assert {m for _, _, m, _ in heard if isinstance(m, InView)} == {genuine[1]}
             refused = {key for _, key, m, raw in heard if m is None and raw}
-            assert refused == {key for key, _ in forged}  # kept raw, for the recording
+            assert refused == forged_keys  # kept raw, for the recording
             assert v.in_view[5].uav == 2
     finally:
         peer.close()
