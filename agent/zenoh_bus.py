@@ -103,6 +103,8 @@ class ZenohBus:
         self._quiet: dict[str, int] = {}
         self._states: dict[int, State] = {}
         self._states_lock = threading.Lock()
+        self._counts: dict[tuple[str, str], list[int]] = {}
+        self._counts_lock = threading.Lock()
         try:
             self.session = zenoh.open(zenoh_config(cfg, me))
         except zenoh.ZError as e:
@@ -132,8 +134,10 @@ class ZenohBus:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
+        raw = sample.payload.to_bytes()
+        self._count("in", key, len(raw))
         try:
-            msg = decode(sample.payload.to_bytes())
+            msg = decode(raw)
         except RemoteProtocolError as e:
             self._bad(key, f"{key}: {e}")
             return
@@ -176,6 +180,26 @@ class ZenohBus:
         elif verdict != Verdict.ACCEPT:
             self._bad(key, f"{key}: {type(msg).__name__.lower()} refused: {verdict.value}")
         return verdict == Verdict.ACCEPT
+
+    def _count(self, way: str, key: str, n_bytes: int) -> None:
+        """Count one sample (``way`` is ``"in"`` or ``"out"``) by its key's leaf."""
+        leaf = key.rsplit("/", 2)[-2] if "/inbox/" in key else key.rsplit("/", 1)[-1]
+        with self._counts_lock:
+            c = self._counts.setdefault((way, leaf), [0, 0])
+            c[0] += 1
+            c[1] += n_bytes
+
+    def traffic(self) -> dict[str, dict[str, tuple[int, int]]]:
+        """Samples and payload bytes heard (``"in"``) and put (``"out"``) so far, by key leaf.
+
+        What this session's subscribers received and what it put, counted at
+        the bus (the benchmark's traffic figures, ``docs/results.md``).
+        """
+        out: dict[str, dict[str, tuple[int, int]]] = {"in": {}, "out": {}}
+        with self._counts_lock:
+            for (way, leaf), (n, b) in self._counts.items():
+                out[way][leaf] = (n, b)
+        return out
 
     def take_states(self) -> list[State]:
         """The latest state of every peer heard since the last call."""
@@ -262,6 +286,7 @@ class ZenohBus:
         key, bulk = key_of(self.keys, msg, self.me)
         payload = encode(msg)
         if bulk:  # DROP waits at most wait_before_drop (1 ms) for room, then drops
+            self._count("out", key, len(payload))
             self.session.put(
                 key,
                 payload,
@@ -282,6 +307,7 @@ class ZenohBus:
         """A reliable put, made by the outbox's thread: a congested link never stalls the caller."""
 
         def put() -> None:
+            self._count("out", key, len(payload))
             self.session.put(
                 key,
                 payload,

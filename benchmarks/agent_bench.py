@@ -1,6 +1,7 @@
 """Agent benchmark: target-to-commit latency, CPU and memory per agent, for K agents.
 
     python -m benchmarks.agent_bench [--full 5 10] [--ideal 5 10 25 50] [--targets 5] [--secure]
+    python -m benchmarks.agent_bench --full --ideal --traffic 25 50 100 [--window 10]
 
 Two set-ups, both real processes on loopback:
 
@@ -18,7 +19,10 @@ station: one Zenoh hop, as for every agent (each commits its leg on that
 message). The coordinator's messages split it: KMA (round opened → root
 elected), TP3 (→ root done) and ULMC (→ decision). CPU share (of one core) and
 resident memory of every agent process are read from /proc over the window.
-With ``--secure`` every row is measured twice: open (plain TCP) and secured
+``--traffic`` counts instead of timing: K protocol agents at rest, each
+writing its bus's counts (:meth:`agent.zenoh_bus.ZenohBus.traffic`), and the
+kernel's byte counts of each agent's TCP sockets (``ss``), per agent per
+second. With ``--secure`` every row is measured twice: open (plain TCP) and secured
 (``+tls``: mutual TLS and access control on every link, ``docs/security.md``).
 """
 
@@ -26,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import shutil
 import signal
@@ -66,7 +71,9 @@ def _rss_mb(pid: int) -> float:
 class _IdealSwarm:
     """K protocol agents with ideal airframes, one process each."""
 
-    def __init__(self, k: int, seed: int, workdir: Path, keys: Path | None = None) -> None:
+    def __init__(
+        self, k: int, seed: int, workdir: Path, keys: Path | None = None, counts: bool = False
+    ) -> None:
         import socket
 
         self.files = write_swarm_files(
@@ -81,6 +88,10 @@ class _IdealSwarm:
         )
         self.info = SwarmInfo.load(self.files.swarm)
         self.agents: list[subprocess.Popen[bytes]] = []
+        self.counts = workdir / "traffic" if counts else None
+        if self.counts is not None:
+            shutil.rmtree(self.counts, ignore_errors=True)
+            self.counts.mkdir(parents=True)
 
     def __enter__(self) -> _IdealSwarm:
         for u in self.info.uavs:
@@ -94,6 +105,11 @@ class _IdealSwarm:
                         str(self.files.swarm),
                         "--id",
                         str(u),
+                        *(
+                            ["--traffic", str(self.counts / f"{u}.json")]
+                            if self.counts is not None
+                            else []
+                        ),
                     ],
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL,
@@ -193,17 +209,117 @@ def bench(k: int, n_targets: int, seed: int, mode: str, secure: bool = False) ->
     }
 
 
+def _tcp_bytes() -> dict[int, tuple[int, int]]:
+    """Bytes received and sent on loopback TCP, per process, from the kernel (``ss -tinp``)."""
+    out = subprocess.run(["ss", "-tinpH"], capture_output=True, text=True, check=True).stdout
+    per: dict[int, list[int]] = {}
+    pid: int | None = None
+    for line in out.splitlines():
+        if "pid=" in line:
+            pid = int(line.split("pid=", 1)[1].split(",", 1)[0])
+            continue
+        if pid is None:
+            continue
+        c = per.setdefault(pid, [0, 0])
+        for field in line.split():
+            if field.startswith("bytes_received:"):
+                c[0] += int(field.split(":", 1)[1])
+            elif field.startswith("bytes_acked:"):
+                c[1] += int(field.split(":", 1)[1])
+        pid = None
+    return {p: (r, s) for p, (r, s) in per.items()}
+
+
+def _counts(path: Path) -> tuple[float, dict[str, dict[str, list[int]]]] | None:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return float(data["t"]), data["traffic"]
+
+
+def _rate(
+    a: tuple[float, dict[str, dict[str, list[int]]]],
+    b: tuple[float, dict[str, dict[str, list[int]]]],
+    way: str,
+    leaves: tuple[str, ...] | None,
+    i: int,
+) -> float:
+    """Samples (``i=0``) or bytes (``i=1``) per second between counts ``a`` and ``b``."""
+
+    def total(c: dict[str, dict[str, list[int]]]) -> int:
+        return sum(v[i] for leaf, v in c[way].items() if leaves is None or leaf in leaves)
+
+    return (total(b[1]) - total(a[1])) / (b[0] - a[0])
+
+
+def traffic(k: int, seed: int, window_s: float) -> dict[str, Any]:
+    """State traffic per agent per second, K protocol agents at rest (counted, not timed).
+
+    Counted at each agent's bus (samples and payload bytes its subscribers
+    received, and what it put) and in the kernel (bytes on its TCP sockets,
+    Zenoh's framing included), over ``window_s`` once every agent is up.
+    """
+    work = Path(tempfile.gettempdir()) / f"tpmp-agent-bench-traffic-{k}"
+    with _IdealSwarm(k, seed, work, counts=True) as swarm:
+        assert swarm.counts is not None
+        files = [swarm.counts / f"{u}.json" for u in swarm.info.uavs]
+        deadline = time.time() + 60 + 4 * k
+        while not all(f.exists() for f in files):
+            if time.time() > deadline:
+                up = sum(f.exists() for f in files)
+                raise RuntimeError(f"K={k} traffic: only {up} agents up; logs in {work}")
+            time.sleep(0.5)
+        time.sleep(5.0)  # every session connected, every subscription declared
+        c0, tcp0 = [_counts(f) for f in files], _tcp_bytes()
+        time.sleep(window_s)
+        c1, tcp1 = [_counts(f) for f in files], _tcp_bytes()
+        pids = [p.pid for p in swarm.agents]
+    rows = []
+    st = ("state", "summary")
+    for a, b in zip(c0, c1, strict=True):
+        if a is None or b is None or b[0] <= a[0]:
+            continue
+        rows.append(
+            [
+                _rate(a, b, way, leaves, i)
+                for leaves in (st, None)
+                for way in ("in", "out")
+                for i in (0, 1)
+            ]
+        )
+    tcp = [
+        (
+            (tcp1[p][0] - tcp0[p][0]) / window_s,
+            (tcp1[p][1] - tcp0[p][1]) / window_s,
+        )
+        for p in pids
+        if p in tcp0 and p in tcp1
+    ]
+    m = np.mean(np.array(rows), axis=0) if rows else np.full(8, np.nan)
+    t = np.mean(np.array(tcp), axis=0) if tcp else np.full(2, np.nan)
+    return {"K": k, "agents": len(rows), "rates": [float(v) for v in m], "tcp": list(map(float, t))}
+
+
 def main() -> None:
     """Run and print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", type=int, nargs="*", default=[5, 10])
     ap.add_argument("--ideal", type=int, nargs="*", default=[5, 10, 25, 50])
     ap.add_argument("--targets", type=int, default=5)
+    ap.add_argument(
+        "--traffic", type=int, nargs="*", default=[], help="state traffic rows at these K"
+    )
+    ap.add_argument("--window", type=float, default=10.0, help="traffic counting window, s")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument(
         "--secure", action="store_true", help="each row also with mutual TLS + access control"
     )
     args = ap.parse_args()
+    if args.traffic:
+        _traffic_table(args.traffic, args.seed, args.window)
+    if not args.full and not args.ideal:
+        return
     print(f"target -> every agent committed ({args.targets} targets per row)", flush=True)
     print(
         f"{'set-up':>9} {'K':>4} {'median ms':>10} {'max ms':>8} {'KMA ms':>7} {'TP3 ms':>7} "
@@ -221,6 +337,27 @@ def main() -> None:
             f"{r['latency_max_ms']:>8.1f} "
             f"{r['kma_ms']:>7.1f} {r['tp3_ms']:>7.1f} {r['ulmc_ms']:>8.1f} "
             f"{100 * r['cpu_per_agent']:>9.1f}% {r['rss_mb_per_agent']:>13.0f}",
+            flush=True,
+        )
+
+
+def _traffic_table(ks: list[int], seed: int, window_s: float) -> None:
+    """Print messages and bytes per agent per second at each K."""
+    print(f"traffic per agent per second, protocol agents at rest ({window_s:g} s window)")
+    print(
+        f"{'K':>4} {'up':>4} {'state in':>9} {'B in':>8} {'state out':>9} {'B out':>7} "
+        f"{'all in':>7} {'B in':>8} {'all out':>7} {'B out':>7} {'TCP in B':>9} {'TCP out B':>9}"
+    )
+    for k in ks:
+        try:
+            r = traffic(k, seed, window_s)
+        except RuntimeError as e:
+            print(f"{k:>4} failed: {str(e).splitlines()[0]}", flush=True)
+            continue
+        v, t = r["rates"], r["tcp"]
+        print(
+            f"{k:>4} {r['agents']:>4} {v[0]:>9.1f} {v[1]:>8.0f} {v[2]:>9.1f} {v[3]:>7.0f} "
+            f"{v[4]:>7.1f} {v[5]:>8.0f} {v[6]:>7.1f} {v[7]:>7.0f} {t[0]:>9.0f} {t[1]:>9.0f}",
             flush=True,
         )
 

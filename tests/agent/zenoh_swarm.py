@@ -15,9 +15,12 @@ above both the product and its test harness, starts it from here.
 
 from __future__ import annotations
 
+import json
+import os
 import queue
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 from agent.config import SwarmConfig
@@ -192,13 +195,25 @@ def main() -> None:
     ap = argparse.ArgumentParser(description="one protocol agent with an ideal airframe")
     ap.add_argument("--config", required=True)
     ap.add_argument("--id", type=int, required=True)
+    ap.add_argument(
+        "--traffic", help="write the bus's traffic counts to this JSON file each second"
+    )
     args = ap.parse_args()
     agent = _Agent(load(args.config), args.id, None)
     signal.signal(signal.SIGTERM, lambda *_: agent.halt.set())
     agent.start()
     while agent.is_alive():
-        agent.join(timeout=0.5)
+        agent.join(timeout=1.0)
+        if args.traffic:
+            _write_traffic(Path(args.traffic), agent)
     agent.bus.close()
+
+
+def _write_traffic(path: Path, agent: _Agent) -> None:
+    """The agent's traffic counts and clock, replaced atomically (the benchmark reads them)."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"t": time.time(), "traffic": agent.bus.traffic()}))
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":
