@@ -27,6 +27,7 @@ from agent.urls import DEFAULT_BAUD, parse_url
 from planner import Point, Topology, TopologyError
 
 __all__ = [
+    "SUMMARY_PERIOD_MAX_S",
     "LinkConfig",
     "Origin",
     "SwarmConfig",
@@ -134,12 +135,19 @@ class LinkConfig:
     """Record the MAVLink traffic to this .tlog file (``tpmp agent --tlog PATH``)."""
 
 
+SUMMARY_PERIOD_MAX_S = 5.0
+"""Longest summary period: summaries confirm leaves, bring members back and clear fault holds."""
+
+
 @dataclass(frozen=True, slots=True)
 class Timing:
     """Protocol and flight timing, in seconds unless named otherwise."""
 
     state_period_s: float = 0.2
     """How often each agent publishes its state."""
+    summary_period_s: float = 1.0
+    """How often that state goes to every agent (the summary); between, only to Ẽ-neighbours
+    and the coordinator. From ``state_period_s`` to :data:`SUMMARY_PERIOD_MAX_S`."""
     setpoint_hz: float = 20.0
     """Rate of position/velocity setpoints to the autopilot."""
     departure_lead_s: float = 0.5
@@ -399,6 +407,11 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
     t = _get(data, "timing", "config", dict, {})
     _unknown(t, "timing", "timing")
     timing = Timing(**{k: _num(t, k, "timing", default_of(Timing, k), positive=True) for k in t})
+    if not timing.state_period_s <= timing.summary_period_s <= SUMMARY_PERIOD_MAX_S:
+        raise ConfigError(
+            f"timing.summary_period_s: expected {timing.state_period_s:g} (state_period_s) "
+            f"to {SUMMARY_PERIOD_MAX_S:g} s, got {timing.summary_period_s:g}"
+        )
 
     link = _link(_get(data, "mavlink", "config", dict, {}))
     uavs = []

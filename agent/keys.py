@@ -40,6 +40,14 @@ class Keys:
         """Periodic state of one UAV (or all, with ``*``)."""
         return self._uav(uav, "state")
 
+    def summary(self, uav: int | str = "*") -> str:
+        """The same state, put here instead every ``summary_period_s``: what every agent hears.
+
+        The full-rate ``state`` key is subscribed only by the UAV's Ẽ-neighbours
+        and the coordinator (``docs/protocol.md``, "State traffic").
+        """
+        return self._uav(uav, "summary")
+
     def routes(self, uav: int | str = "*") -> str:
         """A UAV's static routing table."""
         return self._uav(uav, "routes")

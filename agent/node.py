@@ -119,7 +119,7 @@ class Node:
         )
         threading.Thread(target=flight.connect, name="connect", daemon=True).start()
         period = 1.0 / cfg.timing.setpoint_hz
-        next_tick = next_state = next_routes = self.clock()
+        next_tick = next_state = next_summary = next_routes = self.clock()
         self._link_was_ok = True
         self._fence_told = False
         routes_key: tuple[int, bool] | None = None
@@ -147,10 +147,13 @@ class Node:
             code = self._execute(actions, bus, flight, now)
             if code is not None:
                 return code
-            self._guard(now, "bus", self._serve, bus, proto)
+            self._guard(now, "bus", self._serve, bus, proto, now)
             if now >= next_state:
                 next_state = now + cfg.timing.state_period_s
-                self._guard(now, "state", self._publish_state, bus, proto, link, now)
+                summary = now >= next_summary  # this one to everyone, the others to followers
+                if summary:
+                    next_summary = now + cfg.timing.summary_period_s
+                self._guard(now, "state", self._publish_state, bus, proto, link, now, summary)
             key = (proto.version, proto.topology_at(now) is proto.topo)
             if now >= next_routes or key != routes_key:
                 next_routes, routes_key = now + ROUTES_PERIOD_S, key
@@ -267,11 +270,17 @@ class Node:
             out += proto.edge_alarm(peer, length, now)
         return out
 
-    def _serve(self, bus: ZenohBus, proto: SwarmProtocol) -> None:
+    def _serve(self, bus: ZenohBus, proto: SwarmProtocol, now: float) -> None:
         bus.serve_submissions(proto.is_coordinator)
+        bus.follow(proto.full_rate_peers(now))  # subscriptions follow the topology in force
 
     def _publish_state(
-        self, bus: ZenohBus, proto: SwarmProtocol, link: MavlinkLink, now: float
+        self,
+        bus: ZenohBus,
+        proto: SwarmProtocol,
+        link: MavlinkLink,
+        now: float,
+        summary: bool,
     ) -> None:
         t = link.telemetry
         mode = link.flavour.mode_name(t.custom_mode) if link.flavour else ""
@@ -284,7 +293,7 @@ class Node:
             vx=t.ve if math.isfinite(t.ve) else 0.0,
             vy=t.vn if math.isfinite(t.vn) else 0.0,
         )
-        bus.publish(state)
+        bus.publish(state, summary=summary)
 
     def _publish_routes(self, bus: ZenohBus, proto: SwarmProtocol, now: float) -> None:
         bus.publish(proto.routes(now))

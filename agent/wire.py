@@ -42,6 +42,7 @@ _PLAN = (RoundStart, KmaBid, RootElected, Tp3Done, UlmcBid, Decision, Leaving, J
 
 _LEAF: dict[str, tuple[type, ...]] = {
     "state": (State,),
+    "summary": (State,),
     "routes": (Routes,),
     "plan": _PLAN,
     "targets": (TargetStatus,),

@@ -14,6 +14,9 @@ thread. Inbound items are tuples:
 * ``("submit", TargetSubmit, reply, sender)`` — a submission to the coordinator,
   with a callable that sends the :class:`~agent.messages.SubmitReply` back.
 
+Each agent hears every peer's state in its summaries (``uav/*/summary``,
+every ``summary_period_s``) and at the full rate only the peers it
+:meth:`~ZenohBus.follow` s: its Ẽ-neighbours, or everyone as coordinator.
 Peers' ``state`` messages do not queue: only the latest of each UAV matters,
 so they are kept aside and taken with :meth:`ZenohBus.take_states` once per
 tick. That keeps the K² state traffic of a large swarm from delaying the round
@@ -37,6 +40,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+from collections.abc import Collection
 from typing import Any
 
 import zenoh
@@ -104,23 +108,28 @@ class ZenohBus:
         self._states: dict[int, State] = {}
         self._states_lock = threading.Lock()
         self._counts: dict[tuple[str, str], list[int]] = {}
+        self._heard: dict[int, int] = {}
         self._counts_lock = threading.Lock()
         try:
             self.session = zenoh.open(zenoh_config(cfg, me))
         except zenoh.ZError as e:
             raise LinkError(f"cannot open Zenoh session: {e}") from e
         self.outbox = Outbox(f"uav-{me}" if me is not None else "observer")
-        remote = zenoh.Locality.REMOTE
         k = self.keys
-        subs = [k.state(), k.plan(), k.targets(), k.events(), k.command(), k.reconfigure()]
+        subs = [k.summary(), k.plan(), k.targets(), k.events(), k.command(), k.reconfigure()]
         if me is not None:
             subs.append(k.inbox(me))
-        else:
-            subs.append(k.routes())  # an observer (tests, benchmarks) hears the routes too
-        self._subs = [
-            self.session.declare_subscriber(key, self._on_sample, allowed_origin=remote)
-            for key in subs
-        ]
+        else:  # an observer (tests, benchmarks) hears every state and the routes too
+            subs += [k.state(), k.routes()]
+        self._subs = [self._subscribe(key) for key in subs]
+        # Full-rate states: everyone's until follow() says whose (touched on the outbox's
+        # thread only, after this); the wanted set and whether a job is queued, under the lock.
+        self._followed: dict[int | None, Any] = {}
+        if me is not None:
+            self._followed[None] = self._subscribe(k.state())
+        self._want: frozenset[int] | None = None
+        self._follow_queued = False
+        self._follow_lock = threading.Lock()
         self._live = self.session.liveliness().declare_subscriber(
             k.alive(), self._on_liveliness, history=True
         )
@@ -131,6 +140,49 @@ class ZenohBus:
         self._serving = False
 
     # -- inbound ----------------------------------------------------------------------
+
+    def _subscribe(self, key: str) -> Any:
+        return self.session.declare_subscriber(
+            key, self._on_sample, allowed_origin=zenoh.Locality.REMOTE
+        )
+
+    def follow(self, peers: Collection[int] | None) -> None:
+        """Hear these UAVs' full-rate state (None: every UAV's); the others' in their summaries.
+
+        Called every tick with the protocol's
+        :meth:`~agent.protocol.view.SwarmView.full_rate_peers`; a change is
+        declared and undeclared by the outbox's thread (a declaration goes to
+        every peer: it must not stall the loop). Zenoh routes a put only to the
+        sessions that declared a matching subscriber, so an undeclared peer's
+        state no longer travels here at all (``docs/protocol.md``, "State traffic").
+        """
+        if self.me is None:
+            raise LinkError("an observer session hears every state")
+        want = None if peers is None else frozenset(peers) - {self.me}
+        with self._follow_lock:
+            if want == self._want:
+                return
+            self._want = want
+            if self._follow_queued:
+                return  # the queued job reads the latest wish
+            self._follow_queued = True
+        self.outbox.put("state subscriptions", self._refollow, keep=True)
+
+    def _refollow(self) -> None:
+        """On the outbox's thread: declare what is wanted, then undeclare what is not."""
+        with self._follow_lock:
+            want = self._want
+            self._follow_queued = False
+        wanted: set[int | None] = {None} if want is None else set(want)
+        for u in wanted - set(self._followed):
+            self._followed[u] = self._subscribe(self.keys.state("*" if u is None else u))
+        for u in set(self._followed) - wanted:
+            self._followed.pop(u).undeclare()
+
+    def followed(self) -> frozenset[int] | None:
+        """Whose full-rate state is subscribed now (None: everyone's); for tests and logs."""
+        keys = set(self._followed)
+        return None if None in keys else frozenset(u for u in keys if u is not None)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -149,6 +201,8 @@ class ZenohBus:
         if isinstance(msg, Command | Reconfigure) and not self._fresh(key, sender, msg):
             return
         if isinstance(msg, State):
+            with self._counts_lock:
+                self._heard[msg.uav] = self._heard.get(msg.uav, 0) + 1
             with self._states_lock:
                 self._states[msg.uav] = msg
         else:
@@ -200,6 +254,11 @@ class ZenohBus:
             for (way, leaf), (n, b) in self._counts.items():
                 out[way][leaf] = (n, b)
         return out
+
+    def states_heard(self) -> dict[int, int]:
+        """How many states (full-rate and summaries) arrived from each UAV so far."""
+        with self._counts_lock:
+            return dict(self._heard)
 
     def take_states(self) -> list[State]:
         """The latest state of every peer heard since the last call."""
@@ -279,11 +338,17 @@ class ZenohBus:
 
     # -- outbound ---------------------------------------------------------------------
 
-    def publish(self, msg: Message) -> None:
-        """Broadcast on the message's key under our own name."""
+    def publish(self, msg: Message, *, summary: bool = False) -> None:
+        """Broadcast on the message's key under our own name.
+
+        ``summary``: a :class:`~agent.messages.State` goes on the summary key,
+        which every agent hears, instead of the full-rate one.
+        """
         if self.me is None:
             raise LinkError("an observer session publishes nothing")
         key, bulk = key_of(self.keys, msg, self.me)
+        if summary and isinstance(msg, State):
+            key = self.keys.summary(self.me)
         payload = encode(msg)
         if bulk:  # DROP waits at most wait_before_drop (1 ms) for room, then drops
             self._count("out", key, len(payload))

@@ -231,11 +231,22 @@ def _tcp_bytes() -> dict[int, tuple[int, int]]:
 
 
 def _counts(path: Path) -> tuple[float, dict[str, dict[str, list[int]]]] | None:
+    data = _read(path)
+    return None if data is None else (float(data["t"]), data["traffic"])
+
+
+def _read(path: Path) -> dict[str, Any] | None:
     try:
-        data = json.loads(path.read_text())
+        data: dict[str, Any] = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    return float(data["t"]), data["traffic"]
+    return data
+
+
+def _heard_all(path: Path, k: int) -> bool:
+    """True once the agent writing ``path`` has heard the state of every other agent."""
+    data = _read(path)
+    return data is not None and int(data.get("heard", 0)) >= k - 1
 
 
 def _rate(
@@ -258,19 +269,18 @@ def traffic(k: int, seed: int, window_s: float) -> dict[str, Any]:
 
     Counted at each agent's bus (samples and payload bytes its subscribers
     received, and what it put) and in the kernel (bytes on its TCP sockets,
-    Zenoh's framing included), over ``window_s`` once every agent is up.
+    Zenoh's framing included), over ``window_s`` once every agent has heard
+    every other (or after ``60 + 4 K`` s, with ``up`` saying how many had).
     """
     work = Path(tempfile.gettempdir()) / f"tpmp-agent-bench-traffic-{k}"
     with _IdealSwarm(k, seed, work, counts=True) as swarm:
         assert swarm.counts is not None
         files = [swarm.counts / f"{u}.json" for u in swarm.info.uavs]
         deadline = time.time() + 60 + 4 * k
-        while not all(f.exists() for f in files):
-            if time.time() > deadline:
-                up = sum(f.exists() for f in files)
-                raise RuntimeError(f"K={k} traffic: only {up} agents up; logs in {work}")
-            time.sleep(0.5)
-        time.sleep(5.0)  # every session connected, every subscription declared
+        while not all(_heard_all(f, k) for f in files) and time.time() < deadline:
+            time.sleep(1.0)
+        time.sleep(3.0)  # every subscription declared
+        up = sum(_heard_all(f, k) for f in files)
         c0, tcp0 = [_counts(f) for f in files], _tcp_bytes()
         time.sleep(window_s)
         c1, tcp1 = [_counts(f) for f in files], _tcp_bytes()
@@ -298,7 +308,7 @@ def traffic(k: int, seed: int, window_s: float) -> dict[str, Any]:
     ]
     m = np.mean(np.array(rows), axis=0) if rows else np.full(8, np.nan)
     t = np.mean(np.array(tcp), axis=0) if tcp else np.full(2, np.nan)
-    return {"K": k, "agents": len(rows), "rates": [float(v) for v in m], "tcp": list(map(float, t))}
+    return {"K": k, "agents": up, "rates": [float(v) for v in m], "tcp": list(map(float, t))}
 
 
 def main() -> None:

@@ -129,9 +129,7 @@ def _take_off_all(sinks: Sinks, n: int, flavour: str) -> None:
             time.sleep(0.002)
 
 
-def run_case(
-    n: int, load: str, seconds: float, flavour: str = "px4"
-) -> tuple[float, float, float]:
+def run_case(n: int, load: str, seconds: float, flavour: str = "px4") -> tuple[float, float, float]:
     """CPU share of one core, RSS in MB and datagrams/s for one fleet size and load."""
     base = _free_base(n)
     sinks = Sinks(base, n)

@@ -180,7 +180,7 @@ class SwarmProtocol(Inputs):
                 continue
             st = self.states.get(u)
             heard = self.heard.get(u, -math.inf)
-            if st is None or now - heard > tm.neighbor_timeout_s or not st.link_ok:
+            if st is None or now - heard > self.stale_after_s(u, now) or not st.link_ok:
                 return []
             if st.phase in _UNSETTLED:
                 return []

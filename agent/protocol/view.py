@@ -341,6 +341,36 @@ class SwarmView:
             return ()
         return tuple(v for v in topo.neighbors(self.me) if v in self.topo and v not in self.gone)
 
+    def full_rate_peers(self, now: float) -> frozenset[int] | None:
+        """Whose state this agent hears at the full rate; None: everyone's (the coordinator).
+
+        Its Ẽ-neighbours, in the topology decided and, until a change's switch,
+        the one flown (a change's new neighbours are heard before their edges
+        are watched): the safety monitor's and the silence timer's peers. The
+        coordinator decides from the whole swarm's current state. Everyone
+        else is heard in the summaries (``docs/protocol.md``, "State traffic").
+        """
+        if self.is_coordinator:
+            return None
+        out: set[int] = set()
+        for topo in (self.topo, self.topology_at(now)):
+            if self.me in topo:
+                out.update(topo.neighbors(self.me))
+        return frozenset(out)
+
+    def stale_after_s(self, uav: int, now: float) -> float:
+        """How long ``uav``'s latest state counts as current here.
+
+        ``neighbor_timeout_s`` for a full-rate peer; a peer heard only in the
+        summaries gets one summary period more, so that the regular gap
+        between its summaries never looks like a silence.
+        """
+        tm = self.cfg.timing
+        peers = self.full_rate_peers(now)
+        if peers is None or uav in peers:
+            return tm.neighbor_timeout_s
+        return tm.neighbor_timeout_s + tm.summary_period_s
+
     def routes(self, now: float) -> Routes:
         """This UAV's static routing table over the topology in force."""
         topo = self.topology_at(now)

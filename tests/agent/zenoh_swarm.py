@@ -50,7 +50,7 @@ class _Agent(threading.Thread):
     def run(self) -> None:
         # The agent's own loop shape (agent.node): messages on arrival, periodic work at 20 Hz.
         period = 1.0 / self.cfg.timing.setpoint_hz
-        next_tick = next_state = time.time()
+        next_tick = next_state = next_summary = time.time()
         while not self.halt.is_set():
             try:
                 item = self.inbox.get(timeout=max(0.0, next_tick - time.time()))
@@ -69,9 +69,13 @@ class _Agent(threading.Thread):
                 self.proto.telemetry(*leg.setpoint(now)[0], now)
             self._execute(self.proto.tick(now))
             self.bus.serve_submissions(self.proto.is_coordinator)
+            self.bus.follow(self.proto.full_rate_peers(now))
             if now >= next_state:
                 next_state = now + self.cfg.timing.state_period_s
-                self.bus.publish(self.proto.state(now))
+                summary = now >= next_summary
+                if summary:
+                    next_summary = now + self.cfg.timing.summary_period_s
+                self.bus.publish(self.proto.state(now), summary=summary)
 
     def _handle(self, item: tuple[Any, ...], now: float) -> list[Any]:
         try:
@@ -210,9 +214,10 @@ def main() -> None:
 
 
 def _write_traffic(path: Path, agent: _Agent) -> None:
-    """The agent's traffic counts and clock, replaced atomically (the benchmark reads them)."""
+    """The traffic counts, clock and peers heard of an agent, for the benchmark (atomically)."""
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"t": time.time(), "traffic": agent.bus.traffic()}))
+    heard = len(agent.proto.states)
+    tmp.write_text(json.dumps({"t": time.time(), "heard": heard, "traffic": agent.bus.traffic()}))
     os.replace(tmp, path)
 
 
