@@ -77,8 +77,10 @@ def test_neighbours_at_the_full_rate_the_rest_in_summaries() -> None:
     with line("traffic1") as sw:
         sw.ready()
         by = {a.me: a for a in sw.agents}
-        wait_until(lambda: by[2].bus.followed() == {1, 3}, 10, what="UAV 2 follows 1 and 3")
-        wait_until(lambda: by[3].bus.followed() == {2}, 10, what="UAV 3 follows 2")
+        wait_until(
+            lambda: by[2].bus.followed() == frozenset({1, 3}), 10, what="UAV 2 follows 1 and 3"
+        )
+        wait_until(lambda: by[3].bus.followed() == frozenset({2}), 10, what="UAV 3 follows 2")
         assert by[0].bus.followed() is None  # the coordinator hears everyone's
         heard, put = window(sw)
     full_rate(heard, put, 2, 1)  # the middle hears both its neighbours at the full rate
@@ -95,7 +97,7 @@ def test_a_topology_change_moves_the_subscriptions() -> None:
     with line("traffic2") as sw:
         sw.ready()
         by = {a.me: a for a in sw.agents}
-        wait_until(lambda: by[3].bus.followed() == {2}, 10, what="UAV 3 follows 2")
+        wait_until(lambda: by[3].bus.followed() == frozenset({2}), 10, what="UAV 3 follows 2")
         star = Topology(range(4), [(0, 1), (1, 2), (1, 3)])  # (1, 3) is 120 m now: a move
         sw.gcs.command(Reconfigure(edges=list(star.edges), method="shrink"))
         wait_until(
@@ -103,8 +105,8 @@ def test_a_topology_change_moves_the_subscriptions() -> None:
             60,
             what="every UAV switched to the star",
         )
-        wait_until(lambda: by[3].bus.followed() == {1}, 10, what="UAV 3 follows 1 now")
-        wait_until(lambda: by[2].bus.followed() == {1}, 10, what="UAV 2 follows 1 now")
+        wait_until(lambda: by[3].bus.followed() == frozenset({1}), 10, what="UAV 3 follows 1 now")
+        wait_until(lambda: by[2].bus.followed() == frozenset({1}), 10, what="UAV 2 follows 1 now")
         heard, put = window(sw)
     full_rate(heard, put, 3, 1)
     summary_rate(heard, put, 3, 2)  # its old neighbour: summaries only
