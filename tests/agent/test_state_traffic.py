@@ -13,13 +13,18 @@ import time
 
 import pytest
 
-from agent.messages import Reconfigure
+from agent.config import parse
+from agent.errors import ConfigError
+from agent.keys import Keys
+from agent.messages import KmaBid, Reconfigure, State
+from agent.wire import check_sender
 from gcs.local import free_port_base
 from planner import Point, Topology
 from tests.agent.zenoh_swarm import ZenohSwarm
 from tests.conditions import wait_until
 
 from .harness import swarm_config
+from .test_config import demo
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -71,6 +76,24 @@ def summary_rate(
     got = heard[u].get(v, 0)
     assert 1 <= got <= summaries + 2, f"UAV {u} heard {got} states of {v}, {summaries} summaries"
     assert got < 0.5 * sum(put[v]), f"UAV {u} heard {got} of {v}'s {sum(put[v])}: not summaries"
+
+
+def test_the_summary_key_carries_its_own_uavs_state_only() -> None:
+    k = Keys("demo")
+    st = State(uav=3, t=1.0, phase="ready")
+    assert k.summary(3) == "tpmp/demo/uav/3/summary" and k.sender(k.summary(3)) == 3
+    assert check_sender(k.summary(3), 3, st, 0) is None
+    assert check_sender(k.summary(2), 2, st, 0) == "state names UAV 3 but came from UAV 2"
+    bid = KmaBid(r=1, uav=3, disturbed=0, distance=1.0)
+    assert check_sender(k.summary(3), 3, bid, 0) == "a kma_bid does not belong on .../summary"
+
+
+@pytest.mark.parametrize("period", [0.1, 5.5, -1.0])
+def test_a_summary_period_out_of_bounds_is_refused(period: float) -> None:
+    data = demo()
+    data.setdefault("timing", {})["summary_period_s"] = period
+    with pytest.raises(ConfigError, match="summary_period_s"):
+        parse(data)
 
 
 def test_neighbours_at_the_full_rate_the_rest_in_summaries() -> None:
