@@ -122,13 +122,14 @@ class ZenohBus:
         else:  # an observer (tests, benchmarks) hears every state and the routes too
             subs += [k.state(), k.routes()]
         self._subs = [self._subscribe(key) for key in subs]
-        # Full-rate states: everyone's until follow() says whose (touched on the outbox's
-        # thread only, after this); the wanted set and whether a job is queued, under the lock.
+        # Full-rate states: everyone's until follow() says whose (changed on the outbox's
+        # thread only, after this); it, the wish and whether a job is queued, under the lock.
         self._followed: dict[int | None, Any] = {}
         if me is not None:
             self._followed[None] = self._subscribe(k.state())
         self._want: frozenset[int] | None = None
         self._follow_queued = False
+        self._follow_failed = False
         self._follow_lock = threading.Lock()
         self._live = self.session.liveliness().declare_subscriber(
             k.alive(), self._on_liveliness, history=True
@@ -160,28 +161,44 @@ class ZenohBus:
             raise LinkError("an observer session hears every state")
         want = None if peers is None else frozenset(peers) - {self.me}
         with self._follow_lock:
-            if want == self._want:
+            if want == self._want and not self._follow_failed:
                 return
             self._want = want
+            self._follow_failed = False
             if self._follow_queued:
                 return  # the queued job reads the latest wish
             self._follow_queued = True
         self.outbox.put("state subscriptions", self._refollow, keep=True)
 
     def _refollow(self) -> None:
-        """On the outbox's thread: declare what is wanted, then undeclare what is not."""
+        """On the outbox's thread: declare what is wanted, then undeclare what is not.
+
+        A declaration that fails (a closing session) is tried again at the
+        next :meth:`follow`.
+        """
         with self._follow_lock:
             want = self._want
             self._follow_queued = False
+            have = set(self._followed)
         wanted: set[int | None] = {None} if want is None else set(want)
-        for u in wanted - set(self._followed):
-            self._followed[u] = self._subscribe(self.keys.state("*" if u is None else u))
-        for u in set(self._followed) - wanted:
-            self._followed.pop(u).undeclare()
+        try:
+            for u in wanted - have:
+                sub = self._subscribe(self.keys.state("*" if u is None else u))
+                with self._follow_lock:
+                    self._followed[u] = sub
+            for u in have - wanted:
+                with self._follow_lock:
+                    sub = self._followed.pop(u)
+                sub.undeclare()
+        except zenoh.ZError as e:
+            log.warning("state subscriptions not changed: %s", e)
+            with self._follow_lock:
+                self._follow_failed = True
 
     def followed(self) -> frozenset[int] | None:
         """Whose full-rate state is subscribed now (None: everyone's); for tests and logs."""
-        keys = set(self._followed)
+        with self._follow_lock:
+            keys = set(self._followed)
         return None if None in keys else frozenset(u for u in keys if u is not None)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
