@@ -14,6 +14,9 @@ thread. Inbound items are tuples:
 * ``("submit", TargetSubmit, reply, sender)`` — a submission to the coordinator,
   with a callable that sends the :class:`~agent.messages.SubmitReply` back.
 
+Each agent hears every peer's state in its summaries (``uav/*/summary``,
+every ``summary_period_s``) and at the full rate only the peers it
+:meth:`~ZenohBus.follow` s: its Ẽ-neighbours, or everyone as coordinator.
 Peers' ``state`` messages do not queue: only the latest of each UAV matters,
 so they are kept aside and taken with :meth:`ZenohBus.take_states` once per
 tick. That keeps the K² state traffic of a large swarm from delaying the round
@@ -37,6 +40,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+from collections.abc import Collection
 from typing import Any
 
 import zenoh
@@ -103,22 +107,30 @@ class ZenohBus:
         self._quiet: dict[str, int] = {}
         self._states: dict[int, State] = {}
         self._states_lock = threading.Lock()
+        self._counts: dict[tuple[str, str], list[int]] = {}
+        self._heard: dict[int, int] = {}
+        self._counts_lock = threading.Lock()
         try:
             self.session = zenoh.open(zenoh_config(cfg, me))
         except zenoh.ZError as e:
             raise LinkError(f"cannot open Zenoh session: {e}") from e
         self.outbox = Outbox(f"uav-{me}" if me is not None else "observer")
-        remote = zenoh.Locality.REMOTE
         k = self.keys
-        subs = [k.state(), k.plan(), k.targets(), k.events(), k.command(), k.reconfigure()]
+        subs = [k.summary(), k.plan(), k.targets(), k.events(), k.command(), k.reconfigure()]
         if me is not None:
             subs.append(k.inbox(me))
-        else:
-            subs.append(k.routes())  # an observer (tests, benchmarks) hears the routes too
-        self._subs = [
-            self.session.declare_subscriber(key, self._on_sample, allowed_origin=remote)
-            for key in subs
-        ]
+        else:  # an observer (tests, benchmarks) hears every state and the routes too
+            subs += [k.state(), k.routes()]
+        self._subs = [self._subscribe(key) for key in subs]
+        # Full-rate states: everyone's until follow() says whose (changed on the outbox's
+        # thread only, after this); it, the wish and whether a job is queued, under the lock.
+        self._followed: dict[int | None, Any] = {}
+        if me is not None:
+            self._followed[None] = self._subscribe(k.state())
+        self._want: frozenset[int] | None = None
+        self._follow_queued = False
+        self._follow_failed = False
+        self._follow_lock = threading.Lock()
         self._live = self.session.liveliness().declare_subscriber(
             k.alive(), self._on_liveliness, history=True
         )
@@ -130,10 +142,71 @@ class ZenohBus:
 
     # -- inbound ----------------------------------------------------------------------
 
+    def _subscribe(self, key: str) -> Any:
+        return self.session.declare_subscriber(
+            key, self._on_sample, allowed_origin=zenoh.Locality.REMOTE
+        )
+
+    def follow(self, peers: Collection[int] | None) -> None:
+        """Hear these UAVs' full-rate state (None: every UAV's); the others' in their summaries.
+
+        Called every tick with the protocol's
+        :meth:`~agent.protocol.view.SwarmView.full_rate_peers`; a change is
+        declared and undeclared by the outbox's thread (a declaration goes to
+        every peer: it must not stall the loop). Zenoh routes a put only to the
+        sessions that declared a matching subscriber, so an undeclared peer's
+        state no longer travels here at all (``docs/protocol.md``, "State traffic").
+        """
+        if self.me is None:
+            raise LinkError("an observer session hears every state")
+        want = None if peers is None else frozenset(peers) - {self.me}
+        with self._follow_lock:
+            if want == self._want and not self._follow_failed:
+                return
+            self._want = want
+            self._follow_failed = False
+            if self._follow_queued:
+                return  # the queued job reads the latest wish
+            self._follow_queued = True
+        self.outbox.put("state subscriptions", self._refollow, keep=True)
+
+    def _refollow(self) -> None:
+        """On the outbox's thread: declare what is wanted, then undeclare what is not.
+
+        A declaration that fails (a closing session) is tried again at the
+        next :meth:`follow`.
+        """
+        with self._follow_lock:
+            want = self._want
+            self._follow_queued = False
+            have = set(self._followed)
+        wanted: set[int | None] = {None} if want is None else set(want)
+        try:
+            for u in wanted - have:
+                sub = self._subscribe(self.keys.state("*" if u is None else u))
+                with self._follow_lock:
+                    self._followed[u] = sub
+            for u in have - wanted:
+                with self._follow_lock:
+                    sub = self._followed.pop(u)
+                sub.undeclare()
+        except zenoh.ZError as e:
+            log.warning("state subscriptions not changed: %s", e)
+            with self._follow_lock:
+                self._follow_failed = True
+
+    def followed(self) -> frozenset[int] | None:
+        """Whose full-rate state is subscribed now (None: everyone's); for tests and logs."""
+        with self._follow_lock:
+            keys = set(self._followed)
+        return None if None in keys else frozenset(u for u in keys if u is not None)
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
+        raw = sample.payload.to_bytes()
+        self._count("in", key, len(raw))
         try:
-            msg = decode(sample.payload.to_bytes())
+            msg = decode(raw)
         except RemoteProtocolError as e:
             self._bad(key, f"{key}: {e}")
             return
@@ -145,6 +218,8 @@ class ZenohBus:
         if isinstance(msg, Command | Reconfigure) and not self._fresh(key, sender, msg):
             return
         if isinstance(msg, State):
+            with self._counts_lock:
+                self._heard[msg.uav] = self._heard.get(msg.uav, 0) + 1
             with self._states_lock:
                 self._states[msg.uav] = msg
         else:
@@ -176,6 +251,31 @@ class ZenohBus:
         elif verdict != Verdict.ACCEPT:
             self._bad(key, f"{key}: {type(msg).__name__.lower()} refused: {verdict.value}")
         return verdict == Verdict.ACCEPT
+
+    def _count(self, way: str, key: str, n_bytes: int) -> None:
+        """Count one sample (``way`` is ``"in"`` or ``"out"``) by its key's leaf."""
+        leaf = key.rsplit("/", 2)[-2] if "/inbox/" in key else key.rsplit("/", 1)[-1]
+        with self._counts_lock:
+            c = self._counts.setdefault((way, leaf), [0, 0])
+            c[0] += 1
+            c[1] += n_bytes
+
+    def traffic(self) -> dict[str, dict[str, tuple[int, int]]]:
+        """Samples and payload bytes heard (``"in"``) and put (``"out"``) so far, by key leaf.
+
+        What this session's subscribers received and what it put, counted at
+        the bus (the benchmark's traffic figures, ``docs/results.md``).
+        """
+        out: dict[str, dict[str, tuple[int, int]]] = {"in": {}, "out": {}}
+        with self._counts_lock:
+            for (way, leaf), (n, b) in self._counts.items():
+                out[way][leaf] = (n, b)
+        return out
+
+    def states_heard(self) -> dict[int, int]:
+        """How many states (full-rate and summaries) arrived from each UAV so far."""
+        with self._counts_lock:
+            return dict(self._heard)
 
     def take_states(self) -> list[State]:
         """The latest state of every peer heard since the last call."""
@@ -255,13 +355,20 @@ class ZenohBus:
 
     # -- outbound ---------------------------------------------------------------------
 
-    def publish(self, msg: Message) -> None:
-        """Broadcast on the message's key under our own name."""
+    def publish(self, msg: Message, *, summary: bool = False) -> None:
+        """Broadcast on the message's key under our own name.
+
+        ``summary``: a :class:`~agent.messages.State` goes on the summary key,
+        which every agent hears, instead of the full-rate one.
+        """
         if self.me is None:
             raise LinkError("an observer session publishes nothing")
         key, bulk = key_of(self.keys, msg, self.me)
+        if summary and isinstance(msg, State):
+            key = self.keys.summary(self.me)
         payload = encode(msg)
         if bulk:  # DROP waits at most wait_before_drop (1 ms) for room, then drops
+            self._count("out", key, len(payload))
             self.session.put(
                 key,
                 payload,
@@ -282,6 +389,7 @@ class ZenohBus:
         """A reliable put, made by the outbox's thread: a congested link never stalls the caller."""
 
         def put() -> None:
+            self._count("out", key, len(payload))
             self.session.put(
                 key,
                 payload,

@@ -15,9 +15,12 @@ above both the product and its test harness, starts it from here.
 
 from __future__ import annotations
 
+import json
+import os
 import queue
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 from agent.config import SwarmConfig
@@ -47,7 +50,7 @@ class _Agent(threading.Thread):
     def run(self) -> None:
         # The agent's own loop shape (agent.node): messages on arrival, periodic work at 20 Hz.
         period = 1.0 / self.cfg.timing.setpoint_hz
-        next_tick = next_state = time.time()
+        next_tick = next_state = next_summary = time.time()
         while not self.halt.is_set():
             try:
                 item = self.inbox.get(timeout=max(0.0, next_tick - time.time()))
@@ -66,9 +69,13 @@ class _Agent(threading.Thread):
                 self.proto.telemetry(*leg.setpoint(now)[0], now)
             self._execute(self.proto.tick(now))
             self.bus.serve_submissions(self.proto.is_coordinator)
+            self.bus.follow(self.proto.full_rate_peers(now))
             if now >= next_state:
                 next_state = now + self.cfg.timing.state_period_s
-                self.bus.publish(self.proto.state(now))
+                summary = now >= next_summary
+                if summary:
+                    next_summary = now + self.cfg.timing.summary_period_s
+                self.bus.publish(self.proto.state(now), summary=summary)
 
     def _handle(self, item: tuple[Any, ...], now: float) -> list[Any]:
         try:
@@ -192,13 +199,26 @@ def main() -> None:
     ap = argparse.ArgumentParser(description="one protocol agent with an ideal airframe")
     ap.add_argument("--config", required=True)
     ap.add_argument("--id", type=int, required=True)
+    ap.add_argument(
+        "--traffic", help="write the bus's traffic counts to this JSON file each second"
+    )
     args = ap.parse_args()
     agent = _Agent(load(args.config), args.id, None)
     signal.signal(signal.SIGTERM, lambda *_: agent.halt.set())
     agent.start()
     while agent.is_alive():
-        agent.join(timeout=0.5)
+        agent.join(timeout=1.0)
+        if args.traffic:
+            _write_traffic(Path(args.traffic), agent)
     agent.bus.close()
+
+
+def _write_traffic(path: Path, agent: _Agent) -> None:
+    """The traffic counts, clock and peers heard of an agent, for the benchmark (atomically)."""
+    tmp = path.with_suffix(".tmp")
+    heard = len(agent.proto.states)
+    tmp.write_text(json.dumps({"t": time.time(), "heard": heard, "traffic": agent.bus.traffic()}))
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":
