@@ -30,7 +30,24 @@ brakes every leg on the common profile, which keeps the plan's shape, while
 braking each UAV at ``a_max`` would not (a slow leg stops sooner), so without
 it the monitor can alarm on a sound plan whose edges end near ``r_c -
 margin_m``. Without ``a_max`` the monitor compares only today's length
-(the old behaviour). A neighbour whose report is older than ``stale_s`` is not
+(the old behaviour).
+
+On a planned motion (a blend's curved path, issue 15) a straight line is the
+wrong model: a hold halts each UAV along its planned path. When the node
+passes each end's plan (``own_plan``, ``plans``: this UAV's leg and the
+neighbours' legs of the committed motion, anything with ``setpoint``,
+``track`` and ``braked`` like :class:`agent.protocol.Leg`), the edge is
+judged on both ends' *planned halts* from their delays (the plan braked as a
+hold brakes it, sampled over the halt with a bound on what falls between
+samples) plus each end's *deviation* from its plan: how far its report is
+from the plan (at the time shift, up to twice the tracking lag, that fits
+best), plus what that can grow by over its delay (the velocity mismatch, and
+the vehicle's and the plan's accelerations). By the triangle inequality,
+``|q_i - q_j| <= |p_i - p_j| + dev_i + dev_j``. A neighbour already halting
+is matched to its plan halted at the time that fits. An end further than
+``plan_trust_m`` from every fit is judged by the straight-line model.
+
+A neighbour whose report is older than ``stale_s`` is not
 judged (its silence is the liveliness layer's business). A report with a
 non-finite number, or so far away that the distance overflows, is ignored and
 counted in :attr:`SafetyMonitor.ignored` (the messages layer refuses such
@@ -42,16 +59,65 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
 
 from planner import Point
+from planner.blend import A_HEADROOM
 
-__all__ = ["SafetyMonitor"]
+__all__ = ["Planned", "SafetyMonitor"]
 
 Velocity = tuple[float, float]
 """East and north velocity, m/s."""
 
 _SAMPLES = 16
 """Points sampled along each braking trajectory (plus its ends)."""
+
+_HALT_STEP_S = 0.25
+"""Longest step between the samples of a planned halt (see :meth:`SafetyMonitor.on_plan`)."""
+
+_MAX_HALT_SAMPLES = 96
+"""Most samples of one planned halt (a longer halt gets longer steps, and a larger bound)."""
+
+_SHIFTS = 6
+"""Time shifts tried, from 0 to twice the tracking lag, when matching a report to its plan."""
+
+_HALTED_BACK_S = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
+"""How long before its report a neighbour that no longer fits its plan may have halted it."""
+
+_DEV_ACCEL = 1.5 + 1.0 + A_HEADROOM
+"""How fast an end's deviation from its plan can grow, in ``a_max``: the vehicle's own
+acceleration (up to 1.5 ``a_max``, PX4's ``MPC_ACC_HOR`` 3 m/s² at the default 2 m/s²)
+against its plan's (a halted blend's, up to ``(1 + A_HEADROOM) a_max``)."""
+
+_FITS_M = 0.5
+"""A neighbour whose plan predicts it this well (metres over its delay) is not matched to
+earlier halts of it."""
+
+Array = npt.NDArray[np.float64]
+
+
+class Planned(Protocol):
+    """One UAV's planned motion, as :class:`agent.protocol.Leg` gives it."""
+
+    def setpoint(self, t: float) -> tuple[Point, Point]:
+        """Position and velocity at time ``t``."""
+        ...
+
+    def track(self, ts: npt.ArrayLike) -> tuple[Array, Array]:
+        """Positions and velocities at the times ``ts`` (arrays of shape ``(n, 2)``)."""
+        ...
+
+    def braked(self, t: float) -> Planned:
+        """The motion halted from ``t`` on, as a hold halts it."""
+        ...
+
+    @property
+    def t_end(self) -> float:
+        """When the motion is at rest."""
+        ...
 
 
 class SafetyMonitor:
@@ -80,6 +146,9 @@ class SafetyMonitor:
         The swarm's cruise speed: a UAV may speed up through its delay up to
         this (on a common profile, up to its leg's share of it); None: no
         speeding up, each end keeps its reported speed until it brakes.
+    plan_trust_m
+        An end whose report is further than this from its plan (at the best
+        time shift) is judged by the straight-line model, not by its plan.
     """
 
     def __init__(
@@ -94,6 +163,7 @@ class SafetyMonitor:
         latency_s: float = 0.05,
         lag_s: float = 0.25,
         v_max: float | None = None,
+        plan_trust_m: float = 5.0,
     ) -> None:
         if a_max is not None and not (math.isfinite(a_max) and a_max > 0):
             raise ValueError(f"a_max must be a positive number, got {a_max!r}")
@@ -105,6 +175,7 @@ class SafetyMonitor:
         self.latency_s = latency_s
         self.lag_s = lag_s
         self.v_max = v_max
+        self.plan_trust_m = plan_trust_m
         self.ignored: dict[int, int] = {}
         """Reports ignored as non-finite or out of any range, by neighbour."""
         self._last_alarm: dict[int, float] = {}
@@ -119,13 +190,17 @@ class SafetyMonitor:
         own_velocity: Velocity = (0.0, 0.0),
         profile_speed_m_s: float | None = None,
         profile_left_m: float | None = None,
+        own_plan: Planned | None = None,
+        plans: Mapping[int, Planned] | None = None,
     ) -> list[tuple[int, float]]:
         """Edges to ``neighbors`` to alarm on now, as ``(neighbour, current length)``.
 
         ``reports`` maps a neighbour to ``(position, report time)`` or
         ``(position, report time, velocity)``; a missing velocity (or a
         non-finite own velocity) counts as at rest. A non-finite own position
-        or time judges nothing.
+        or time judges nothing. With ``own_plan`` and a neighbour's plan in
+        ``plans``, that edge is judged on the planned halts
+        (:meth:`on_plan`) while both ends fit their plans.
 
         Examples
         --------
@@ -165,9 +240,15 @@ class SafetyMonitor:
             rep = reports.get(v)
             if rep is None:
                 continue
+            plan = None if own_plan is None or plans is None else plans.get(v)
             try:
                 length = self._judge(
-                    own, own_velocity, rep, now, (profile_speed_m_s, profile_left_m)
+                    own,
+                    own_velocity,
+                    rep,
+                    now,
+                    (profile_speed_m_s, profile_left_m),
+                    None if plan is None or own_plan is None else (own_plan, plan),
                 )
             except (TypeError, ValueError, OverflowError, IndexError):
                 length = None
@@ -192,6 +273,7 @@ class SafetyMonitor:
         rep: tuple[Point, float] | tuple[Point, float, Velocity],
         now: float,
         profile: tuple[float | None, float | None],
+        plans: tuple[Planned, Planned] | None = None,
     ) -> tuple[float | None, float] | None:
         """(current length or None if stale, predicted longest length), or None for a bad report."""
         w = rep[2] if len(rep) > 2 else (0.0, 0.0)  # type: ignore[misc]
@@ -208,6 +290,13 @@ class SafetyMonitor:
             return None, current
         if self.a_max is None:
             return current, current
+        on_plan = None
+        if plans is not None:
+            on_plan = self.on_plan(
+                here[:2], here[2:], plans[0], there[:2], there[2:], plans[1], now=now, t_rep=t
+            )
+        if on_plan is not None:
+            return current, on_plan
         predicted = self.predict(
             here[:2],
             here[2:],
@@ -220,6 +309,112 @@ class SafetyMonitor:
         if not math.isfinite(predicted):
             return None
         return current, predicted
+
+    def on_plan(
+        self,
+        own: Point,
+        own_v: Velocity,
+        own_plan: Planned,
+        peer: Point,
+        peer_v: Velocity,
+        peer_plan: Planned,
+        *,
+        now: float,
+        t_rep: float,
+    ) -> float | None:
+        """The longest the edge gets when both ends halt their plans after their delays.
+
+        Each end's delay is as in :meth:`predict` (ours: the tracking lag and
+        two control periods; the neighbour's: its report's age and the latency
+        on top). Each end is its plan at a time shift ``tau`` (the one that
+        best fits its report, up to twice the tracking lag) plus a deviation:
+        its report's distance from that, plus its velocity mismatch times its
+        delay, plus ``a_dev · delay² / 2`` (``a_dev``: the vehicle's and the
+        plan's accelerations, :data:`_DEV_ACCEL` times ``a_max``); from its
+        halt on it tracks the halted plan as it tracked the plan. The halted
+        edge is sampled at most :data:`_HALT_STEP_S` apart, from now until both
+        ends rest, and bounded between samples by each sample's length and
+        its first-order extrapolation plus ``A h² / 2`` (``A``: the two halts'
+        largest relative acceleration). Returns that bound plus both
+        deviations, or None when an end is further than ``plan_trust_m`` from
+        its plan (the caller falls back on :meth:`predict`).
+
+        Examples
+        --------
+        Two UAVs 60 m apart on parallel legs east at 10 m/s (a common
+        profile): the edge stays 60 m however they halt, plus the deviations
+        (1.7 m here on ideal reports, the most they can grow by):
+
+        >>> from agent.protocol import Leg
+        >>> from planner.ulmc import Profile
+        >>> prof = Profile(0.0, 300.0, 10.0, 2.0)
+        >>> a, b = Leg((0.0, 0.0), (300.0, 0.0), prof), Leg((0.0, 60.0), (300.0, 60.0), prof)
+        >>> m = SafetyMonitor(r_c=70.0, guard_m=1.0, a_max=2.0)
+        >>> pa, va = a.setpoint(15.0)
+        >>> pb, vb = b.setpoint(14.9)
+        >>> round(m.on_plan(pa, va, a, pb, vb, b, now=15.0, t_rep=14.9), 1)
+        61.7
+        >>> m.on_plan((pa[0], pa[1] - 8.0), va, a, pb, vb, b, now=15.0, t_rep=14.9) is None
+        True
+        """
+        a = self.a_max
+        if a is None:
+            return None
+        lag = self.lag_s + 2 * self.period_s
+        delays = (lag, max(0.0, now - t_rep) + self.latency_s + lag)
+        mine = self._fit(own_plan, own, own_v, now, delays[0], halted=False)
+        if mine is None:
+            return None
+        theirs = self._fit(peer_plan, peer, peer_v, t_rep, delays[1], halted=True)
+        if theirs is None:
+            return None
+        halts = (mine[0].braked(now + delays[0]), theirs[0].braked(t_rep + delays[1]))
+        shifts = (mine[1], theirs[1])
+        t_stop = max(h.t_end + tau for h, tau in zip(halts, shifts, strict=True))
+        span = min(max(0.0, t_stop - now), 600.0)
+        n = min(_MAX_HALT_SAMPLES, max(2, math.ceil(span / _HALT_STEP_S) + 1))
+        ts = now + np.linspace(0.0, span, n)
+        h = span / (n - 1)
+        Po, Vo = halts[0].track(ts - shifts[0])
+        Pn, Vn = halts[1].track(ts - shifts[1])
+        d, dv = Pn - Po, Vn - Vo
+        ends = np.hypot(d[:, 0], d[:, 1])
+        ahead = d[:-1] + h * dv[:-1]
+        longest = max(float(np.max(ends)), float(np.max(np.hypot(ahead[:, 0], ahead[:, 1]))))
+        between = 2 * (1 + A_HEADROOM) * a * h * h / 2
+        return longest + between + mine[2] + theirs[2]
+
+    def _fit(
+        self, plan: Planned, p: Point, v: Velocity, t: float, delay: float, *, halted: bool
+    ) -> tuple[Planned, float, float] | None:
+        """The plan (or, if ``halted``, the plan halted earlier) and time shift that fit a report.
+
+        Returns ``(reference, shift, deviation by the end of the delay)``, or
+        None when no fit is within ``plan_trust_m``.
+        """
+        assert self.a_max is not None
+        grow = _DEV_ACCEL * self.a_max * delay * delay / 2
+        taus = np.linspace(0.0, 2 * self.lag_s, _SHIFTS)
+        here, vel = np.array(p, dtype=float), np.array(v, dtype=float)
+
+        def score(ref: Planned) -> tuple[float, float, float]:
+            P, V = ref.track(t - taus)
+            off = np.hypot(*(P - here).T)
+            slip = np.hypot(*(V - vel).T)
+            k = int(np.argmin(off + slip * delay))
+            return float(off[k]), float(slip[k]), float(taus[k])
+
+        best = (plan, *score(plan))
+        if halted and best[1] + best[2] * delay > _FITS_M:
+            for back in _HALTED_BACK_S:
+                ref = plan.braked(t - back)
+                got = score(ref)
+                if got[0] + got[1] * delay < best[1] + best[2] * delay:
+                    best = (ref, *got)
+        ref, off, slip, tau = best
+        if not off <= self.plan_trust_m:
+            return None
+        return ref, tau, off + slip * delay + grow
 
     def predict(
         self,

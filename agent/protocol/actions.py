@@ -5,9 +5,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from agent.messages import Message
 from planner import Point
-from planner.blend import Blend, Halt, halt
+from planner.blend import Blend, Halt, halt, sample
 from planner.ulmc import Braked, Profile
 
 __all__ = [
@@ -79,6 +82,27 @@ class Leg:
         s, rate = self.profile.progress(t)
         dx, dy = self.dest[0] - self.start[0], self.dest[1] - self.start[1]
         return (self.start[0] + s * dx, self.start[1] + s * dy), (rate * dx, rate * dy)
+
+    def track(self, ts: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Positions and velocities (arrays of shape ``(len(ts), 2)``) at the times ``ts``.
+
+        :meth:`setpoint` at many times at once, for the safety monitor, which
+        samples a neighbour's planned halt densely at the control rate.
+
+        Examples
+        --------
+        >>> P, V = Leg((0.0, 0.0), (100.0, 0.0), Profile(0.0, 100.0, 10.0, 2.0)).track([1.0, 20.0])
+        >>> P.tolist(), V.tolist()
+        ([[1.0, 0.0], [100.0, 0.0]], [[2.0, 0.0], [0.0, 0.0]])
+        """
+        t = np.asarray(ts, dtype=float).reshape(-1)
+        if self.motion is not None:
+            _, P, V, _ = sample(self.motion, t)
+            return P[0], V[0]
+        pts = [self.setpoint(float(x)) for x in t]
+        P = np.array([p for p, _ in pts], dtype=float).reshape(-1, 2)
+        V = np.array([v for _, v in pts], dtype=float).reshape(-1, 2)
+        return P, V
 
     def lead(self, t: float) -> tuple[float, float] | None:
         """The common profile's lead at ``t``: its speed and what it has left to fly (m/s, m).

@@ -18,6 +18,7 @@ import pytest
 
 from agent.config import load
 from agent.messages import Decision
+from agent.node import watched_plans
 from agent.protocol import Leg
 from agent.safety import SafetyMonitor
 from experiments.scenario import generate
@@ -87,6 +88,8 @@ def fly(
                 own_velocity=own_v,
                 profile_speed_m_s=lead,
                 profile_left_m=left,
+                own_plan=leg,
+                plans={n: legs[n] for n in nbrs},
             )
             alarms += [(now, u, n, length) for n, length in got]
     return alarms, longest
@@ -146,12 +149,6 @@ def test_an_unsound_blend_alarms_before_the_edge_is_long() -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-@pytest.mark.xfail(
-    strict=True,
-    reason="known (issue 15): the monitor extrapolates braking along straight lines and "
-    "alarms on sound blends of the demo's scenario (21-26 alarms, predictions 69.0-71.4 m "
-    "for edges of 45-60 m); blending stays opt-in (swarm.blend) until it bounds blended paths",
-)
 def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
     """The demo's scenario through the protocol on ideal airframes, every edge watched."""
     sc = generate(10, 20, 1, size_m=500.0, mean_interval_s=3.0)
@@ -192,6 +189,8 @@ def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
                 own_velocity=own_v,
                 profile_speed_m_s=lead,
                 profile_left_m=left,
+                own_plan=p.leg,
+                plans=watched_plans(p, nbrs),
             )
             alarms.extend((now, u, n, length) for n, length in got)
 
