@@ -81,7 +81,7 @@ _HALT_STEP_S = 0.25
 _MAX_HALT_SAMPLES = 96
 """Most samples of one planned halt (a longer halt gets longer steps, and a larger bound)."""
 
-_SHIFTS = 6
+_SHIFTS = 4
 """Time shifts tried, from 0 to twice the tracking lag, when matching a report to its plan."""
 
 _HALTED_BACK_S = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
@@ -97,6 +97,7 @@ _FITS_M = 0.5
 earlier halts of it."""
 
 Array = npt.NDArray[np.float64]
+_Tracks = dict[tuple[float, int], tuple[Array, Array]]
 
 
 class Planned(Protocol):
@@ -179,6 +180,10 @@ class SafetyMonitor:
         self.ignored: dict[int, int] = {}
         """Reports ignored as non-finite or out of any range, by neighbour."""
         self._last_alarm: dict[int, float] = {}
+        self._own: (
+            tuple[tuple[float, ...], Planned, tuple[Planned, float, float] | None, _Tracks] | None
+        ) = None
+        """This UAV's fit, halt and sampled halts at the last check (shared by its edges)."""
 
     def check(
         self,
@@ -362,20 +367,27 @@ class SafetyMonitor:
             return None
         lag = self.lag_s + 2 * self.period_s
         delays = (lag, max(0.0, now - t_rep) + self.latency_s + lag)
-        mine = self._fit(own_plan, own, own_v, now, delays[0], halted=False)
+        key = (id(own_plan), now, *own, *own_v)
+        if self._own is None or self._own[0] != key:  # (the same for every neighbour)
+            fit = self._fit(own_plan, own, own_v, now, delays[0], halted=False)
+            own_halt = None if fit is None else (fit[0].braked(now + delays[0]), *fit[1:])
+            self._own = (key, own_plan, own_halt, {})
+        mine, tracks = self._own[2], self._own[3]
         if mine is None:
             return None
         theirs = self._fit(peer_plan, peer, peer_v, t_rep, delays[1], halted=True)
         if theirs is None:
             return None
-        halts = (mine[0].braked(now + delays[0]), theirs[0].braked(t_rep + delays[1]))
+        halts = (mine[0], theirs[0].braked(t_rep + delays[1]))
         shifts = (mine[1], theirs[1])
         t_stop = max(h.t_end + tau for h, tau in zip(halts, shifts, strict=True))
         span = min(max(0.0, t_stop - now), 600.0)
         n = min(_MAX_HALT_SAMPLES, max(2, math.ceil(span / _HALT_STEP_S) + 1))
         ts = now + np.linspace(0.0, span, n)
         h = span / (n - 1)
-        Po, Vo = halts[0].track(ts - shifts[0])
+        if (span, n) not in tracks:
+            tracks[(span, n)] = halts[0].track(ts - shifts[0])
+        Po, Vo = tracks[(span, n)]
         Pn, Vn = halts[1].track(ts - shifts[1])
         d, dv = Pn - Po, Vn - Vo
         ends = np.hypot(d[:, 0], d[:, 1])
