@@ -212,10 +212,10 @@ class SwarmConfig:
     """The autopilot link's behaviour (section ``[mavlink]``)."""
     autostart: bool = False
     """Launch as soon as the autopilot is connected, without waiting for ``takeoff``."""
-    blend: bool = False
+    blend: bool = True
     """Fold a midway target in by blending the running motion into the new plan (issue 15)
-    instead of braking to rest first. Off by default: the safety monitor still alarms on
-    some sound blends (it extrapolates braking along straight lines)."""
+    instead of braking to rest first (false: always brake to rest first). The safety
+    monitor bounds a blended motion by each end's planned halt (``SafetyMonitor.on_plan``)."""
 
     @property
     def topology(self) -> Topology:

@@ -5,10 +5,13 @@ For each seed, the demo's scenario (``tpmp demo``: 10 UAVs, 20 targets, a
 ``tpmp plan``'s online simulator with blended transitions and through the
 flying swarm on the mock (:func:`gcs.demo.run`: real agent processes, Zenoh,
 MAVLink) at the same speed and acceleration. Printed per seed: mean coverage
-time (from submission to the phase-end ``covered``), average coverage,
-braked and blended transitions, the longest Ẽ edge (the plan's trajectories;
-the flight's ground truth) and violations; then the flight over the plan.
-The flight takes a few minutes of wall time per seed.
+time (from submission to the phase-end ``covered``; and to the first
+``in_view`` where the recording has it), average coverage, braked and
+blended transitions, the longest Ẽ edge (the plan's trajectories; the
+flight's ground truth) and violations; then the flight over the plan; then
+the same over all seeds (means; the longest edge is the longest). The issue
+asks three seeds (the default). The flight takes a few minutes of wall time
+per seed.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ def plan_row(seed: int, uavs: int, targets: int) -> dict[str, float]:
         for pa, pb in zip(tr[a], tr[b], strict=True)
     )
     return {
+        "view_s": m.get("mean_in_view_time", math.nan),
         "cover_s": m["mean_coverage_time"],
         "avg_cov": m["average_coverage"],
         "braked": m.get("braked_transitions", 0.0),
@@ -70,6 +74,7 @@ def flight_row(seed: int, uavs: int, targets: int, out: Path) -> dict[str, float
     status = run(args)
     r = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
     return {
+        "view_s": r.get("mean_in_view_time_s", math.nan),
         "cover_s": r.get("mean_coverage_time_s", math.nan),
         "avg_cov": r.get("average_coverage", math.nan),
         "braked": r.get("braked_transitions", math.nan),
@@ -84,33 +89,54 @@ def flight_row(seed: int, uavs: int, targets: int, out: Path) -> dict[str, float
 def main(seeds: list[int], *, uavs: int = 10, targets: int = 20, out: Path | None = None) -> int:
     """Print the plan's and the flight's figures per seed, then the flight over the plan."""
     head = (
-        f"{'seed':>4} {'run':>6} {'cover s':>8} {'avg cov':>7} {'braked':>6} {'blended':>7} "
-        f"{'longest m':>9} {'viol':>4}"
+        f"{'seed':>4} {'run':>6} {'cover s':>8} {'view s':>7} {'avg cov':>7} {'braked':>6} "
+        f"{'blended':>7} {'longest m':>9} {'viol':>4}"
     )
     print(head, flush=True)
     base = out or Path(tempfile.mkdtemp(prefix="flight_vs_plan_"))
+    rows: dict[str, list[dict[str, float]]] = {"plan": [], "flight": []}
     for seed in seeds:
         plan = plan_row(seed, uavs, targets)
         flight = flight_row(seed, uavs, targets, base / f"seed{seed}")
-        for name, row in (("plan", plan), ("flight", flight)):
-            print(
-                f"{seed:>4} {name:>6} {row['cover_s']:>8.2f} {row['avg_cov']:>7.2f} "
-                f"{row['braked']:>6.0f} {row['blended']:>7.0f} {row['longest_m']:>9.2f} "
-                f"{row['violations']:>4.0f}",
-                flush=True,
-            )
+        rows["plan"].append(plan)
+        rows["flight"].append(flight)
+        _print(f"{seed}", plan, flight, f"covered {flight['covered']:.0f}/{targets}")
+    mean = {
+        name: {k: (max if k == "longest_m" else _mean)([r[k] for r in rs]) for k in rs[0] if rs}
+        for name, rs in rows.items()
+        if rs
+    }
+    if mean:
+        covered = sum(r["covered"] for r in rows["flight"])
+        _print("all", mean["plan"], mean["flight"], f"covered {covered:.0f}/{targets * len(seeds)}")
+    return 0
+
+
+def _mean(xs: list[float]) -> float:
+    return sum(xs) / len(xs)
+
+
+def _print(seed: str, plan: dict[str, float], flight: dict[str, float], tail: str) -> None:
+    """One seed's (or the mean's) rows: the plan, the flight, and the flight over the plan."""
+    for name, row in (("plan", plan), ("flight", flight)):
         print(
-            f"{seed:>4} {'ratio':>6} {flight['cover_s'] / plan['cover_s']:>8.2f} "
-            f"{flight['avg_cov'] / plan['avg_cov']:>7.2%}  (flight / plan; goal <= 1.3, >= 97 %)"
-            f"  covered {flight['covered']:.0f}/{targets}",
+            f"{seed:>4} {name:>6} {row['cover_s']:>8.2f} {row['view_s']:>7.2f} "
+            f"{row['avg_cov']:>7.2f} {row['braked']:>6.0f} {row['blended']:>7.0f} "
+            f"{row['longest_m']:>9.2f} {row['violations']:>4.0f}",
             flush=True,
         )
-    return 0
+    print(
+        f"{seed:>4} {'ratio':>6} {flight['cover_s'] / plan['cover_s']:>8.2f} "
+        f"{flight['view_s'] / plan['view_s']:>7.2f} "
+        f"{flight['avg_cov'] / plan['avg_cov']:>7.2%}  (flight / plan; goal <= 1.3, >= 97 %)"
+        f"  {tail}",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--seeds", type=int, nargs="+", default=[1])
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--out", type=Path, help="folder for the flights' recordings (default: temp)")
     args = p.parse_args()
     raise SystemExit(main(args.seeds, out=args.out))
