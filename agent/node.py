@@ -287,6 +287,7 @@ class Node:
             own_plan=proto.leg,
             plans=watched_plans(proto, neighbors),
         ):
+            log.warning("UAV %d: edge to %d %s", self.me, peer, safety.why.get(peer, ""))
             out += proto.edge_alarm(peer, length, now)
         return out
 

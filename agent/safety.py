@@ -179,7 +179,10 @@ class SafetyMonitor:
         self.plan_trust_m = plan_trust_m
         self.ignored: dict[int, int] = {}
         """Reports ignored as non-finite or out of any range, by neighbour."""
+        self.why: dict[int, str] = {}
+        """For each neighbour alarmed on, what judged the edge (for the alarm's log line)."""
         self._last_alarm: dict[int, float] = {}
+        self._model = "today's length"
         self._own: (
             tuple[tuple[float, ...], Planned, tuple[Planned, float, float] | None, _Tracks] | None
         ) = None
@@ -268,6 +271,7 @@ class SafetyMonitor:
                 and now - self._last_alarm.get(v, -math.inf) >= self.repeat_s
             ):
                 self._last_alarm[v] = now
+                self.why[v] = f"predicted {predicted:.1f} m by {self._model}"
                 out.append((v, current))
         return out
 
@@ -294,6 +298,7 @@ class SafetyMonitor:
         if age > self.stale_s:
             return None, current
         if self.a_max is None:
+            self._model = "today's length"
             return current, current
         on_plan = None
         if plans is not None:
@@ -301,7 +306,9 @@ class SafetyMonitor:
                 here[:2], here[2:], plans[0], there[:2], there[2:], plans[1], now=now, t_rep=t
             )
         if on_plan is not None:
+            self._model = f"its planned halt: {on_plan:.1f} m"
             return current, on_plan
+        self._model = "straight-line braking" + (" (off its plan)" if plans else "")
         predicted = self.predict(
             here[:2],
             here[2:],
