@@ -212,10 +212,11 @@ class SwarmConfig:
     """The autopilot link's behaviour (section ``[mavlink]``)."""
     autostart: bool = False
     """Launch as soon as the autopilot is connected, without waiting for ``takeoff``."""
-    blend: bool = True
+    blend: bool = False
     """Fold a midway target in by blending the running motion into the new plan (issue 15)
-    instead of braking to rest first (false: always brake to rest first). The safety
-    monitor bounds a blended motion by each end's planned halt (``SafetyMonitor.on_plan``)."""
+    instead of braking to rest first. Off by default: on ideal airframes the safety monitor
+    now bounds blends by their planned halts without alarm, but on the mock the demo still
+    holds on an alarm (halted edges of 67.7 m predicted on 65 m plans; issue 15)."""
 
     @property
     def topology(self) -> Topology:

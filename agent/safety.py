@@ -183,6 +183,7 @@ class SafetyMonitor:
         """For each neighbour alarmed on, what judged the edge (for the alarm's log line)."""
         self._last_alarm: dict[int, float] = {}
         self._model = "today's length"
+        self._parts = ""
         self._own: (
             tuple[tuple[float, ...], Planned, tuple[Planned, float, float] | None, _Tracks] | None
         ) = None
@@ -306,7 +307,7 @@ class SafetyMonitor:
                 here[:2], here[2:], plans[0], there[:2], there[2:], plans[1], now=now, t_rep=t
             )
         if on_plan is not None:
-            self._model = f"its planned halt: {on_plan:.1f} m"
+            self._model = f"the planned halts ({self._parts})"
             return current, on_plan
         self._model = "straight-line braking" + (" (off its plan)" if plans else "")
         predicted = self.predict(
@@ -336,14 +337,16 @@ class SafetyMonitor:
     ) -> float | None:
         """The longest the edge gets when both ends halt their plans after their delays.
 
-        Each end's delay is as in :meth:`predict` (ours: the tracking lag and
-        two control periods; the neighbour's: its report's age and the latency
-        on top). Each end is its plan at a time shift ``tau`` (the one that
-        best fits its report, up to twice the tracking lag) plus a deviation:
+        Each end's delay is as in :meth:`predict` but for the tracking lag,
+        which the time shift models (ours: two control periods; the
+        neighbour's: its report's age and the latency on top). Each end is
+        its plan at a time shift ``tau`` (the one that best fits its report,
+        up to twice the tracking lag) plus a deviation:
         its report's distance from that, plus its velocity mismatch times its
         delay, plus ``a_dev · delay² / 2`` (``a_dev``: the vehicle's and the
-        plan's accelerations, :data:`_DEV_ACCEL` times ``a_max``); from its
-        halt on it tracks the halted plan as it tracked the plan. The halted
+        plan's accelerations, :data:`_DEV_ACCEL` times ``a_max``), plus what
+        it takes to take out the velocity mismatch it may have by then at
+        ``a_max``; from then on it tracks the halted plan as it tracked the plan. The halted
         edge is sampled at most :data:`_HALT_STEP_S` apart, from now until both
         ends rest, and bounded between samples by each sample's length and
         its first-order extrapolation plus ``A h² / 2`` (``A``: the two halts'
@@ -355,7 +358,7 @@ class SafetyMonitor:
         --------
         Two UAVs 60 m apart on parallel legs east at 10 m/s (a common
         profile): the edge stays 60 m however they halt, plus the deviations
-        (1.7 m here on ideal reports, the most they can grow by):
+        (1.6 m here on ideal reports, the most they can grow by):
 
         >>> from agent.protocol import Leg
         >>> from planner.ulmc import Profile
@@ -365,14 +368,16 @@ class SafetyMonitor:
         >>> pa, va = a.setpoint(15.0)
         >>> pb, vb = b.setpoint(14.9)
         >>> round(m.on_plan(pa, va, a, pb, vb, b, now=15.0, t_rep=14.9), 1)
-        61.7
+        61.6
         >>> m.on_plan((pa[0], pa[1] - 8.0), va, a, pb, vb, b, now=15.0, t_rep=14.9) is None
         True
         """
         a = self.a_max
         if a is None:
             return None
-        lag = self.lag_s + 2 * self.period_s
+        # the tracking lag is the fitted time shift (the vehicle flies its plan ``tau`` late
+        # and stops where its halted setpoint stops), so the delays count the control periods
+        lag = 2 * self.period_s
         delays = (lag, max(0.0, now - t_rep) + self.latency_s + lag)
         key = (id(own_plan), now, *own, *own_v)
         if self._own is None or self._own[0] != key:  # (the same for every neighbour)
@@ -401,6 +406,7 @@ class SafetyMonitor:
         ahead = d[:-1] + h * dv[:-1]
         longest = max(float(np.max(ends)), float(np.max(np.hypot(ahead[:, 0], ahead[:, 1]))))
         between = 2 * (1 + A_HEADROOM) * a * h * h / 2
+        self._parts = f"halted edge {longest:.1f} m, deviations {mine[2]:.1f} + {theirs[2]:.1f} m"
         return longest + between + mine[2] + theirs[2]
 
     def _fit(
@@ -433,7 +439,10 @@ class SafetyMonitor:
         ref, off, slip, tau = best
         if not off <= self.plan_trust_m:
             return None
-        return ref, tau, off + slip * delay + grow
+        # by its halt the vehicle may be off its plan's velocity by slip + a_dev delay, which it
+        # takes that squared over 2 a_max metres to take out while it tracks its halted setpoint
+        late = slip + _DEV_ACCEL * self.a_max * delay
+        return ref, tau, off + slip * delay + grow + late * late / (2 * self.a_max)
 
     def predict(
         self,
