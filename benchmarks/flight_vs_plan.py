@@ -70,6 +70,7 @@ def flight_row(seed: int, uavs: int, targets: int, out: Path) -> dict[str, float
         kill_at=20.0,
         web=False,
         web_port=8080,
+        per_process=0,  # (the demo's default: by the cores)
     )
     status = run(args)
     r = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
