@@ -61,16 +61,21 @@ def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int]) -> dict[int, L
 
     Every agent holds the whole swarm's committed motion (a decision carries
     it, blend included), so the monitor can bound a neighbour by its planned
-    halt; a neighbour the motion does not name is judged by its velocity alone.
+    halt. Only blended motions are passed (either end's leg blending or
+    halting a blend): on straight legs the straight-line model is the one
+    measured on the mock (the plan bound alarmed there on deviations of 3–6 m);
+    a neighbour the motion does not name is judged by its velocity alone.
     """
     c = proto.committed
     out: dict[int, Leg] = {}
     for n in neighbors:
         if n in c.dests and n in c.starts and (c.blend is None or n in c.blend.ids):
             try:
-                out[n] = c.leg(n)
+                leg = c.leg(n)
             except (KeyError, InfeasibleError):  # (a replaced plan that did not name it)
                 continue
+            if leg.blending or proto.leg.blending:
+                out[n] = leg
     return out
 
 
