@@ -148,9 +148,8 @@ class Leg:
         """This leg stopped from time ``t`` on, along the same path and common clock.
 
         On a straight leg, its profile braked (:class:`planner.ulmc.Braked`);
-        on a blended leg (in its window and after it, on the course it ends
-        on), the blend halted along its path (:func:`planner.blend.halt`),
-        which every UAV does alike.
+        in a blend's window, the blend halted along its path
+        (:func:`planner.blend.halt`), which every UAV does alike.
         """
         m = self.motion
         if isinstance(m, Halt):
@@ -158,10 +157,9 @@ class Leg:
                 return self
             return Leg(self.start, self.dest, self.profile, None, Halt(m.motion, t, m.stop_s))
         if isinstance(m, Blend):
-            if t < m.t_end:  # (after the window too: UAVs holding either side of its end
-                # must stop alike, on the same clock, not some on it and some on the profile)
+            if t < m.t0 + m.duration_s:
                 return Leg(self.start, self.dest, self.profile, None, halt(m, t))
-            return Leg(self.start, self.dest, self.profile).braked(t)  # at rest already
+            return Leg(self.start, self.dest, self.profile).braked(t)  # the blend is over
         if self.before is not None and t < self.profile.t_dep:
             return self.before  # already braking into a leg that has not started
         if isinstance(self.profile, Braked):

@@ -151,9 +151,9 @@ def test_a_leg_in_a_blend_brakes_into_a_halt_and_after_it_on_its_line() -> None:
     assert lead is not None and 0 < lead[0] < V_MAX
     assert leg.lead(t_mid) == (V_MAX, math.inf), "inside the window: each end halts in v/a"
     after = d.t_dep + d.blend_s + 0.5
-    straight = leg.braked(after)  # after the window: still the blend's halt (issue 15 monitor)
+    straight = leg.braked(after)
     (p1, v1), (p2, v2) = straight.setpoint(after), leg.setpoint(after)
-    assert isinstance(straight.motion, Halt) and [*p1, *v1] == pytest.approx([*p2, *v2], abs=1e-9)
+    assert straight.motion is None and [*p1, *v1] == pytest.approx([*p2, *v2], abs=1e-9)
     assert isinstance(straight, Leg)
 
 
