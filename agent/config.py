@@ -215,8 +215,8 @@ class SwarmConfig:
     blend: bool = False
     """Fold a midway target in by blending the running motion into the new plan (issue 15)
     instead of braking to rest first. Off by default: on ideal airframes the safety monitor
-    now bounds blends by their planned halts without alarm, but on the mock the demo still
-    holds on an alarm (halted edges of 67.7 m predicted on 65 m plans; issue 15)."""
+    can bound blends by their planned halts (6 alarms left of 26, at window ends), but the
+    live agents do not use that yet: on the mock it still alarmed on sound blends (issue 15)."""
 
     @property
     def topology(self) -> Topology:

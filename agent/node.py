@@ -17,7 +17,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from typing import Any, Literal
 
 from agent.config import SwarmConfig, signing_key
@@ -32,7 +32,6 @@ from agent.protocol import (
     Hold,
     Land,
     Launch,
-    Leg,
     Log,
     Motion,
     Publish,
@@ -43,7 +42,6 @@ from agent.protocol import (
 )
 from agent.safety import SafetyMonitor
 from agent.zenoh_bus import ZenohBus
-from planner.errors import InfeasibleError
 
 __all__ = ["Node"]
 
@@ -54,29 +52,6 @@ ROUTES_PERIOD_S = 5.0
 
 _WATCHED = (Motion.READY, Motion.MOVING, Motion.HOLD)
 """Motions in which the safety monitor watches the edges."""
-
-
-def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int]) -> dict[int, Leg]:
-    """The leg each watched neighbour flies on the committed motion, for the safety monitor.
-
-    Every agent holds the whole swarm's committed motion (a decision carries
-    it, blend included), so the monitor can bound a neighbour by its planned
-    halt. Only blended motions are passed (either end's leg blending or
-    halting a blend): on straight legs the straight-line model is the one
-    measured on the mock (the plan bound alarmed there on deviations of 3–6 m);
-    a neighbour the motion does not name is judged by its velocity alone.
-    """
-    c = proto.committed
-    out: dict[int, Leg] = {}
-    for n in neighbors:
-        if n in c.dests and n in c.starts and (c.blend is None or n in c.blend.ids):
-            try:
-                leg = c.leg(n)
-            except (KeyError, InfeasibleError):  # (a replaced plan that did not name it)
-                continue
-            if leg.blending or proto.leg.blending:
-                out[n] = leg
-    return out
 
 
 class Node:
@@ -279,20 +254,16 @@ class Node:
         tel = flight.link.telemetry
         own_v = (tel.ve, tel.vn) if math.isfinite(tel.ve + tel.vn) else (0.0, 0.0)
         lead, left = proto.leg.lead(now) or (None, None)
-        neighbors = list(proto.guarded_neighbors(now))
         out: list[Action] = []
         for peer, length in safety.check(
             here,
             reports,
             now,
-            neighbors,
+            proto.guarded_neighbors(now),
             own_velocity=own_v,
             profile_speed_m_s=lead,
             profile_left_m=left,
-            own_plan=proto.leg,
-            plans=watched_plans(proto, neighbors),
         ):
-            log.warning("UAV %d: edge to %d %s", self.me, peer, safety.why.get(peer, ""))
             out += proto.edge_alarm(peer, length, now)
         return out
 
