@@ -222,8 +222,9 @@ class SwarmConfig:
     """Launch as soon as the autopilot is connected, without waiting for ``takeoff``."""
     blend: bool = False
     """Fold a midway target in by blending the running motion into the new plan (issue 15)
-    instead of braking to rest first. Off by default: the safety monitor still alarms on
-    some sound blends (it extrapolates braking along straight lines)."""
+    instead of braking to rest first. Off by default: on ideal airframes the safety monitor
+    can bound blends by their planned halts (6 alarms left of 26, at window ends), but the
+    live agents do not use that yet: on the mock it still alarmed on sound blends (issue 15)."""
 
     @property
     def topology(self) -> Topology:

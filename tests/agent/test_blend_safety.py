@@ -18,7 +18,7 @@ import pytest
 
 from agent.config import load
 from agent.messages import Decision
-from agent.protocol import Leg
+from agent.protocol import Leg, SwarmProtocol
 from agent.safety import SafetyMonitor
 from experiments.scenario import generate
 from experiments.swarmfiles import write_swarm_files
@@ -33,6 +33,25 @@ PERIOD_S = 0.05
 STATE_PERIOD_S = 0.2
 LATENCY_S = 0.05
 EDGES = ((0, 1), (1, 2), (2, 3), (3, 4))
+
+
+def watched_plans(proto: SwarmProtocol, neighbors: list[int]) -> dict[int, Leg]:
+    """Each watched neighbour's leg of the committed motion, where either end blends.
+
+    (What the node would pass the monitor; the live agents do not pass it yet:
+    on the mock the plan bound still alarmed on sound blends, see docs/results.md.)
+    """
+    c = proto.committed
+    out: dict[int, Leg] = {}
+    for n in neighbors:
+        if n in c.dests and n in c.starts and (c.blend is None or n in c.blend.ids):
+            try:
+                leg = c.leg(n)
+            except KeyError:
+                continue
+            if leg.blending or proto.leg.blending:
+                out[n] = leg
+    return out
 
 
 def chain(spacing_m: float, heading: float, origin: Point = (0.0, 0.0)) -> dict[int, Point]:
@@ -87,6 +106,8 @@ def fly(
                 own_velocity=own_v,
                 profile_speed_m_s=lead,
                 profile_left_m=left,
+                own_plan=leg,
+                plans={n: legs[n] for n in nbrs},
             )
             alarms += [(now, u, n, length) for n, length in got]
     return alarms, longest
@@ -148,9 +169,12 @@ def test_an_unsound_blend_alarms_before_the_edge_is_long() -> None:
 @pytest.mark.timeout(600)
 @pytest.mark.xfail(
     strict=True,
-    reason="known (issue 15): the monitor extrapolates braking along straight lines and "
-    "alarms on sound blends of the demo's scenario (21-26 alarms, predictions 69.0-71.4 m "
-    "for edges of 45-60 m); blending stays opt-in (swarm.blend) until it bounds blended paths",
+    reason="known (issue 15): with the plan bound, 6 alarms remain (of 26), all at blend "
+    "windows' ends: "
+    "a hold halts on the blend's clock inside the window and on the straight profile after it, "
+    "so UAVs holding either side of the end stop apart (halted edges up to 69.2 m); halting on "
+    "the blend's clock after the window too removes them (0 alarms) but disagrees with the "
+    "coordinator's braked starts (Committed.braked), so it is not in",
 )
 def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
     """The demo's scenario through the protocol on ideal airframes, every edge watched."""
@@ -192,6 +216,8 @@ def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
                 own_velocity=own_v,
                 profile_speed_m_s=lead,
                 profile_left_m=left,
+                own_plan=p.leg,
+                plans=watched_plans(p, nbrs),
             )
             alarms.extend((now, u, n, length) for n, length in got)
 
