@@ -28,7 +28,7 @@ reported covered (the end of its phase); average coverage is
 
 Besides that phase-end coverage, each UAV reports a target the moment its
 telemetry has it within ``r_s`` (``in_view``, issue 15): the summary and
-``summary.json`` also give ``mean_in_view_time``, from submission to the
+``summary.json`` also give ``mean_in_view_time_s``, from submission to the
 first such report (0 for a target in view before it was submitted), over the
 covered targets, and ``in_view``, how many targets were reported in view.
 """
@@ -349,7 +349,7 @@ def _metrics(
         "average_coverage": n_sum / len(sc.targets) if sc.targets else 0.0,
         "mean_coverage_time_s": sum(times) / len(times) if times else 0.0,
         "in_view": float(sum(1 for spec in order if spec.id in view.in_view)),
-        "mean_in_view_time": sum(seen_times) / len(seen_times) if seen_times else 0.0,
+        "mean_in_view_time_s": sum(seen_times) / len(seen_times) if seen_times else 0.0,
         "longest_edge_m": max((length for _, length in lengths), default=0.0),
         "r_c": r_c,
         "violations": float(sum(1 for _, length in lengths if length > r_c)),
@@ -369,7 +369,7 @@ def _summary(console: Console, sc: Scenario, r: dict[str, float], out: Path, png
         f"refused {int(r['refused'])}",
         f"  average coverage {r['average_coverage']:.2f}, "
         f"mean coverage time {r['mean_coverage_time_s']:.1f} s (phase end), "
-        f"{r.get('mean_in_view_time', 0.0):.1f} s (in view; {int(r.get('in_view', 0))} "
+        f"{r.get('mean_in_view_time_s', 0.0):.1f} s (in view; {int(r.get('in_view', 0))} "
         f"targets seen)",
         f"  transitions mid-flight: blended {int(r.get('blended_transitions', 0))}, "
         f"braked transitions {int(r.get('braked_transitions', 0))}",

@@ -128,7 +128,7 @@ def test_demo_five_uavs_five_targets(tmp_path: Path) -> None:
     for tid, t in covered.items():
         assert seen[tid] <= t, f"target {tid} in view at {seen[tid]:.2f}, covered at {t:.2f}"
     assert summary["in_view"] == 5
-    assert 0.0 <= summary["mean_in_view_time"] <= summary["mean_coverage_time_s"]
+    assert 0.0 <= summary["mean_in_view_time_s"] <= summary["mean_coverage_time_s"]
     assert "(in view; 5 targets seen)" in r.stdout
     # nothing left behind
     left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)

@@ -92,13 +92,13 @@ def test_the_demo_summary_gives_both_coverage_times(tmp_path: Path) -> None:
 
     r = demo._metrics(sc, swarm, v, TopologyTimeline(((0, 1), (1, 2))), submitted, [])  # type: ignore[arg-type]
     assert r["mean_coverage_time_s"] == (10.0 + 18.0) / 2
-    assert r["mean_in_view_time"] == (0.0 + 4.0) / 2 and r["in_view"] == 2.0
+    assert r["mean_in_view_time_s"] == (0.0 + 4.0) / 2 and r["in_view"] == 2.0
     r["wall_s"] = 30.0
     console = Console(record=True, width=200)
     demo._summary(console, sc, r, tmp_path, tmp_path / "demo.png")
     text = console.export_text()
     assert "mean coverage time 14.0 s (phase end), 2.0 s (in view; 2 targets seen)" in text
-    assert json.loads(json.dumps(r))["mean_in_view_time"] == 2.0
+    assert json.loads(json.dumps(r))["mean_in_view_time_s"] == 2.0
 
 
 def test_the_plot_marks_the_first_sightings(tmp_path: Path) -> None:
