@@ -129,11 +129,7 @@ class SwarmProtocol(Inputs):
             if self.st.motion is Motion.HOLD and self.st.cause is HoldCause.FAULT:
                 out += self._fault_cleared(now)
         in_air = self.st.motion in _FLYING and self.st.membership is not Membership.LEFT
-        if (
-            in_air
-            and len(self.configured) > 1
-            and now - self.last_peer_heard > tm.alone_timeout_s
-        ):
+        if in_air and len(self.configured) > 1 and now - self.last_peer_heard > tm.alone_timeout_s:
             out += self._alone(now)
         if self.departed is not None:
             since, home = self.departed
