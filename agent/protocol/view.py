@@ -308,8 +308,11 @@ class SwarmView:
     @property
     def coordinator(self) -> int:
         """The coordinator: the lowest live id among the members (-1 if none is heard)."""
-        live = [u for u in self.topo.ids if u in self.alive and u not in self.gone]
-        return min(live, default=-1)
+        return min(self._live_members(), default=-1)
+
+    def _live_members(self) -> list[int]:
+        """Members of Ẽ whose token we hear and that are not counted gone."""
+        return [u for u in self.topo.ids if u in self.alive and u not in self.gone]
 
     def quorum(self) -> bool:
         """True while the members we hear (us included) outnumber those lost by their tokens alone.
@@ -319,8 +322,7 @@ class SwarmView:
         the swarm's topology versions. A member that announced its leave is
         out for sure and counts on neither side.
         """
-        live = [u for u in self.topo.ids if u in self.alive and u not in self.gone]
-        return len(live) > len([u for u in self.lost if u in self.topo])
+        return len(self._live_members()) > len([u for u in self.lost if u in self.topo])
 
     @property
     def is_coordinator(self) -> bool:
