@@ -204,9 +204,7 @@ class Microservices:
 
     def get_param(self, name: str, *, timeout_s: float = 3.0) -> float:
         """PARAM_REQUEST_READ; the value, or LinkError if the autopilot does not answer."""
-        return self._param(
-            name, timeout_s, self.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1)
-        )[0]
+        return self._read_param(name, timeout_s)[0]
 
     def set_param(self, name: str, value: float, *, timeout_s: float = 3.0) -> None:
         """PARAM_SET in the parameter's own type, waiting for the echo of ``value``.
@@ -216,17 +214,17 @@ class Microservices:
         """
         with self._cond:
             known = self._params.get(name)
-        param_type = (
-            known[1]
-            if known is not None
-            else self._param(name, timeout_s, self.mav.param_request_read_encode(
-                self.sysid, 1, name.encode(), -1))[1]
-        )  # fmt: skip
+        param_type = known[1] if known is not None else self._read_param(name, timeout_s)[1]
         wire = encode_param(value, param_type, bytewise=self._bytewise())
         msg = self.mav.param_set_encode(self.sysid, 1, name.encode(), wire, param_type)
         echoed, _ = self._param(name, timeout_s, msg)
         if not math.isclose(echoed, value, rel_tol=1e-6, abs_tol=1e-6):
             raise LinkError(f"system {self.sysid} refused {name} = {value:g} (it stays {echoed:g})")
+
+    def _read_param(self, name: str, timeout_s: float) -> tuple[float, int]:
+        """PARAM_REQUEST_READ of ``name``: (decoded value, param_type)."""
+        msg = self.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1)
+        return self._param(name, timeout_s, msg)
 
     def _bytewise(self) -> bool:
         return self.flavour is not None and self.flavour.param_bytewise
