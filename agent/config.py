@@ -151,11 +151,9 @@ class Timing:
     setpoint_hz: float = 20.0
     """Rate of position/velocity setpoints to the autopilot."""
     departure_lead_s: float = 0.5
-    """Earliest departure is this long after a UAV bids, so the decision reaches everyone."""
+    """A plan departs this long after the coordinator decides it: the decision reaches everyone."""
     retransmit_s: float = 0.25
-    """Unanswered requests and open bids are sent again this often."""
-    bid_timeout_s: float = 3.0
-    """A round whose bids are not all in by then is aborted."""
+    """Unanswered requests and open round messages are sent again this often."""
     tp3_timeout_s: float = 30.0
     """A round whose TP3 has not finished by then is aborted."""
     arrival_tolerance_m: float = 3.0

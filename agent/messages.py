@@ -44,12 +44,10 @@ __all__ = [
     "HelpRequest",
     "InView",
     "JoinRequest",
-    "KmaBid",
     "Leaving",
     "Message",
     "MessageError",
     "Reconfigure",
-    "RootElected",
     "RoundStart",
     "Routes",
     "Stage",
@@ -58,7 +56,6 @@ __all__ = [
     "TargetStatus",
     "TargetSubmit",
     "Tp3Done",
-    "UlmcBid",
     "decode",
     "encode",
 ]
@@ -187,11 +184,13 @@ class TargetStatus(_Msg, tag="target", frozen=True):
 
 
 class RoundStart(_Msg, tag="round", frozen=True):
-    """The coordinator opens planning round ``r`` for one target.
+    """The coordinator opens planning round ``r`` for one target, its KMA root elected.
 
     Self-contained: the base destinations, the targets that appeared before it
     and the running plan's targets are all here, so every UAV plans from the
-    same state even if it missed earlier traffic.
+    same state even if it missed earlier traffic. Every KMA bid is a function
+    of exactly these fields and Ẽ, so the coordinator computes them all and
+    names the winner, ``root``, which starts TP3 on receipt.
     """
 
     r: int
@@ -203,6 +202,8 @@ class RoundStart(_Msg, tag="round", frozen=True):
     ty: float
     base: list[XY]
     existing: list[XY]
+    root: int
+    """The KMA winner (paper §4.2): the smallest (disturbed, distance, id) bid over ``base``."""
     plan_targets: list[XY] = []
     version: int = 0
     """The topology version the round plans under."""
@@ -213,26 +214,6 @@ class RoundStart(_Msg, tag="round", frozen=True):
         _finite_xy(self, "base", self.base)
         _finite_xy(self, "existing", self.existing)
         _finite_xy(self, "plan_targets", self.plan_targets)
-
-
-class KmaBid(_Msg, tag="kma_bid", frozen=True):
-    """One UAV's KMA bid for round ``r``."""
-
-    r: int
-    uav: int
-    disturbed: int
-    distance: float
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        _finite(self, distance=self.distance)
-
-
-class RootElected(_Msg, tag="root", frozen=True):
-    """The KMA winner of round ``r``, announced by the coordinator."""
-
-    r: int
-    root: int
 
 
 class HelpRequest(_Msg, tag="help", frozen=True):
@@ -257,7 +238,13 @@ class HelpRequest(_Msg, tag="help", frozen=True):
 
 
 class HelpReply(_Msg, tag="help_reply", frozen=True):
-    """TPUB: ``src`` answers request ``req`` with its destination and whether anything changed."""
+    """TPUB: ``src`` answers request ``req`` with its destination and whether anything changed.
+
+    ``dests`` carries the destinations of ``src`` and of every UAV below it
+    (away from the root) that took part in this round's TP3, as they stand
+    now: up the tree they add up to every destination TP3 changed, which the
+    root reports in :class:`Tp3Done`.
+    """
 
     r: int
     req: int
@@ -266,42 +253,32 @@ class HelpReply(_Msg, tag="help_reply", frozen=True):
     x: float
     y: float
     progressed: bool
+    dests: list[XY] = []
 
     def __post_init__(self) -> None:
         super().__post_init__()
         _finite(self, x=self.x, y=self.y)
+        _finite_xy(self, "dests", self.dests)
 
 
 class Tp3Done(_Msg, tag="tp3_done", frozen=True):
-    """The root of round ``r`` covers the target (``ok``) or gave up (``reason``)."""
+    """The root of round ``r`` covers the target (``ok``) or gave up (``reason``).
+
+    With ``ok``, ``dests`` lists every UAV's destination after TP3 once (the
+    round's base, updated with what the help replies brought up): all the
+    coordinator needs to compute every ULMC bid itself (Alg. 3).
+    """
 
     r: int
     root: int
     ok: bool
     steps: int = 0
     reason: str = ""
-
-
-class UlmcBid(_Msg, tag="ulmc_bid", frozen=True):
-    """One UAV's ULMC bid: its new destination, minimum move time, earliest departure.
-
-    ``covers`` lists the running plan's targets within ``r_s`` of the new
-    destination (Alg. 4's check needs them).
-    """
-
-    r: int
-    uav: int
-    x: float
-    y: float
-    t_move: float
-    t_dep: float
-    covers: list[int] = []
+    dests: list[XY] = []
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _finite(self, x=self.x, y=self.y, t_move=self.t_move, t_dep=self.t_dep)
-        if self.t_move < 0:
-            raise MessageError("negative move time")
+        _finite_xy(self, "dests", self.dests)
 
 
 MAX_STAGES = 8
@@ -516,12 +493,9 @@ Message = (
     | SubmitReply
     | TargetStatus
     | RoundStart
-    | KmaBid
-    | RootElected
     | HelpRequest
     | HelpReply
     | Tp3Done
-    | UlmcBid
     | Decision
     | Command
     | Event
@@ -554,9 +528,9 @@ def decode(payload: bytes | bytearray | memoryview | str) -> Message:
 
     Examples
     --------
-    >>> decode(b'{"type":"root","r":3,"root":7}')
-    RootElected(r=3, root=7, v=1)
-    >>> decode(b'{"type":"root","r":3}')
+    >>> decode(b'{"type":"tp3_done","r":3,"root":7,"ok":true}')
+    Tp3Done(r=3, root=7, ok=True, steps=0, reason='', dests=[], v=1)
+    >>> decode(b'{"type":"tp3_done","r":3,"ok":true}')
     Traceback (most recent call last):
     ...
     agent.errors.RemoteProtocolError: bad message: Object missing required field `root`
@@ -579,12 +553,12 @@ def encode(msg: Message) -> bytes:
 
     Examples
     --------
-    >>> encode(RootElected(r=3, root=7))
-    b'{"type":"root","r":3,"root":7,"v":1}'
-    >>> encode(RootElected(r=3, root="seven"))
+    >>> encode(Tp3Done(r=3, root=7, ok=True))
+    b'{"type":"tp3_done","r":3,"root":7,"ok":true,"steps":0,"reason":"","dests":[],"v":1}'
+    >>> encode(Tp3Done(r=3, root="seven", ok=True))
     Traceback (most recent call last):
     ...
-    agent.messages.MessageError: cannot send RootElected: Expected `int`, got `str` - at `$.root`
+    agent.messages.MessageError: cannot send Tp3Done: Expected `int`, got `str` - at `$.root`
     """
     try:
         data = _encoder.encode(msg)
@@ -687,10 +661,10 @@ class Bounds:
         Traceback (most recent call last):
         ...
         agent.errors.RemoteProtocolError: State.x: 1.7e+308 m is outside -600..600 m
-        >>> b.check(RootElected(r=1, root=9))
+        >>> b.check(Tp3Done(r=1, root=9, ok=True))
         Traceback (most recent call last):
         ...
-        agent.errors.RemoteProtocolError: RootElected.root: unknown UAV 9
+        agent.errors.RemoteProtocolError: Tp3Done.root: unknown UAV 9
         """
         check = _CHECKS.get(type(msg))
         if check is not None:
@@ -823,17 +797,6 @@ def _round(c: _Checker, m: RoundStart) -> None:
     c.targets_at("existing", m.existing)
     c.targets_at("plan_targets", m.plan_targets)
     c.count("version", m.version)
-
-
-def _kma_bid(c: _Checker, m: KmaBid) -> None:
-    c.count("r", m.r)
-    c.uav("uav", m.uav)
-    c.number("disturbed", m.disturbed, 0, len(c.b.uav_ids))
-    c.number("distance", m.distance, 0.0, _diagonal(c.b), " m")
-
-
-def _root(c: _Checker, m: RootElected) -> None:
-    c.count("r", m.r)
     c.uav("root", m.root)
 
 
@@ -852,6 +815,7 @@ def _help_reply(c: _Checker, m: HelpReply) -> None:
     c.uav("src", m.src)
     c.uav("dst", m.dst)
     c.position("", m.x, m.y)
+    c.uavs_at("dests", m.dests)
 
 
 def _tp3_done(c: _Checker, m: Tp3Done) -> None:
@@ -859,15 +823,7 @@ def _tp3_done(c: _Checker, m: Tp3Done) -> None:
     c.uav("root", m.root)
     c.count("steps", m.steps)
     c.text("reason", m.reason)
-
-
-def _ulmc_bid(c: _Checker, m: UlmcBid) -> None:
-    c.count("r", m.r)
-    c.uav("uav", m.uav)
-    c.position("", m.x, m.y)
-    c.duration("t_move", m.t_move)
-    c.time("t_dep", m.t_dep)
-    c.length("covers", m.covers, c.b.max_targets)
+    c.uavs_at("dests", m.dests)
 
 
 def _decision(c: _Checker, m: Decision) -> None:
@@ -963,12 +919,9 @@ _CHECKS: dict[type, Callable[[_Checker, Any], None]] = {
     SubmitReply: _submit_reply,
     TargetStatus: _target_status,
     RoundStart: _round,
-    KmaBid: _kma_bid,
-    RootElected: _root,
     HelpRequest: _help,
     HelpReply: _help_reply,
     Tp3Done: _tp3_done,
-    UlmcBid: _ulmc_bid,
     Decision: _decision,
     Command: _command,
     Reconfigure: _reconfigure,

@@ -16,6 +16,11 @@ The "nothing changed below" rule of centralised TP3 travels as the reply's
 ``progressed`` flag: a frame has progressed if it moved, dropped a target, or
 got a progressed reply from a helper.
 
+Each reply also carries the destinations of its sender and of every UAV
+below it that has taken part so far (``HelpReply.dests``); the root's
+``Tp3Done`` lists them over the base, so that the coordinator learns every
+destination with TP3's result and computes the ULMC bids itself (issue 16).
+
 This class is sans-IO: methods return the messages to send.
 """
 
@@ -79,6 +84,9 @@ class TpubRunner:
         self.neighbors = topology.neighbors(me)
         self.dest: Point = base[me]
         self.known: dict[int, Point] = {v: base[v] for v in self.neighbors}
+        self.base = dict(base)
+        self.below: dict[int, Point] = {}
+        """Destinations of the UAVs below this one, as their replies brought them up."""
         self.covered = dict(covered)
         self.dropped: list[int] = []
         self.tau = tau
@@ -117,6 +125,8 @@ class TpubRunner:
         if f is None or f.waiting != m.req or f.helper != m.src:
             return []  # stale or duplicate
         self.known[m.src] = (m.x, m.y)
+        self.below.update({u: (x, y) for u, x, y in m.dests if u != self.me})
+        self.below[m.src] = (m.x, m.y)
         f.waiting = f.helper = None
         if not m.progressed:
             # The helper changed nothing: asking again would change nothing (planner.tp3).
@@ -196,6 +206,7 @@ class TpubRunner:
             x=self.dest[0],
             y=self.dest[1],
             progressed=progressed,
+            dests=_triples({**self.below, self.me: self.dest}),
         )
         self._replies[(f.parent, f.req)] = reply
         self.frame = None
@@ -203,5 +214,13 @@ class TpubRunner:
 
     def _finish(self, ok: bool, reason: str) -> list[HelpRequest | HelpReply | Tp3Done]:
         self.frame = None
-        self.done = Tp3Done(r=self.r, root=self.me, ok=ok, steps=self.steps, reason=reason)
+        dests = _triples({**self.base, **self.below, self.me: self.dest}) if ok else []
+        self.done = Tp3Done(
+            r=self.r, root=self.me, ok=ok, steps=self.steps, reason=reason, dests=dests
+        )
         return [self.done]
+
+
+def _triples(d: Mapping[int, Point]) -> list[tuple[int, float, float]]:
+    """Positions as sorted ``[id, x, y]`` triples, as the messages carry them."""
+    return [(u, p[0], p[1]) for u, p in sorted(d.items())]

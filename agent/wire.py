@@ -6,10 +6,8 @@ its key, or whose own ids (``uav``, ``src``, ``root``, ``dst``) contradict the
 key's sender — so with access control on (only UAV ``i`` may put under
 ``uav/i/``), no UAV can speak for another. Whether the coordinator's
 messages come from the current coordinator is the protocol's check: the
-sender travels with the message. ``tp3_done`` is such a message: the root
-publishes it and the coordinator repeats it (so a root that drops out after
-TP3 does not stall the round), so its ``root`` is checked there, against
-the round's root and coordinator, not here.
+sender travels with the message (and whether a ``tp3_done``'s ``root`` is
+its round's root).
 """
 
 from __future__ import annotations
@@ -24,22 +22,19 @@ from agent.messages import (
     HelpRequest,
     InView,
     JoinRequest,
-    KmaBid,
     Leaving,
     Message,
     Reconfigure,
-    RootElected,
     RoundStart,
     Routes,
     State,
     TargetStatus,
     Tp3Done,
-    UlmcBid,
 )
 
 __all__ = ["check_sender", "key_of"]
 
-_PLAN = (RoundStart, KmaBid, RootElected, Tp3Done, UlmcBid, Decision, Leaving, JoinRequest)
+_PLAN = (RoundStart, Tp3Done, Decision, Leaving, JoinRequest)
 
 _LEAF: dict[str, tuple[type, ...]] = {
     "state": (State,),
@@ -61,8 +56,8 @@ def key_of(keys: Keys, msg: Message, me: int) -> tuple[str, bool]:
 
     Examples
     --------
-    >>> from agent.messages import RootElected
-    >>> key_of(Keys("demo"), RootElected(r=1, root=4), 2)
+    >>> from agent.messages import Tp3Done
+    >>> key_of(Keys("demo"), Tp3Done(r=1, root=4, ok=True), 2)
     ('tpmp/demo/uav/2/plan', False)
     """
     if isinstance(msg, State):
@@ -84,12 +79,14 @@ def key_of(keys: Keys, msg: Message, me: int) -> tuple[str, bool]:
 
 def _own_ids(msg: Message) -> list[int]:
     """The UAV ids a message claims as its sender's."""
-    if isinstance(msg, State | Routes | KmaBid | UlmcBid | Leaving | JoinRequest | Alarm | InView):
+    if isinstance(msg, State | Routes | Leaving | JoinRequest | Alarm | InView):
         return [msg.uav]
     if isinstance(msg, Event):
         return [] if msg.uav is None else [msg.uav]
     if isinstance(msg, HelpRequest | HelpReply):
         return [msg.src]
+    if isinstance(msg, Tp3Done):
+        return [msg.root]  # only its root sends it (nobody repeats it for another)
     return []
 
 
@@ -98,13 +95,13 @@ def check_sender(key: str, sender: Sender, msg: Message, me: int | None) -> str 
 
     Examples
     --------
-    >>> from agent.messages import KmaBid, Command
+    >>> from agent.messages import JoinRequest, Command
     >>> k = Keys("demo")
-    >>> bid = KmaBid(r=1, uav=3, disturbed=0, distance=1.0)
-    >>> check_sender(k.plan(3), 3, bid, 0) is None
+    >>> join = JoinRequest(t=1.0, uav=3, x=0.0, y=0.0)
+    >>> check_sender(k.plan(3), 3, join, 0) is None
     True
-    >>> check_sender(k.plan(2), 2, bid, 0)
-    'kma_bid names UAV 3 but came from UAV 2'
+    >>> check_sender(k.plan(2), 2, join, 0)
+    'join names UAV 3 but came from UAV 2'
     >>> check_sender(k.plan(2), 2, Command(cmd="hold"), 0)
     'a command does not belong on .../plan'
     """

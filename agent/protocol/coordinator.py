@@ -1,9 +1,12 @@
-"""The coordinator's part: targets in, rounds opened, bids collected, decisions out.
+"""The coordinator's part: targets in, rounds opened, bids computed, decisions out.
 
 The coordinator — the lowest live member id — accepts targets
-(:mod:`.targets`), opens one round at a time when the swarm is ready,
-collects the bids of every phase (:class:`~agent.protocol.states.RoundPhase`)
-and closes the round with a
+(:mod:`.targets`) and opens one round at a time when the swarm is ready.
+It computes every UAV's bid itself, from what the round's messages carry
+(issue 16; ``docs/interpretations.md``, "Bids without a round trip"): the
+KMA bids from the round's base (so ``round`` names the root), the ULMC bids
+from the destinations in the root's ``tp3_done``; the one phase it waits in
+is TP3 (:class:`~agent.protocol.states.RoundPhase`). It closes the round with a
 decision built by :func:`agent.protocol.decisions.build`. A hold closes an
 open round with its target requeued (``aborted``, the target ``waiting``);
 a target is given up only when TP3 fails for it, after :data:`MAX_ATTEMPTS`
@@ -19,19 +22,16 @@ from agent.errors import RemoteProtocolError
 from agent.messages import (
     MAX_STAGES,
     Decision,
-    KmaBid,
-    RootElected,
     RoundStart,
     TargetStatus,
     Tp3Done,
-    UlmcBid,
 )
 from agent.protocol.actions import Action, Hold, Publish
 from agent.protocol.decisions import Outcome, build, stages
 from agent.protocol.states import HoldCause, Input, Membership, Motion, RoundPhase
 from agent.protocol.targets import Targets
 from agent.protocol.view import Round, Target, pack, xy
-from planner import PlannerError, Point
+from planner import PlannerError, Point, anchors, coverage, elect_root
 from planner.blend import Blend, Course, transition
 from planner.ulmc import Braked
 
@@ -84,17 +84,34 @@ class Coordinator(Targets):
             return False
         if any(u not in self.alive for u in self.topo.ids):
             return False
+        return not self.unready(now)
+
+    def unready(self, now: float) -> list[int]:
+        """Members that could not take part in a round now, as their latest state says.
+
+        Missing, stale, out of formation (held, leaving, link lost), without
+        autopilot, or not yet flying the latest decision under the current
+        topology (``epoch``, ``version``): exactly what would keep a UAV from
+        bidding (:meth:`~.participant.Participant.on_round_start`). A round
+        opens only without any, and decides only without any: the coordinator
+        computes every bid itself, so these states stand in for the bids' word
+        that each UAV is there, planning from the same plan.
+        """
         fresh = self.cfg.timing.neighbor_timeout_s
-        return all(
-            uav == self.me
-            or (
+        r = self.committed.r
+        return [
+            uav
+            for uav in self.topo.ids
+            if uav != self.me
+            and not (
                 (s := self.states.get(uav)) is not None
                 and s.phase in ("ready", "moving")
                 and s.link_ok
+                and s.epoch >= r
+                and s.version == self.version
                 and now - self.heard.get(uav, -math.inf) <= fresh
             )
-            for uav in self.topo.ids
-        )
+        ]
 
     def coordinate(self, now: float) -> list[Action]:
         """Open the next round if the swarm is ready and none is open.
@@ -144,6 +161,14 @@ class Coordinator(Targets):
             return []
         existing = {k: (v.x, v.y) for k, v in self.targets.items() if v.seq < t.seq}
         plan_targets = {} if kind == "start" else c.plan_targets
+        # KMA (§4.2): every UAV's bid is a function of the round's base, the earlier targets,
+        # the target and Ẽ, all of which the round carries; planner.elect_root evaluates
+        # them all, bit-identical to each UAV's kma_bid, and takes the smallest.
+        base = {u: c.dests[u] for u in self.topo.ids}
+        cov = coverage(base, existing, self.cfg.r_s)
+        root = elect_root(
+            self.topo, base, anchors(cov), (t.x, t.y), r_s=self.cfg.r_s, r_c=self.cfg.r_c
+        )
         start = RoundStart(
             r=self.new_round(),
             after=c.r,
@@ -155,28 +180,13 @@ class Coordinator(Targets):
             existing=pack(existing),
             plan_targets=pack(plan_targets),
             version=self.version,
+            root=root,
         )
-        self.round = Round(start, now, phase_since=now, repeat=start)
+        self.round = Round(start, now, phase_since=now, root=root, repeat=start)
         return [Publish(start)]
 
-    def coord_kma(self, m: KmaBid, now: float) -> list[Action]:
-        """A KMA bid; with all in, the root is the smallest bid's UAV."""
-        rd = self.round
-        if rd is None or m.r != rd.start.r or rd.phase is not RoundPhase.KMA:
-            return []
-        if m.uav not in self.topo:
-            raise RemoteProtocolError(f"KMA bid from UAV {m.uav}, which is not a member")
-        rd.kma[m.uav] = m
-        if len(rd.kma) < len(self.topo):
-            return []
-        best = min(rd.kma.values(), key=lambda b: (b.disturbed, b.distance, b.uav))
-        rd.root, rd.phase, rd.phase_since = best.uav, RoundPhase.TP3, now
-        elected = RootElected(r=rd.start.r, root=best.uav)
-        rd.repeat = elected
-        return [Publish(elected)]
-
     def coord_tp3(self, m: Tp3Done, now: float) -> list[Action]:
-        """The root's TP3 result: on to ULMC, or the round fails."""
+        """The root's TP3 result: the ULMC bids and the decision, or the round fails."""
         rd = self.round
         if rd is None or rd.start.r != m.r or rd.phase is not RoundPhase.TP3 or m.root != rd.root:
             return []
@@ -184,29 +194,46 @@ class Coordinator(Targets):
             if rd.start.kind == "midway":
                 return self._decide_deferred(now, f"TP3 failed: {m.reason}")
             return self._decide_given_up(now, f"TP3 failed: {m.reason}")
-        rd.phase, rd.phase_since, rd.repeat = RoundPhase.ULMC, now, m
-        return []
+        dests = xy(m.dests)
+        if set(dests) != set(self.topo.ids) or len(dests) != len(m.dests):
+            raise RemoteProtocolError(f"round {m.r}: TP3's result does not list every UAV once")
+        unready = self.unready(now)
+        if unready:
+            return self.abort(now, f"UAV(s) {unready} not in formation, or not heard")
+        return self._decide(dests, now)
 
-    def coord_ulmc(self, m: UlmcBid, now: float) -> list[Action]:
-        """A ULMC bid; with all in, the maxima make the common profile (Alg. 3)."""
+    def _ulmc_bids(self, dests: dict[int, Point], now: float) -> tuple[float, float, set[int]]:
+        """Every UAV's ULMC bid (Alg. 3), maximised: ``(t_go, t_move, covered plan targets)``.
+
+        What each UAV would bid: the move time from the farther end of its
+        running leg (the distance to its destination is convex along the leg,
+        so the ends bound wherever it departs from), the earliest departure
+        ``departure_lead_s`` from now (the decision's time to reach everyone),
+        and the running plan's targets within ``r_s`` of its destination.
+        """
+        c, s = self.committed, self.round
+        assert s is not None
+        far = max(
+            max(math.dist(c.starts[u], d), math.dist(c.dests[u], d)) for u, d in dests.items()
+        )
+        covered = {
+            tid
+            for tid, x, y in s.start.plan_targets
+            if any(math.dist((x, y), d) <= self.cfg.r_s for d in dests.values())
+        }
+        return now + self.cfg.timing.departure_lead_s, far / self.cfg.v_max, covered
+
+    def _decide(self, dests: dict[int, Point], now: float) -> list[Action]:
+        """Close the round on TP3's destinations: the common profile (Alg. 3), or Alg. 4's wait."""
         rd = self.round
-        if rd is None or m.r != rd.start.r or rd.phase is not RoundPhase.ULMC:
-            return []
-        if m.uav not in self.topo:
-            raise RemoteProtocolError(f"ULMC bid from UAV {m.uav}, which is not a member")
-        rd.ulmc[m.uav] = m
-        if len(rd.ulmc) < len(self.topo):
-            return []
+        assert rd is not None
         s = rd.start
+        t_go, t_move, covered = self._ulmc_bids(dests, now)
         if s.kind == "midway":
-            covered = {tid for b in rd.ulmc.values() for tid in b.covers}
             lost = [tid for tid, _, _ in s.plan_targets if tid not in covered]
             if lost:
                 return self._decide_deferred(now, f"target {lost[0]} would no longer be covered")
         c = self.committed
-        t_go = max(b.t_dep for b in rd.ulmc.values())
-        t_move = max(b.t_move for b in rd.ulmc.values())
-        dests = {u: (b.x, b.y) for u, b in rd.ulmc.items()}
         t_brake = 0.0
         blend: Blend | None = None
         why = ""
@@ -346,11 +373,6 @@ class Coordinator(Targets):
         rd = self.round
         tm = self.cfg.timing
         if rd is not None:
-            missing: list[int] = []
-            if rd.phase is RoundPhase.KMA:
-                missing = [u for u in self.topo.ids if u not in rd.kma]
-            elif rd.phase is RoundPhase.ULMC:
-                missing = [u for u in self.topo.ids if u not in rd.ulmc]
             blind = [
                 u
                 for u, st in self.states.items()
@@ -358,8 +380,9 @@ class Coordinator(Targets):
             ]
             if blind or not self.link_ok:
                 return self.abort(now, f"UAV(s) {blind or [self.me]} lost their autopilot")
-            if missing and now - rd.phase_since > tm.bid_timeout_s:
-                return self.abort(now, f"no {rd.phase.value.upper()} bid from UAV(s) {missing}")
+            unready = self.unready(now)
+            if unready:  # as a missing bid did: the round cannot end well
+                return self.abort(now, f"UAV(s) {unready} not in formation, or not heard")
             if rd.phase is RoundPhase.TP3 and now - rd.phase_since > tm.tp3_timeout_s:
                 return self.abort(now, f"TP3 did not finish within {tm.tp3_timeout_s:g} s")
             if rd.repeat is not None and now - self._last_retransmit >= tm.retransmit_s:

@@ -6,9 +6,10 @@ Targets are planned one *round* at a time, in an order every UAV agrees on.
 The *coordinator* — the lowest id among the live members, so no election is
 needed — accepts targets (:meth:`SwarmProtocol.submit`), gives each a
 sequence number and opens rounds; it never plans for anyone. A round for
-target τ runs ``RoundStart`` → ``KmaBid`` → ``RootElected`` → TP3
-(``HelpRequest`` / ``HelpReply`` between Ẽ-neighbours, ``Tp3Done``) →
-``UlmcBid`` → ``Decision`` (``docs/protocol.md``). Nothing is applied before
+target τ runs ``RoundStart`` (naming the KMA root, which the coordinator
+computed) → TP3 (``HelpRequest`` / ``HelpReply`` between Ẽ-neighbours,
+``Tp3Done`` with every destination) → ``Decision`` (the coordinator computed
+the ULMC bids; ``docs/protocol.md``). Nothing is applied before
 the decision, a decision carries the whole resulting state, and every UAV
 checks it before flying it (:func:`.decisions.problem`).
 
@@ -80,15 +81,11 @@ class SwarmProtocol(Inputs):
             self._last_retransmit = now
             p = self.part
             if p is not None:
-                if p.root is None:
-                    out.append(Publish(p.kma))
                 req = p.runner.pending_request()
                 if req is not None:
                     out.append(Send(req.dst, req))
                 if p.runner.done is not None:
-                    out.append(Publish(p.runner.done))  # until the decision: others bid on it
-                if p.ulmc is not None:
-                    out.append(Publish(p.ulmc))
+                    out.append(Publish(p.runner.done))  # until the decision: it decides on it
         self._sync_motion(now)
         return self._loopback(out, now)
 

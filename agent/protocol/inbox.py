@@ -20,16 +20,13 @@ from agent.messages import (
     HelpReply,
     HelpRequest,
     JoinRequest,
-    KmaBid,
     Leaving,
     Message,
     Reconfigure,
-    RootElected,
     RoundStart,
     State,
     TargetStatus,
     Tp3Done,
-    UlmcBid,
     encode,
 )
 from agent.protocol.actions import Action, Depart, Fly, Hold, Land, Launch, Log, Publish, Send, Stop
@@ -43,10 +40,10 @@ __all__ = ["Inbox", "Sender"]
 Sender = int | str | None
 """Who put a message on the bus: a UAV id, ``"gcs/<name>"``, or None when unknown."""
 
-_LOOPBACK = (RoundStart, KmaBid, RootElected, Tp3Done, UlmcBid, Decision)
+_LOOPBACK = (RoundStart, Tp3Done, Decision)
 """Messages an agent publishes and must also act on itself."""
 
-_FROM_COORDINATOR = (RoundStart, RootElected, Decision, TargetStatus)
+_FROM_COORDINATOR = (RoundStart, Decision, TargetStatus)
 """Messages only the current coordinator may send."""
 
 _FAULT_ALARMS = ("edge", "mode_lost", "link_lost", "neighbour_silent", "bad_plan")
@@ -55,7 +52,7 @@ _FAULT_ALARMS = ("edge", "mode_lost", "link_lost", "neighbour_silent", "bad_plan
 
 def author(msg: Message) -> int | None:
     """The UAV a per-UAV message claims to come from (None for other messages)."""
-    if isinstance(msg, (State, KmaBid, UlmcBid, Leaving, JoinRequest, Alarm)):
+    if isinstance(msg, (State, Leaving, JoinRequest, Alarm)):
         return msg.uav
     if isinstance(msg, Tp3Done):
         return msg.root
@@ -91,8 +88,6 @@ class Inbox(Participant):
         if isinstance(msg, _FROM_COORDINATOR) and sender != self.coordinator:
             return f"{kind} from {sender!r}, not the coordinator (UAV {self.coordinator})"
         claimed = author(msg)
-        if isinstance(msg, Tp3Done) and sender == self.coordinator:
-            return None  # the coordinator repeats the root's result
         if claimed is not None and claimed != sender:
             return f"{kind} names UAV {claimed} but comes from {sender!r}"
         return None
@@ -144,19 +139,12 @@ class Inbox(Participant):
             return self.on_target_status(msg, now)
         if isinstance(msg, RoundStart):
             return self.on_round_start(msg, now)
-        if isinstance(msg, KmaBid):
-            return self.coord_kma(msg, now) if self.is_coordinator else []
-        if isinstance(msg, RootElected):
-            self._known(msg.root, "root")
-            return self.on_root(msg, now)
         if isinstance(msg, HelpRequest):
             return self.on_help(msg, now)
         if isinstance(msg, HelpReply):
             return self.on_help_reply(msg, now)
         if isinstance(msg, Tp3Done):
             return self.on_tp3_done(msg, now)
-        if isinstance(msg, UlmcBid):
-            return self.coord_ulmc(msg, now) if self.is_coordinator else []
         if isinstance(msg, Decision):
             return self.on_decision(msg, now)
         if isinstance(msg, Command):

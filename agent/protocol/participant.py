@@ -1,15 +1,16 @@
-"""Every UAV's part of a round: bid, run its TPUB frame, bid again, fly what was decided.
+"""Every UAV's part of a round: run its TPUB frame, fly what was decided.
 
-A UAV bids in KMA from the round's self-contained start, runs its side of
-distributed TP3 (:class:`agent.tpub.TpubRunner`), bids its ULMC destination
-and then flies the decision — but only after checking it itself
-(:func:`agent.protocol.decisions.problem`): a decision it cannot trust is
-refused with an event and an alarm, and the UAV holds.
+A UAV checks the round's self-contained start, runs its side of distributed
+TP3 (:class:`agent.tpub.TpubRunner`; the round names the root, which starts
+it) and then flies the decision — but only after checking it itself
+(:func:`agent.protocol.decisions.problem`, and its own destination against
+its TP3 frame's): a decision it cannot trust is refused with an event and an
+alarm, and the UAV holds. It sends no bids: the coordinator computes them
+from the round's messages (``docs/interpretations.md``, "Bids without a
+round trip").
 """
 
 from __future__ import annotations
-
-import math
 
 from agent.errors import RemoteProtocolError
 from agent.messages import (
@@ -17,11 +18,8 @@ from agent.messages import (
     Decision,
     HelpReply,
     HelpRequest,
-    KmaBid,
-    RootElected,
     RoundStart,
     Tp3Done,
-    UlmcBid,
 )
 from agent.protocol.actions import Action, Fly, Publish, Send
 from agent.protocol.coordinator import Coordinator
@@ -29,8 +27,7 @@ from agent.protocol.decisions import blend_of, problem
 from agent.protocol.states import Membership
 from agent.protocol.view import Committed, Part, Target, xy
 from agent.tpub import TpubRunner
-from planner import coverage, kma_bid
-from planner.kma import anchors
+from planner import coverage
 from planner.ulmc import Profile
 
 __all__ = ["Participant"]
@@ -40,7 +37,7 @@ class Participant(Coordinator):
     """One UAV's part in every round, and the decisions it applies."""
 
     def on_round_start(self, m: RoundStart, now: float) -> list[Action]:
-        """A round opens: bid in KMA and prepare the TPUB frame."""
+        """A round opens: prepare the TPUB frame; the root starts TP3."""
         if self.st.membership is not Membership.MEMBER or self.leave_reason is not None:
             return []  # outside Ẽ, or on the way out: no part in rounds
         if (self.part is not None and self.part.start.r >= m.r) or m.r <= self.committed.r:
@@ -53,6 +50,8 @@ class Participant(Coordinator):
             raise RemoteProtocolError(
                 f"round {m.r} plans under topology version {m.version}, ours is {self.version}"
             )
+        if m.root not in self.topo:
+            raise RemoteProtocolError(f"round {m.r}: root {m.root} is not a member")
         base = xy(m.base)
         if set(base) != set(self.topo.ids) or len(base) != len(m.base):
             raise RemoteProtocolError(f"round {m.r}: base does not list every UAV once")
@@ -66,30 +65,14 @@ class Participant(Coordinator):
             self.targets[m.target_id] = Target(m.target_id, m.tx, m.ty, len(self.targets) + 1)
         # The target stays pending here until the decision: should the coordinator die
         # mid-round, its successor still has it.
-        existing = xy(m.existing)
-        cov = coverage(base, existing, self.cfg.r_s)
+        mine = coverage(base, xy(m.existing), self.cfg.r_s)[self.me]  # as planner.tp3 finds it
         tau = (m.tx, m.ty)
-        bid = kma_bid(
-            self.me, self.topo, base, anchors(cov), tau, r_s=self.cfg.r_s, r_c=self.cfg.r_c
-        )
         runner = TpubRunner(
-            m.r, self.me, self.topo, base, cov[self.me], tau, r_plan=self.r_plan, r_s=self.cfg.r_s
+            m.r, self.me, self.topo, base, mine, tau, r_plan=self.r_plan, r_s=self.cfg.r_s
         )
-        self.part = Part(
-            m, runner, KmaBid(r=m.r, uav=self.me, disturbed=bid.disturbed, distance=bid.distance)
-        )
-        return [Publish(self.part.kma)]
-
-    def on_root(self, m: RootElected, now: float) -> list[Action]:
-        """The root is elected: if it is us, TP3 starts here."""
-        p = self.part
-        if p is None or p.start.r != m.r or p.root is not None:
-            return []
-        if m.root not in self.topo:
-            raise RemoteProtocolError(f"round {m.r}: root {m.root} is not a member")
-        p.root = m.root
+        self.part = Part(m, runner)
         if m.root == self.me:
-            return self._tpub_out(p.runner.start_root())
+            return self._tpub_out(runner.start_root())
         return []
 
     def on_help(self, m: HelpRequest, now: float) -> list[Action]:
@@ -110,7 +93,7 @@ class Participant(Coordinator):
         p = self.part
         if m.dst != self.me or p is None or p.start.r != m.r:
             return []
-        if not self.plausible(m.x, m.y):
+        if not self.plausible(m.x, m.y) or not all(self.plausible(x, y) for _, x, y in m.dests):
             raise RemoteProtocolError(f"help reply from UAV {m.src} at an implausible point")
         return self._tpub_out(p.runner.on_reply(m))
 
@@ -124,42 +107,10 @@ class Participant(Coordinator):
         return out
 
     def on_tp3_done(self, m: Tp3Done, now: float) -> list[Action]:
-        """TP3 ended at the root: bid in ULMC."""
-        out: list[Action] = []
+        """TP3 ended at the root: the coordinator decides on it (nobody else needs it)."""
         if self.round is not None and self.is_coordinator and self.round.start.r == m.r:
-            out += self.coord_tp3(m, now)
-        p = self.part
-        if p is None or p.start.r != m.r or p.tp3_done is not None:
-            return out
-        if p.root is not None and m.root != p.root:
-            raise RemoteProtocolError(f"round {m.r}: TP3 result from {m.root}, not the root")
-        if m.root not in self.topo:
-            raise RemoteProtocolError(f"round {m.r}: TP3 result from {m.root}, not a member")
-        p.tp3_done = m
-        if not m.ok:
-            return out
-        p.ulmc = self._ulmc_bid(p, now)
-        return [*out, Publish(p.ulmc)]
-
-    def _ulmc_bid(self, p: Part, now: float) -> UlmcBid:
-        dest = p.runner.dest
-        depart = now + self.cfg.timing.departure_lead_s
-        # Alg. 3's minimum move time, from wherever on the running leg we will depart:
-        # the distance to dest is convex along that leg, so its ends bound it.
-        c = self.committed
-        far = max(math.dist(c.starts[self.me], dest), math.dist(c.dests[self.me], dest))
-        covers = [
-            tid for tid, x, y in p.start.plan_targets if math.dist((x, y), dest) <= self.cfg.r_s
-        ]
-        return UlmcBid(
-            r=p.start.r,
-            uav=self.me,
-            x=dest[0],
-            y=dest[1],
-            t_move=far / self.cfg.v_max,
-            t_dep=depart,
-            covers=covers,
-        )
+            return self.coord_tp3(m, now)
+        return []
 
     def on_decision(self, m: Decision, now: float) -> list[Action]:
         """A decision: checked, then applied (and flown, unless held)."""
@@ -169,7 +120,7 @@ class Participant(Coordinator):
             raise RemoteProtocolError(
                 f"decision {m.r} is for topology version {m.version}; ours is {self.version}"
             )
-        why = problem(self, m, now)
+        why = problem(self, m, now) or self._not_my_tp3(m)
         if why is None and self.clock_off is not None:
             why = f"this UAV's clock is off: {self.clock_off}"
         if why is not None:
@@ -222,6 +173,21 @@ class Participant(Coordinator):
         # Every decision carries the running plan, so a missed commit is caught up here.
         self.leg = leg
         return out if self.held else [*out, Fly(leg)]
+
+    def _not_my_tp3(self, m: Decision) -> str | None:
+        """Why a round's decision does not send us where our own TP3 frame did, or None.
+
+        The root reports every destination (``Tp3Done.dests``); ours came up
+        the tree from our frame, so a decision of our round must carry it
+        unchanged.
+        """
+        p = self.part
+        if p is None or p.start.r != m.r or m.outcome != "committed":
+            return None
+        mine = xy(m.dests).get(self.me)
+        if mine is not None and mine != p.runner.dest:
+            return f"it sends UAV {self.me} to {mine}, its TP3 to {p.runner.dest}"
+        return None
 
     def refuse_plan(self, now: float, why: str) -> list[Action]:
         """A plan this agent will not fly: say so, alarm the swarm and hold."""

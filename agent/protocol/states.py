@@ -16,7 +16,8 @@ Rules
 * ``starting`` covers connecting and launching: ``connected`` leads to
   ``standby`` (waiting for ``takeoff``) and ``launch`` back to ``starting``.
 * Once a UAV is ``left`` nothing brings it back: a new agent with ``--join``.
-* :data:`ROUND` orders the coordinator's round phases (KMA, TP3, ULMC).
+* :data:`ROUND` lists the phases an open round waits in at the coordinator:
+  TP3 alone, since the coordinator computes the KMA and ULMC bids itself.
 
 ``scripts/protocol_diagram.py`` draws these tables into ``docs/protocol.md``.
 """
@@ -66,11 +67,14 @@ class Motion(Enum):
 
 
 class RoundPhase(Enum):
-    """The coordinator's phases of one round (paper §4)."""
+    """The phases an open round waits in at the coordinator (paper §4).
 
-    KMA = "kma"
+    KMA is computed when the round opens and ULMC when TP3's result comes
+    in (``docs/interpretations.md``, "Bids without a round trip"): TP3, run
+    by the UAVs themselves, is the one phase to wait for.
+    """
+
     TP3 = "tp3"
-    ULMC = "ulmc"
 
 
 class HoldCause(Enum):
@@ -147,7 +151,7 @@ MEMBERSHIP: dict[tuple[Membership, Input], Membership] = {
 }
 """Every legal ``(membership, input) -> membership``."""
 
-ROUND: tuple[RoundPhase, ...] = (RoundPhase.KMA, RoundPhase.TP3, RoundPhase.ULMC)
+ROUND: tuple[RoundPhase, ...] = (RoundPhase.TP3,)
 """The round phases in their only order."""
 
 HELD = frozenset({Motion.HOLD, Motion.LINK_LOST, Motion.LANDING})

@@ -21,14 +21,11 @@ from agent.messages import (
     XY,
     Decision,
     Event,
-    KmaBid,
     Leaving,
     Message,
     RoundStart,
     Routes,
     State,
-    Tp3Done,
-    UlmcBid,
 )
 from agent.protocol.actions import Action, Leg, Log, Publish
 from agent.protocol.states import AgentState, Membership, Motion, Phase, RoundPhase
@@ -138,11 +135,9 @@ class Round:
 
     start: RoundStart
     opened: float
-    phase: RoundPhase = RoundPhase.KMA
+    phase: RoundPhase = RoundPhase.TP3
     phase_since: float = 0.0
-    kma: dict[int, KmaBid] = field(default_factory=dict)
     root: int | None = None
-    ulmc: dict[int, UlmcBid] = field(default_factory=dict)
     repeat: Message | None = None
 
 
@@ -152,10 +147,6 @@ class Part:
 
     start: RoundStart
     runner: TpubRunner
-    kma: KmaBid
-    root: int | None = None
-    tp3_done: Tp3Done | None = None
-    ulmc: UlmcBid | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -27,17 +27,14 @@ from agent.messages import (
     HelpReply,
     HelpRequest,
     JoinRequest,
-    KmaBid,
     Leaving,
     Message,
     Reconfigure,
-    RootElected,
     RoundStart,
     State,
     TargetStatus,
     TargetSubmit,
     Tp3Done,
-    UlmcBid,
 )
 from agent.protocol import Phase
 from planner import Topology
@@ -142,19 +139,18 @@ def messages(draw: st.DrawFn, now: float) -> Message | None:
                 ty=y,
                 base=draw(xy_list()),
                 existing=draw(xy_list()),
+                root=u,
             )
-        if kind == 7:
-            return KmaBid(r=r, uav=u, disturbed=draw(st.integers(0, 3)), distance=abs(x))
-        if kind == 8:
-            return UlmcBid(r=r, uav=u, x=x, y=y, t_move=abs(y) % 100, t_dep=t)
-        if kind == 9:
-            return RootElected(r=r, root=u)
+        if kind in (7, 8, 9):
+            return Tp3Done(r=r, root=u, ok=True, dests=draw(xy_list()))
         if kind == 10:
             return Tp3Done(r=r, root=u, ok=draw(st.booleans()))
         if kind == 11:
             return HelpRequest(r=r, req=1, src=u, dst=draw(IDS), aim_x=x, aim_y=y, src_x=y, src_y=x)
         if kind == 12:
-            return HelpReply(r=r, req=1, src=u, dst=draw(IDS), x=x, y=y, progressed=True)
+            return HelpReply(
+                r=r, req=1, src=u, dst=draw(IDS), x=x, y=y, progressed=True, dests=draw(xy_list())
+            )
         if kind == 13:
             return Reconfigure(
                 edges=draw(st.lists(st.tuples(IDS, IDS), max_size=4)),

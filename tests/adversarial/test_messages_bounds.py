@@ -21,12 +21,10 @@ from agent.messages import (
     HelpRequest,
     InView,
     JoinRequest,
-    KmaBid,
     Leaving,
     Message,
     MessageError,
     Reconfigure,
-    RootElected,
     RoundStart,
     Routes,
     State,
@@ -34,7 +32,6 @@ from agent.messages import (
     TargetStatus,
     TargetSubmit,
     Tp3Done,
-    UlmcBid,
     decode,
     encode,
 )
@@ -62,14 +59,12 @@ def good() -> list[Message]:
             ty=100.0,
             base=[(0, 0.0, 0.0), (1, 50.0, 0.0)],
             existing=[],
+            root=0,
             plan_targets=[(2, 10.0, 10.0)],
         ),
-        KmaBid(r=1, uav=2, disturbed=1, distance=120.0),
-        RootElected(r=1, root=2),
         HelpRequest(r=1, req=1, src=1, dst=2, aim_x=0, aim_y=0, src_x=1, src_y=1),
-        HelpReply(r=1, req=1, src=2, dst=1, x=3.0, y=4.0, progressed=True),
-        Tp3Done(r=1, root=2, ok=True, steps=3),
-        UlmcBid(r=1, uav=2, x=3.0, y=4.0, t_move=10.0, t_dep=T),
+        HelpReply(r=1, req=1, src=2, dst=1, x=3.0, y=4.0, progressed=True, dests=[(2, 3.0, 4.0)]),
+        Tp3Done(r=1, root=2, ok=True, steps=3, dests=[(0, 0.0, 0.0), (1, 3.0, 4.0)]),
         Decision(
             r=1,
             outcome="committed",
@@ -124,7 +119,9 @@ BAD: list[tuple[Message, str]] = [
     (TargetStatus(target_id=3, status="covered", t=T, x=1e308, y=0.0), "TargetStatus.x"),
     (TargetStatus(target_id=3, status="covered", t=T, by=9), "TargetStatus.by: unknown UAV 9"),
     (
-        RoundStart(r=1, after=0, kind="start", target_id=3, tx=650.0, ty=0.0, base=[], existing=[]),
+        RoundStart(
+            r=1, after=0, kind="start", target_id=3, tx=650.0, ty=0.0, base=[], existing=[], root=0
+        ),
         "RoundStart.t(x, y): target at (650.0, 0.0) lies outside the area",
     ),
     (
@@ -137,6 +134,7 @@ BAD: list[tuple[Message, str]] = [
             ty=0.0,
             base=[(9, 0.0, 0.0)],
             existing=[],
+            root=0,
         ),
         "RoundStart.base[0]: unknown UAV 9",
     ),
@@ -150,19 +148,26 @@ BAD: list[tuple[Message, str]] = [
             ty=0.0,
             base=[(0, 0.0, 0.0)] * 7,
             existing=[],
+            root=0,
         ),
         "RoundStart.base: 7 items, at most 6",
     ),
-    (KmaBid(r=1, uav=2, disturbed=99, distance=1.0), "KmaBid.disturbed"),
-    (KmaBid(r=-1, uav=2, disturbed=0, distance=1.0), "KmaBid.r"),
-    (KmaBid(r=1, uav=2, disturbed=0, distance=1e300), "KmaBid.distance"),
-    (RootElected(r=1, root=9), "RootElected.root: unknown UAV 9"),
+    (
+        RoundStart(
+            r=1, after=0, kind="start", target_id=3, tx=1.0, ty=1.0, base=[], existing=[], root=9
+        ),
+        "RoundStart.root: unknown UAV 9",
+    ),
     (HelpRequest(r=1, req=1, src=1, dst=2, aim_x=1e308, aim_y=0, src_x=1, src_y=1), "aim_x"),
     (HelpRequest(r=1, req=1, src=8, dst=2, aim_x=0, aim_y=0, src_x=1, src_y=1), "src: unknown"),
     (HelpReply(r=1, req=1, src=2, dst=1, x=3.0, y=1e9, progressed=True), "HelpReply.y"),
+    (
+        HelpReply(r=1, req=1, src=2, dst=1, x=3.0, y=4.0, progressed=True, dests=[(9, 3.0, 4.0)]),
+        "HelpReply.dests[0]: unknown UAV 9",
+    ),
     (Tp3Done(r=1, root=12, ok=True), "Tp3Done.root"),
-    (UlmcBid(r=1, uav=2, x=3.0, y=4.0, t_move=1e9, t_dep=T), "UlmcBid.t_move"),
-    (UlmcBid(r=1, uav=2, x=3.0e8, y=4.0, t_move=1.0, t_dep=T), "UlmcBid.x"),
+    (Tp3Done(r=1, root=2, ok=True, dests=[(0, 3.0e8, 4.0)]), "Tp3Done.dests[0].x"),
+    (Tp3Done(r=1, root=2, ok=True, dests=[(0, 0.0, 0.0)] * 7), "Tp3Done.dests: 7 items"),
     (
         Decision(r=1, outcome="committed", target_id=3, dests=[(0, 1e308, 0.0)]),
         "Decision.dests[0].x: 1e+308 m is outside",
@@ -240,8 +245,8 @@ def test_building_an_unsendable_message_is_a_local_error() -> None:
     # msgspec checks no types on construction: encode does, so a wrong type never leaves us
     with pytest.raises(MessageError, match=r"TargetStatus\.x: not a number: 'east'"):
         TargetStatus(target_id=1, status="covered", t=T, x="east")  # type: ignore[arg-type]
-    with pytest.raises(MessageError, match="cannot send RootElected"):
-        encode(RootElected(r=1, root="two"))  # type: ignore[arg-type]
+    with pytest.raises(MessageError, match="cannot send Tp3Done"):
+        encode(Tp3Done(r=1, root="two", ok=True))  # type: ignore[arg-type]
     with pytest.raises(MessageError, match="cannot send State"):
         encode(State(uav=1, t=T, phase="ready", covered=[object()]))  # type: ignore[list-item]
     # and a received payload with the same fault is a remote error, not a local one

@@ -98,7 +98,7 @@ BAD_VALUES = [
     ("zenoh.lease_ms", 0, "zenoh.lease_ms: must be positive"),
     ("zenoh.config_file", 1, "zenoh.config_file: expected str"),
     ("timing.setpoint_hz", -20.0, "timing.setpoint_hz: must be positive"),
-    ("timing.bid_timeout_s", "3", "timing.bid_timeout_s: expected"),
+    ("timing.tp3_timeout_s", "3", "timing.tp3_timeout_s: expected"),
     ("uav.0.sysid", 300, "sysid must lie in 1..255"),
     ("uav.0.mavlink", 14540, "uav[0].mavlink: expected str"),
     ("uav.0.address", 10, "uav[0].address: expected str"),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agent.config import SwarmConfig
-from agent.messages import Decision, Message, RootElected, RoundStart
+from agent.messages import Decision, Message, RoundStart, Tp3Done
 from planner import PlannerError, plan_target
 from tests.planner.swarms import random_swarm
 
@@ -18,7 +18,6 @@ from .harness import Harness, swarm_config
 def check_round(cfg: SwarmConfig, published: list[Message], d: Decision) -> str:
     """Compare one decided round with planner.plan_target on the same inputs."""
     start = next(m for m in published if isinstance(m, RoundStart) and m.r == d.r)
-    elected = next((m for m in published if isinstance(m, RootElected) and m.r == d.r), None)
     base = {i: (x, y) for i, x, y in start.base}
     existing = {i: (x, y) for i, x, y in start.existing}
     try:
@@ -34,7 +33,9 @@ def check_round(cfg: SwarmConfig, published: list[Message], d: Decision) -> str:
     except PlannerError:
         assert d.outcome in ("given_up", "deferred"), d
         return "failed"
-    assert elected is not None and elected.root == ref.root
+    assert start.root == ref.root  # the coordinator's election equals the planner's KMA
+    done = next(m for m in published if isinstance(m, Tp3Done) and m.r == d.r)
+    assert done.root == ref.root
     if d.outcome == "deferred":
         # Alg. 4 refused the fold; the plan computed is still the planner's
         return "deferred"
@@ -54,9 +55,9 @@ def fly_scenario(seed: int, k: int, m: int, *, drop: float) -> list[str]:
     rng = np.random.default_rng(seed + 1)
     outcomes = []
     for i in range(m):
+        n = len(h.decisions)  # a coordinator that is the root may decide within submit()
         reply = h.submit(*rng.uniform(-400, 400, 2))
         assert reply.accepted
-        n = len(h.decisions)
         h.run_until(lambda n=n: len(h.decisions) > n, timeout_s=120)
         outcomes += [check_round(cfg, h.published, d) for d in h.decisions[n:]]
         if rng.random() < 0.6 or i == m - 1:

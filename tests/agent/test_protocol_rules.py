@@ -11,7 +11,7 @@ from agent.messages import (
     Decision,
     Event,
     HelpRequest,
-    KmaBid,
+    JoinRequest,
     State,
     TargetStatus,
     Tp3Done,
@@ -105,18 +105,18 @@ def test_unknown_ids_and_strangers_are_refused() -> None:
     with pytest.raises(RemoteProtocolError, match="unknown UAV 42"):
         p.receive(State(uav=42, t=h.now, phase="ready"), h.now)
     with pytest.raises(RemoteProtocolError, match="unknown UAV 9"):
-        p.receive(KmaBid(r=1, uav=9, disturbed=0, distance=1.0), h.now)
+        p.receive(JoinRequest(t=h.now, uav=9, x=0.0, y=0.0), h.now)
     with pytest.raises(RemoteProtocolError, match="not a neighbour"):
         p.receive(HelpRequest(r=1, req=1, src=3, dst=0, aim_x=0, aim_y=0, src_x=0, src_y=0), h.now)
 
 
-def test_a_tp3_result_comes_from_its_root_or_the_coordinator_only() -> None:
-    """The coordinator repeats its root's ``tp3_done``: the protocol judges who may send one."""
+def test_a_tp3_result_comes_from_its_root_only() -> None:
+    """Nobody repeats a root's ``tp3_done`` for it (the coordinator decides on it at once)."""
     h = line()
     p = h.protos[1]
     msg = Tp3Done(r=1, root=2, ok=True)
     # a stranger, the root, the coordinator
-    for sender, refused in ((3, True), (2, False), (0, False)):
+    for sender, refused in ((3, True), (2, False), (0, True)):
         out = p.receive(msg, h.now, sender=sender)
         events = [a.msg for a in out if isinstance(a, Publish) and isinstance(a.msg, Event)]
         assert any(e.code == "refused" for e in events) is refused, (sender, events)

@@ -16,7 +16,7 @@ import pytest
 from agent.config import parse
 from agent.errors import ConfigError
 from agent.keys import Keys
-from agent.messages import KmaBid, Reconfigure, State
+from agent.messages import JoinRequest, Reconfigure, State
 from agent.wire import check_sender
 from gcs.local import free_port_base
 from planner import Point, Topology
@@ -84,8 +84,8 @@ def test_the_summary_key_carries_its_own_uavs_state_only() -> None:
     assert k.summary(3) == "tpmp/demo/uav/3/summary" and k.sender(k.summary(3)) == 3
     assert check_sender(k.summary(3), 3, st, 0) is None
     assert check_sender(k.summary(2), 2, st, 0) == "state names UAV 3 but came from UAV 2"
-    bid = KmaBid(r=1, uav=3, disturbed=0, distance=1.0)
-    assert check_sender(k.summary(3), 3, bid, 0) == "a kma_bid does not belong on .../summary"
+    join = JoinRequest(t=1.0, uav=3, x=0.0, y=0.0)
+    assert check_sender(k.summary(3), 3, join, 0) == "a join does not belong on .../summary"
 
 
 @pytest.mark.parametrize("period", [0.1, 5.5, -1.0])

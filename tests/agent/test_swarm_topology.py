@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.messages import Decision, KmaBid, Leaving, State
+from agent.messages import Decision, Leaving, State
 from experiments.scenario import UavSpec
 from planner import Topology
 
@@ -119,7 +119,12 @@ def test_px4_kill_an_agent_then_a_reserve_joins_then_solver_reconfiguration(
         rounds = {
             m.r for m in sw.received if isinstance(m, Decision) and m.target_id == reply.target_id
         }
-        assert any(isinstance(m, KmaBid) and m.uav == 6 and m.r in rounds for m in sw.received)
+        # UAV 6 planned in the round (every destination is in the decision) and flies it
+        decided = [m for m in sw.received if isinstance(m, Decision) and m.r in rounds]
+        assert decided and all(6 in {u for u, _, _ in m.dests} for m in decided)
+        assert any(
+            isinstance(m, State) and m.uav == 6 and m.epoch >= max(rounds) for m in sw.received
+        )
 
         reconfigure(sw, joined.members, "solver", tmp_path / "chain.toml")
         assert_ground_truth(sw)

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from agent.messages import Command, HelpRequest, KmaBid, State, encode
+from agent.messages import Command, HelpRequest, JoinRequest, State, encode
 from agent.zenoh_bus import ZenohBus
 from gcs.local import free_port_base
 from tests.security.helpers import CHAIN, POSITIONS, Inbox, raw_session
@@ -34,11 +34,11 @@ def test_items_carry_the_sender_and_contradictions_are_refused() -> None:
     try:
         k = bus.keys
         time.sleep(0.5)  # a put right after opening can be lost; repeated below anyway
-        bid = KmaBid(r=1, uav=2, disturbed=0, distance=3.0)
+        bid = JoinRequest(t=1.0, uav=2, x=0.0, y=0.0)
         help_ = HelpRequest(r=1, req=1, src=1, dst=0, aim_x=0, aim_y=0, src_x=0, src_y=0)
         hold = Command(cmd="hold", t=time.time(), nonce="abc")
         for _ in range(3):
-            peer.put(k.plan(1), encode(bid))  # UAV 2's bid on UAV 1's key
+            peer.put(k.plan(1), encode(bid))  # UAV 2's request on UAV 1's key
             peer.put(k.state(1), encode(State(uav=2, t=time.time(), phase="ready")))
             peer.put(k.plan(2), encode(bid))
             peer.put(k.inbox(0, 1), encode(help_))
@@ -51,7 +51,7 @@ def test_items_carry_the_sender_and_contradictions_are_refused() -> None:
         assert (bid, 2) in msgs and (help_, 1) in msgs and (hold, "gcs/ops") in msgs
         assert msgs.count((hold, "gcs/ops")) == 1
         assert all(m != bid or s == 2 for m, s in msgs)
-        assert any("kma_bid names UAV 2 but came from UAV 1" in b for b in box.bad())
+        assert any("join names UAV 2 but came from UAV 1" in b for b in box.bad())
         assert any("state names UAV 2 but came from UAV 1" in b for b in box.bad())
         assert bus.take_states() == []
     finally:

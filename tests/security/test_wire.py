@@ -13,7 +13,7 @@ from agent.messages import (
     HelpReply,
     HelpRequest,
     InView,
-    KmaBid,
+    JoinRequest,
     Leaving,
     Message,
     Reconfigure,
@@ -34,9 +34,10 @@ HELP = HelpRequest(r=1, req=1, src=3, dst=0, aim_x=0, aim_y=0, src_x=0, src_y=0)
         (K.state(3), State(uav=3, t=1, phase="ready"), None),
         (K.state(3), State(uav=4, t=1, phase="ready"), "names UAV 4 but came from UAV 3"),
         (K.routes(3), Routes(uav=2, table=[]), "names UAV 2"),
-        (K.plan(3), KmaBid(r=1, uav=3, disturbed=0, distance=1.0), None),
-        # the coordinator repeats its root's result: the protocol checks who may
-        (K.plan(3), Tp3Done(r=1, root=2, ok=True), None),
+        (K.plan(3), JoinRequest(t=1, uav=3, x=0, y=0), None),
+        (K.plan(3), Tp3Done(r=1, root=3, ok=True), None),
+        # only its root sends it (nobody repeats it for another)
+        (K.plan(3), Tp3Done(r=1, root=2, ok=True), "names UAV 2 but came from UAV 3"),
         (K.plan(3), Decision(r=1, outcome="aborted", target_id=1), None),
         (K.plan(3), Leaving(t=1, uav=1, x=0, y=0, reason="battery"), "names UAV 1"),
         (K.plan(3), Command(cmd="hold"), "does not belong on .../plan"),
