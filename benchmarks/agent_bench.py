@@ -16,10 +16,11 @@ Two set-ups, both real processes on loopback:
 Targets are submitted one at a time from a ground-station session; latency is
 from the submission to the arrival of the round's decision at the ground
 station: one Zenoh hop, as for every agent (each commits its leg on that
-message). The coordinator's messages split it: open (submission → round
-opened), KMA (→ root elected; none since the coordinator elects the root
-itself, issue 16), TP3 (→ root done) and ULMC (→ decision); median and p95
-over the targets. CPU share (of one core) and
+message). The round's messages split it: open (submission → round opened,
+naming the root the coordinator elected: KMA), TP3 (→ the root's result) and
+ULMC (→ decision: the coordinator computes the bids); median and p95 over
+the targets. (Before issue 16, KMA and ULMC were each a round trip to every
+agent, and ``root`` marked KMA's end.) CPU share (of one core) and
 resident memory of every agent process are read from /proc over the window.
 ``--traffic`` counts instead of timing: K protocol agents at rest, each
 writing its bus's counts (:meth:`agent.zenoh_bus.ZenohBus.traffic`), and the
@@ -47,7 +48,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from agent.messages import Decision, RootElected, RoundStart, State, TargetSubmit, Tp3Done
+from agent.messages import Decision, RoundStart, State, TargetSubmit, Tp3Done
 from agent.pki import init_keys
 from experiments.scenario import generate
 from experiments.swarmfiles import write_swarm_files
@@ -185,12 +186,10 @@ def bench(k: int, n_targets: int, seed: int, mode: str, secure: bool = False) ->
             if decision is None:
                 raise RuntimeError(f"K={k} {mode}: no decision within 60 s; logs in {work}")
             lat.append((seen[Decision] - sent) * 1e3)
-            elected = seen.get(RootElected, seen.get(RoundStart, np.nan))  # TP3 starts there
             stages.append(
                 [
                     (seen.get(RoundStart, np.nan) - sent) * 1e3,
-                    (seen.get(RootElected, np.nan) - seen.get(RoundStart, np.nan)) * 1e3,
-                    (seen.get(Tp3Done, np.nan) - elected) * 1e3,
+                    (seen.get(Tp3Done, np.nan) - seen.get(RoundStart, np.nan)) * 1e3,
                     (seen[Decision] - seen.get(Tp3Done, np.nan)) * 1e3,
                 ]
             )
@@ -199,8 +198,7 @@ def bench(k: int, n_targets: int, seed: int, mode: str, secure: bool = False) ->
         span = time.time() - t0
         cpu = [(_cpu_s(p) - c) / span for p, c in zip(pids, cpu0, strict=True)]
         rss = [_rss_mb(p) for p in pids]
-    arr = np.array(stages)
-    st = [float(np.nanmedian(c)) if np.isfinite(c).any() else float("nan") for c in arr.T]
+    st = np.nanmedian(np.array(stages), axis=0)
     return {
         "mode": label,
         "K": k,
@@ -208,9 +206,8 @@ def bench(k: int, n_targets: int, seed: int, mode: str, secure: bool = False) ->
         "latency_p95_ms": float(np.percentile(lat, 95)),
         "latency_max_ms": max(lat),
         "open_ms": float(st[0]),
-        "kma_ms": float(st[1]),
-        "tp3_ms": float(st[2]),
-        "ulmc_ms": float(st[3]),
+        "tp3_ms": float(st[1]),
+        "ulmc_ms": float(st[2]),
         "cpu_per_agent": float(np.mean(cpu)),
         "rss_mb_per_agent": float(np.mean(rss)),
     }
@@ -340,7 +337,7 @@ def main() -> None:
     print(f"target -> every agent committed ({args.targets} targets per row)", flush=True)
     print(
         f"{'set-up':>9} {'K':>4} {'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'open ms':>8} "
-        f"{'KMA ms':>7} {'TP3 ms':>7} "
+        f"{'TP3 ms':>7} "
         f"{'ULMC ms':>8} {'CPU/agent':>10} {'RSS MB/agent':>13}"
     )
     runs = [("full", k) for k in args.full] + [("ideal", k) for k in args.ideal]
@@ -353,7 +350,7 @@ def main() -> None:
         print(
             f"{r['mode']:>9} {r['K']:>4} {r['latency_median_ms']:>10.1f} "
             f"{r['latency_p95_ms']:>8.1f} {r['latency_max_ms']:>8.1f} {r['open_ms']:>8.1f} "
-            f"{r['kma_ms']:>7.1f} {r['tp3_ms']:>7.1f} {r['ulmc_ms']:>8.1f} "
+            f"{r['tp3_ms']:>7.1f} {r['ulmc_ms']:>8.1f} "
             f"{100 * r['cpu_per_agent']:>9.1f}% {r['rss_mb_per_agent']:>13.0f}",
             flush=True,
         )
