@@ -211,14 +211,14 @@ class Coordinator(Targets):
         ``departure_lead_s`` from now (the decision's time to reach everyone),
         and the running plan's targets within ``r_s`` of its destination.
         """
-        c, s = self.committed, self.round
-        assert s is not None
+        c, rd = self.committed, self.round
+        assert rd is not None
         far = max(
             max(math.dist(c.starts[u], d), math.dist(c.dests[u], d)) for u, d in dests.items()
         )
         covered = {
             tid
-            for tid, x, y in s.start.plan_targets
+            for tid, x, y in rd.start.plan_targets
             if any(math.dist((x, y), d) <= self.cfg.r_s for d in dests.values())
         }
         return now + self.cfg.timing.departure_lead_s, far / self.cfg.v_max, covered
@@ -254,7 +254,7 @@ class Coordinator(Targets):
             # does); brake to rest first only where no blend keeps the limits.
             try:
                 starts, t_dep, t_move, t_brake, blend, why = self._switch(dests, t_go)
-            except PlannerError as e:  # (bids name every member: not expected)
+            except PlannerError as e:  # (TP3 named every member: not expected)
                 return self._decide_deferred(now, f"no transition into the new plan: {e}")
         else:
             t_dep = t_go
