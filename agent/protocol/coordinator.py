@@ -210,9 +210,15 @@ class Coordinator(Targets):
         so the ends bound wherever it departs from), the earliest departure
         ``departure_lead_s`` from now (the decision's time to reach everyone),
         and the running plan's targets within ``r_s`` of its destination.
+        A UAV whose clock runs ahead of ours would have bid a departure that
+        much later: its latest state (stamped by its clock, heard by ours)
+        says by how much, up to the ``2 · clock_limit_s`` two clocks in
+        bounds can differ by (a clock further off refuses decisions anyway).
         """
         c, rd = self.committed, self.round
         assert rd is not None
+        skew = [self.states[u].t - self.heard[u] for u in dests if u in self.states]
+        ahead = min(max([0.0, *skew]), 2.0 * self.cfg.link.clock_limit_s)
         far = max(
             max(math.dist(c.starts[u], d), math.dist(c.dests[u], d)) for u, d in dests.items()
         )
@@ -221,7 +227,7 @@ class Coordinator(Targets):
             for tid, x, y in rd.start.plan_targets
             if any(math.dist((x, y), d) <= self.cfg.r_s for d in dests.values())
         }
-        return now + self.cfg.timing.departure_lead_s, far / self.cfg.v_max, covered
+        return now + ahead + self.cfg.timing.departure_lead_s, far / self.cfg.v_max, covered
 
     def _decide(self, dests: dict[int, Point], now: float) -> list[Action]:
         """Close the round on TP3's destinations: the common profile (Alg. 3), or Alg. 4's wait."""

@@ -160,3 +160,28 @@ def test_a_decision_that_moves_a_uav_off_its_own_tp3_result_is_refused() -> None
     texts = [e.text for e in events(out) if e.code == "decision_refused"]
     assert texts and "its TP3" in texts[0]
     assert p.committed.r < d.r
+
+
+def departure_lead(skew_s: float | None) -> float:
+    """How long after the decision the plan departs, with UAV 3's clock ``skew_s`` ahead."""
+    h = line()
+    for _ in range(5):
+        h.step()  # the states queued at the start are in
+    if skew_s is not None:
+        st = h.protos[3].state(h.now)
+        h.drop_if = lambda dst, msg: dst == 0 and isinstance(msg, State) and msg.uav == 3
+        h.deliver(0, msgspec.structs.replace(st, t=st.t + skew_s), 3)
+    h.submit(100.0, 40.0)
+    while not h.decisions:
+        h.step()
+    return h.decisions[-1].t_dep - h.now
+
+
+def test_a_clock_ahead_delays_the_departure_as_its_bid_would_have() -> None:
+    """Each UAV bid 'now + lead' by its own clock; its state's stamp says how far ahead it is."""
+    lead = line().cfg.timing.departure_lead_s
+    limit = line().cfg.link.clock_limit_s
+    assert abs(departure_lead(None) - lead) <= 0.02
+    assert abs(departure_lead(0.3) - (lead + 0.3)) <= 0.02
+    assert abs(departure_lead(-0.3) - lead) <= 0.02  # a clock behind bid earlier: no change
+    assert abs(departure_lead(50.0) - (lead + 2 * limit)) <= 0.02  # never past two clock limits
