@@ -183,6 +183,21 @@ class Flight:
             return None
         return to_local(self.cfg.origin, t.lat, t.lon)
 
+    def fix(self) -> tuple[Point, Point, float] | None:
+        """Own position (local metres), velocity (m/s, ENU) and when the autopilot reported
+        them (on :attr:`clock`), from one report; None before the first fix.
+
+        The time is the report's arrival, which is what a neighbour must
+        compare with its plan of this UAV (a state stamped when it is
+        published carries a position up to one telemetry period older).
+        """
+        t = self.link.telemetry
+        if math.isnan(t.lat):
+            return None
+        age = max(0.0, self.link.clock() - t.position_t)
+        v = (t.ve, t.vn) if math.isfinite(t.ve + t.vn) else (0.0, 0.0)
+        return to_local(self.cfg.origin, t.lat, t.lon), v, self.clock() - age
+
     # -- start-up ----------------------------------------------------------------------
 
     def startup(self, timeout_s: float = 180.0) -> None:

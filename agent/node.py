@@ -17,7 +17,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, Literal
 
 from agent.config import SwarmConfig, signing_key
@@ -32,6 +32,7 @@ from agent.protocol import (
     Hold,
     Land,
     Launch,
+    Leg,
     Log,
     Motion,
     Publish,
@@ -42,6 +43,7 @@ from agent.protocol import (
 )
 from agent.safety import SafetyMonitor
 from agent.zenoh_bus import ZenohBus
+from planner.errors import InfeasibleError
 
 __all__ = ["Node"]
 
@@ -52,6 +54,30 @@ ROUTES_PERIOD_S = 5.0
 
 _WATCHED = (Motion.READY, Motion.MOVING, Motion.HOLD)
 """Motions in which the safety monitor watches the edges."""
+
+
+def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int]) -> dict[int, Leg]:
+    """Each watched neighbour's leg of the committed motion, where either end blends.
+
+    Every agent holds the whole swarm's committed motion (a decision carries
+    it, the running blend included), so the safety monitor can bound an edge
+    by both ends' planned halts (:meth:`agent.safety.SafetyMonitor.on_plan`).
+    Only blended motions are passed (either end's leg blending, or halting a
+    blend); on straight legs the straight-line model with the profile's lead
+    is exact enough. A neighbour the motion does not name is judged by its
+    velocity alone.
+    """
+    c = proto.committed
+    out: dict[int, Leg] = {}
+    for n in neighbors:
+        if n in c.dests and n in c.starts and (c.blend is None or n in c.blend.ids):
+            try:
+                leg = c.leg(n)
+            except (KeyError, InfeasibleError):  # (a replaced plan that did not name it)
+                continue
+            if leg.blending or proto.leg.blending:
+                out[n] = leg
+    return out
 
 
 class Node:
@@ -122,6 +148,7 @@ class Node:
         next_tick = next_state = next_summary = next_routes = self.clock()
         self._link_was_ok = True
         self._fence_told = False
+        self._fix_t = math.inf  # when the position fed to the protocol was reported
         routes_key: tuple[int, bool] | None = None
         while not self._stop.is_set():
             # Messages are handled the moment they arrive; the periodic work runs every period.
@@ -227,11 +254,10 @@ class Node:
         if motion is Motion.STARTING and proto.launched and flight.ready.is_set():
             out += proto.formed(now)
             log.info("UAV %d in formation, ready", self.me)
-        here = flight.local()
-        if here is not None:
-            proto.telemetry(
-                here[0], here[1], now, tel.ve, tel.vn, battery=tel.battery, armed=tel.armed
-            )
+        fix = flight.fix()  # position and velocity of one report, and when it came
+        if fix is not None:
+            (x, y), (ve, vn), self._fix_t = fix
+            proto.telemetry(x, y, now, ve, vn, battery=tel.battery, armed=tel.armed)
         out += proto.clock(now, *flight.clock_ok())
         ok = link.alive()
         if ok != self._link_was_ok and tel.heartbeat_t > 0:
@@ -250,23 +276,27 @@ class Node:
         self, proto: SwarmProtocol, flight: Flight, safety: SafetyMonitor, now: float
     ) -> list[Action]:
         """The safety monitor on the edges in force; its alarms go to the protocol."""
-        here = flight.local()
-        if here is None or proto.st.motion not in _WATCHED:
+        fix = flight.fix()
+        if fix is None or proto.st.motion not in _WATCHED:
             return []
+        here, own_v, own_t = fix
         reports = {u: ((s.x, s.y), s.t, (s.vx, s.vy)) for u, s in proto.states.items()}
-        tel = flight.link.telemetry
-        own_v = (tel.ve, tel.vn) if math.isfinite(tel.ve + tel.vn) else (0.0, 0.0)
         lead, left = proto.leg.lead(now) or (None, None)
+        neighbors = list(proto.guarded_neighbors(now))
         out: list[Action] = []
         for peer, length in safety.check(
             here,
             reports,
             now,
-            proto.guarded_neighbors(now),
+            neighbors,
             own_velocity=own_v,
             profile_speed_m_s=lead,
             profile_left_m=left,
+            own_plan=proto.leg,
+            plans=watched_plans(proto, neighbors),
+            own_t=own_t,
         ):
+            log.warning("UAV %d: edge to %d alarms: %s", self.me, peer, safety.why.get(peer, ""))
             out += proto.edge_alarm(peer, length, now)
         return out
 
@@ -284,14 +314,16 @@ class Node:
     ) -> None:
         t = link.telemetry
         mode = link.flavour.mode_name(t.custom_mode) if link.flavour else ""
+        # stamped when its position came from the autopilot (what a neighbour compares with
+        # its plan of us), carrying that report's velocity
         state = proto.state(
-            now,
+            min(now, self._fix_t),
             mode=mode,
             armed=t.armed,
             battery=t.battery if math.isfinite(t.battery) else -1.0,
             alt=t.alt_rel if math.isfinite(t.alt_rel) else 0.0,
-            vx=t.ve if math.isfinite(t.ve) else 0.0,
-            vy=t.vn if math.isfinite(t.vn) else 0.0,
+            vx=proto.velocity[0],
+            vy=proto.velocity[1],
         )
         bus.publish(state, summary=summary)
 

@@ -39,13 +39,17 @@ neighbours' legs of the committed motion, anything with ``setpoint``,
 ``track`` and ``braked`` like :class:`agent.protocol.Leg`), the edge is
 judged on both ends' *planned halts* from their delays (the plan braked as a
 hold brakes it, sampled over the halt with a bound on what falls between
-samples) plus each end's *deviation* from its plan: how far its report is
-from the plan (at the time shift, up to twice the tracking lag, that fits
-best), plus what that can grow by over its delay (the velocity mismatch, and
-the vehicle's and the plan's accelerations). By the triangle inequality,
+samples) plus each end's *deviation* from its plan: how far the vehicle,
+flying on from its report with whatever acceleration it has (up to its
+autopilot's limit, whatever the plan does), gets from its plan (at the time
+shift, up to twice the tracking lag, that fits best) by its halt, plus what
+taking out its velocity mismatch then adds. By the triangle inequality,
 ``|q_i - q_j| <= |p_i - p_j| + dev_i + dev_j``. A neighbour already halting
 is matched to its plan halted at the time that fits. An end further than
-``plan_trust_m`` from every fit is judged by the straight-line model.
+``plan_trust_m`` from every fit is judged by the straight-line model too, and
+the longer prediction counts. A report is stamped when its position came
+from the autopilot (:meth:`agent.flight.Flight.fix`), so its age is its
+position's.
 
 A neighbour whose report is older than ``stale_s`` is not
 judged (its silence is the liveliness layer's business). A report with a
@@ -81,16 +85,16 @@ _HALT_STEP_S = 0.25
 _MAX_HALT_SAMPLES = 96
 """Most samples of one planned halt (a longer halt gets longer steps, and a larger bound)."""
 
-_SHIFTS = 4
-"""Time shifts tried, from 0 to twice the tracking lag, when matching a report to its plan."""
+_SHIFTS = 9
+"""Time shifts tried, from 0 to twice the tracking lag, when matching a report to its plan
+(1/16 s apart at the default lag: on the mock a report sits 0.02–0.26 s behind its plan)."""
 
 _HALTED_BACK_S = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
 """How long before its report a neighbour that no longer fits its plan may have halted it."""
 
-_DEV_ACCEL = 1.5 + 1.0 + A_HEADROOM
-"""How fast an end's deviation from its plan can grow, in ``a_max``: the vehicle's own
-acceleration (up to 1.5 ``a_max``, PX4's ``MPC_ACC_HOR`` 3 m/s² at the default 2 m/s²)
-against its plan's (a halted blend's, up to ``(1 + A_HEADROOM) a_max``)."""
+_VEHICLE_ACCEL = 1.5
+"""The most a vehicle accelerates, in ``a_max`` (PX4's ``MPC_ACC_HOR`` 3 m/s² at the default
+2 m/s²): what it may do off its plan between its report and its halt, whatever the plan does."""
 
 _FITS_M = 0.5
 """A neighbour whose plan predicts it this well (metres over its delay) is not matched to
@@ -98,6 +102,8 @@ earlier halts of it."""
 
 Array = npt.NDArray[np.float64]
 _Tracks = dict[tuple[float, int], tuple[Array, Array]]
+_Fit = tuple["Planned", float, float, float, float]
+"""A fitted end: reference, time shift, deviation, distance off the plan, velocity mismatch."""
 
 
 class Planned(Protocol):
@@ -149,7 +155,9 @@ class SafetyMonitor:
         speeding up, each end keeps its reported speed until it brakes.
     plan_trust_m
         An end whose report is further than this from its plan (at the best
-        time shift) is judged by the straight-line model, not by its plan.
+        time shift) is judged by the straight-line model too, the longer of
+        the two counting (its plan's bound still holds, by the triangle
+        inequality, but so far off, how it halts is less sure).
     """
 
     def __init__(
@@ -182,11 +190,12 @@ class SafetyMonitor:
         self.why: dict[int, str] = {}
         """For each neighbour alarmed on, what judged the edge (for the alarm's log line)."""
         self._last_alarm: dict[int, float] = {}
+        self._own_age_s = 0.0
         self._model = "today's length"
         self._parts = ""
-        self._own: (
-            tuple[tuple[float, ...], Planned, tuple[Planned, float, float] | None, _Tracks] | None
-        ) = None
+        self._own: tuple[tuple[float, ...], Planned, _Fit, _Tracks] | None = None
+        self._off_plan = False
+        """Whether an end was further than ``plan_trust_m`` from its plan at the last bound."""
         """This UAV's fit, halt and sampled halts at the last check (shared by its edges)."""
 
     def check(
@@ -201,8 +210,12 @@ class SafetyMonitor:
         profile_left_m: float | None = None,
         own_plan: Planned | None = None,
         plans: Mapping[int, Planned] | None = None,
+        own_t: float | None = None,
     ) -> list[tuple[int, float]]:
         """Edges to ``neighbors`` to alarm on now, as ``(neighbour, current length)``.
+
+        ``own_t`` is when ``own`` was measured (the telemetry's time; None:
+        now): its age counts into this UAV's delay, as a report's does.
 
         ``reports`` maps a neighbour to ``(position, report time)`` or
         ``(position, report time, velocity)``; a missing velocity (or a
@@ -245,6 +258,8 @@ class SafetyMonitor:
             return out  # we do not know where we are: nothing to judge (the flight layer holds)
         if not fast:
             own_velocity = (0.0, 0.0)  # no velocity yet: judge the length, at rest
+        age = 0.0 if own_t is None else now - own_t
+        self._own_age_s = min(age, self.stale_s) if age > 0 else 0.0  # (NaN: 0)
         for v in neighbors:
             rep = reports.get(v)
             if rep is None:
@@ -304,12 +319,22 @@ class SafetyMonitor:
         on_plan = None
         if plans is not None:
             on_plan = self.on_plan(
-                here[:2], here[2:], plans[0], there[:2], there[2:], plans[1], now=now, t_rep=t
+                here[:2],
+                here[2:],
+                plans[0],
+                there[:2],
+                there[2:],
+                plans[1],
+                now=now,
+                t_rep=t,
+                own_age_s=self._own_age_s,
             )
-        if on_plan is not None:
+        if on_plan is not None and not self._off_plan:
             self._model = f"the planned halts ({self._parts})"
             return current, on_plan
         self._model = "straight-line braking" + (" (off its plan)" if plans else "")
+        if on_plan is not None:
+            self._model += f", or the planned halts ({self._parts})"
         predicted = self.predict(
             here[:2],
             here[2:],
@@ -318,10 +343,11 @@ class SafetyMonitor:
             age_s=max(0.0, age),
             profile_speed_m_s=profile[0],
             profile_left_m=profile[1],
+            own_age_s=self._own_age_s,
         )
         if not math.isfinite(predicted):
             return None
-        return current, predicted
+        return current, max(predicted, on_plan or 0.0)
 
     def on_plan(
         self,
@@ -334,31 +360,32 @@ class SafetyMonitor:
         *,
         now: float,
         t_rep: float,
+        own_age_s: float = 0.0,
     ) -> float | None:
         """The longest the edge gets when both ends halt their plans after their delays.
 
         Each end's delay is as in :meth:`predict` but for the tracking lag,
         which the time shift models (ours: two control periods; the
         neighbour's: its report's age and the latency on top). Each end is
-        its plan at a time shift ``tau`` (the one that best fits its report,
-        up to twice the tracking lag) plus a deviation:
-        its report's distance from that, plus its velocity mismatch times its
-        delay, plus ``a_dev · delay² / 2`` (``a_dev``: the vehicle's and the
-        plan's accelerations, :data:`_DEV_ACCEL` times ``a_max``), plus what
-        it takes to take out the velocity mismatch it may have by then at
-        ``a_max``; from then on it tracks the halted plan as it tracked the plan. The halted
+        its plan at a time shift ``tau`` (the one, up to twice the tracking
+        lag, that gives the least deviation) plus a deviation
+        (:meth:`deviation`: how far the vehicle, flying on from its report
+        with any acceleration it has, gets from its plan by its halt, plus
+        what it takes to take out its velocity mismatch then at ``a_max``);
+        from then on it tracks the halted plan as it tracked the plan. The halted
         edge is sampled at most :data:`_HALT_STEP_S` apart, from now until both
         ends rest, and bounded between samples by each sample's length and
         its first-order extrapolation plus ``A h² / 2`` (``A``: the two halts'
         largest relative acceleration). Returns that bound plus both
-        deviations, or None when an end is further than ``plan_trust_m`` from
-        its plan (the caller falls back on :meth:`predict`).
+        deviations (None without ``a_max``); when an end is further than
+        ``plan_trust_m`` from its plan, :attr:`_off_plan` is set (the caller
+        takes the longer of this and :meth:`predict`).
 
         Examples
         --------
         Two UAVs 60 m apart on parallel legs east at 10 m/s (a common
         profile): the edge stays 60 m however they halt, plus the deviations
-        (1.6 m here on ideal reports, the most they can grow by):
+        (0.6 m here on ideal reports: what the vehicles may do over their delays):
 
         >>> from agent.protocol import Leg
         >>> from planner.ulmc import Profile
@@ -368,8 +395,14 @@ class SafetyMonitor:
         >>> pa, va = a.setpoint(15.0)
         >>> pb, vb = b.setpoint(14.9)
         >>> round(m.on_plan(pa, va, a, pb, vb, b, now=15.0, t_rep=14.9), 1)
-        61.6
-        >>> m.on_plan((pa[0], pa[1] - 8.0), va, a, pb, vb, b, now=15.0, t_rep=14.9) is None
+        60.6
+
+        Reported 8 m off its leg, an end adds those 8 m, and is off its plan
+        (``plan_trust_m``): the caller judges the straight line too.
+
+        >>> round(m.on_plan((pa[0], pa[1] - 8.0), va, a, pb, vb, b, now=15.0, t_rep=14.9), 1)
+        68.6
+        >>> m._off_plan
         True
         """
         a = self.a_max
@@ -378,18 +411,15 @@ class SafetyMonitor:
         # the tracking lag is the fitted time shift (the vehicle flies its plan ``tau`` late
         # and stops where its halted setpoint stops), so the delays count the control periods
         lag = 2 * self.period_s
-        delays = (lag, max(0.0, now - t_rep) + self.latency_s + lag)
-        key = (id(own_plan), now, *own, *own_v)
+        delays = (own_age_s + lag, max(0.0, now - t_rep) + self.latency_s + lag)
+        key = (id(own_plan), now, own_age_s, *own, *own_v)
         if self._own is None or self._own[0] != key:  # (the same for every neighbour)
-            fit = self._fit(own_plan, own, own_v, now, delays[0], halted=False)
-            own_halt = None if fit is None else (fit[0].braked(now + delays[0]), *fit[1:])
+            fit = self._fit(own_plan, own, own_v, now - own_age_s, delays[0], halted=False)
+            own_halt = (fit[0].braked(now + lag), *fit[1:])
             self._own = (key, own_plan, own_halt, {})
         mine, tracks = self._own[2], self._own[3]
-        if mine is None:
-            return None
         theirs = self._fit(peer_plan, peer, peer_v, t_rep, delays[1], halted=True)
-        if theirs is None:
-            return None
+        self._off_plan = not max(mine[3], theirs[3]) <= self.plan_trust_m
         halts = (mine[0], theirs[0].braked(t_rep + delays[1]))
         shifts = (mine[1], theirs[1])
         t_stop = max(h.t_end + tau for h, tau in zip(halts, shifts, strict=True))
@@ -406,43 +436,86 @@ class SafetyMonitor:
         ahead = d[:-1] + h * dv[:-1]
         longest = max(float(np.max(ends)), float(np.max(np.hypot(ahead[:, 0], ahead[:, 1]))))
         between = 2 * (1 + A_HEADROOM) * a * h * h / 2
-        self._parts = f"halted edge {longest:.1f} m, deviations {mine[2]:.1f} + {theirs[2]:.1f} m"
+        self._parts = (
+            f"halted edge {longest:.1f} m, deviations {mine[2]:.1f} + {theirs[2]:.1f} m "
+            f"(off the plan {mine[3]:.1f} / {theirs[3]:.1f} m, velocity mismatches "
+            f"{mine[4]:.1f} / {theirs[4]:.1f} m/s, time shifts {shifts[0]:.2f} / {shifts[1]:.2f} s)"
+        )
         return longest + between + mine[2] + theirs[2]
 
     def _fit(
         self, plan: Planned, p: Point, v: Velocity, t: float, delay: float, *, halted: bool
-    ) -> tuple[Planned, float, float] | None:
+    ) -> _Fit:
         """The plan (or, if ``halted``, the plan halted earlier) and time shift that fit a report.
 
-        Returns ``(reference, shift, deviation by the end of the delay)``, or
-        None when no fit is within ``plan_trust_m``.
+        Returns ``(reference, shift, deviation by the end of the delay, distance
+        off the plan, velocity mismatch)``. The deviation is :meth:`deviation`'s, at the shift
+        (of :data:`_SHIFTS`, from 0 to twice the tracking lag) that makes it least.
         """
         assert self.a_max is not None
-        grow = _DEV_ACCEL * self.a_max * delay * delay / 2
         taus = np.linspace(0.0, 2 * self.lag_s, _SHIFTS)
-        here, vel = np.array(p, dtype=float), np.array(v, dtype=float)
 
-        def score(ref: Planned) -> tuple[float, float, float]:
-            P, V = ref.track(t - taus)
-            off = np.hypot(*(P - here).T)
-            slip = np.hypot(*(V - vel).T)
-            k = int(np.argmin(off + slip * delay))
-            return float(off[k]), float(slip[k]), float(taus[k])
+        def score(ref: Planned) -> tuple[float, float, float, float]:
+            dev, off, slip = self.deviation(ref, p, v, t, delay, taus)
+            k = int(np.argmin(dev))
+            return float(dev[k]), float(off[k]), float(slip[k]), float(taus[k])
 
         best = (plan, *score(plan))
-        if halted and best[1] + best[2] * delay > _FITS_M:
+        if halted and best[2] + best[3] * delay > _FITS_M:
             for back in _HALTED_BACK_S:
                 ref = plan.braked(t - back)
                 got = score(ref)
-                if got[0] + got[1] * delay < best[1] + best[2] * delay:
+                if got[0] < best[1]:
                     best = (ref, *got)
-        ref, off, slip, tau = best
-        if not off <= self.plan_trust_m:
-            return None
-        # by its halt the vehicle may be off its plan's velocity by slip + a_dev delay, which it
-        # takes that squared over 2 a_max metres to take out while it tracks its halted setpoint
-        late = slip + _DEV_ACCEL * self.a_max * delay
-        return ref, tau, off + slip * delay + grow + late * late / (2 * self.a_max)
+        ref, dev, off, slip, tau = best
+        return ref, tau, dev, off, slip
+
+    def deviation(
+        self, ref: Planned, p: Point, v: Velocity, t: float, delay: float, taus: Array
+    ) -> tuple[Array, Array, Array]:
+        """How far a vehicle reported at ``p``, ``v`` at ``t`` may get from ``ref`` (late by each
+        of ``taus``) until its halt, ``delay`` seconds on, has taken out its velocity mismatch.
+
+        The vehicle is the unknown, not its plan: until its halt it flies
+        ``p + v s`` plus anything its acceleration (at most
+        :data:`_VEHICLE_ACCEL` ``a_max``) adds, ``a_v s² / 2``, while its
+        reference is where the plan puts it, sampled at ``s`` = 0, ``delay / 2``
+        and ``delay`` (between samples the gap bends by at most the plan's
+        acceleration, ``(1 + A_HEADROOM) a_max``: ``A h² / 8``). By its halt its
+        velocity is off its reference's by at most the mismatch then plus
+        ``a_v delay``, which it takes that squared over ``2 a_max`` metres to
+        take out while it tracks its halted setpoint. Returns, per shift, that
+        deviation, the report's distance from its reference and its velocity
+        mismatch (both at the report's time).
+
+        Examples
+        --------
+        A report exactly on a straight cruise at 10 m/s: what is left is the
+        vehicle's freedom over its delay (0.2 s):
+
+        >>> from agent.protocol import Leg
+        >>> from planner.ulmc import Profile
+        >>> leg = Leg((0.0, 0.0), (300.0, 0.0), Profile(0.0, 300.0, 10.0, 2.0))
+        >>> m = SafetyMonitor(r_c=70.0, guard_m=1.0, a_max=2.0)
+        >>> dev, off, slip = m.deviation(leg, (100.0, 0.0), (10.0, 0.0), 12.5, 0.2, np.zeros(1))
+        >>> round(float(dev[0]), 3), float(off[0]), float(slip[0])
+        (0.156, 0.0, 0.0)
+        """
+        assert self.a_max is not None
+        a, a_v = self.a_max, _VEHICLE_ACCEL * self.a_max
+        n = len(taus)
+        steps = np.array([0.0, delay / 2, delay])
+        ts = (t + steps[None, :] - taus[:, None]).reshape(-1)
+        P, V = ref.track(ts)
+        P, V = P.reshape(n, 3, 2), V.reshape(n, 3, 2)
+        here, vel = np.asarray(p, dtype=float), np.asarray(v, dtype=float)
+        flown = here[None, None, :] + steps[None, :, None] * vel[None, None, :]
+        gap = np.hypot(*(flown - P).transpose(2, 0, 1))
+        bend = (1 + A_HEADROOM) * a * (delay / 2) ** 2 / 8
+        free = gap.max(axis=1) + bend + a_v * delay * delay / 2
+        late = np.hypot(*(vel[None, :] - V[:, 2]).T) + a_v * delay
+        slip = np.hypot(*(vel[None, :] - V[:, 0]).T)
+        return free + late * late / (2 * a), gap[:, 0], slip
 
     def predict(
         self,
@@ -454,10 +527,11 @@ class SafetyMonitor:
         age_s: float,
         profile_speed_m_s: float | None = None,
         profile_left_m: float | None = None,
+        own_age_s: float = 0.0,
     ) -> float:
         """The longest the edge gets until both ends are at rest, braking after their delays.
 
-        ``peer`` is the neighbour's position ``age_s`` ago; ``own`` is ours now.
+        ``peer`` is the neighbour's position ``age_s`` ago; ``own`` is ours ``own_age_s`` ago.
 
         Examples
         --------
@@ -489,7 +563,7 @@ class SafetyMonitor:
         delay = age_s + self.latency_s + lag
         longest, pad = 0.0, 0.0
         for cap in caps:
-            mine = _Motion(own, own_v, lag, a, plan, 0.0, cap)
+            mine = _Motion(own, own_v, own_age_s + lag, a, plan, own_age_s, cap)
             theirs = _Motion(peer, peer_v, delay, a, plan, age_s, cap)
             ends = (mine, theirs)
             t_end = max(e.t_rest - e.offset for e in ends)

@@ -18,7 +18,8 @@ import pytest
 
 from agent.config import load
 from agent.messages import Decision
-from agent.protocol import Leg, SwarmProtocol
+from agent.node import watched_plans
+from agent.protocol import Leg
 from agent.safety import SafetyMonitor
 from experiments.scenario import generate
 from experiments.swarmfiles import write_swarm_files
@@ -33,25 +34,6 @@ PERIOD_S = 0.05
 STATE_PERIOD_S = 0.2
 LATENCY_S = 0.05
 EDGES = ((0, 1), (1, 2), (2, 3), (3, 4))
-
-
-def watched_plans(proto: SwarmProtocol, neighbors: list[int]) -> dict[int, Leg]:
-    """Each watched neighbour's leg of the committed motion, where either end blends.
-
-    (What the node would pass the monitor; the live agents do not pass it yet:
-    on the mock the plan bound still alarmed on sound blends, see docs/results.md.)
-    """
-    c = proto.committed
-    out: dict[int, Leg] = {}
-    for n in neighbors:
-        if n in c.dests and n in c.starts and (c.blend is None or n in c.blend.ids):
-            try:
-                leg = c.leg(n)
-            except KeyError:
-                continue
-            if leg.blending or proto.leg.blending:
-                out[n] = leg
-    return out
 
 
 def chain(spacing_m: float, heading: float, origin: Point = (0.0, 0.0)) -> dict[int, Point]:
