@@ -120,16 +120,16 @@ class Leg:
         >>> Leg((0.0, 0.0), (0.0, 0.0), p).lead(20.0) is None  # arrived
         True
 
-        During a blend's window every UAV would halt in ``v / a`` of the new
-        profile (:func:`planner.blend.halt`): the lead is that profile's ``v``,
-        with nothing known left (its path is not a line); during a halt, the
-        speed that stops in the time the halt has left.
+        On a blended leg until its motion ends, every UAV would halt in ``v / a``
+        of the new profile (:func:`planner.blend.halt`, :meth:`braked`): the
+        lead is that profile's ``v``, with nothing known left (its path is not
+        a line); during a halt, the speed that stops in the time the halt has left.
         """
         m = self.motion
         if isinstance(m, Halt):
             left_s = m.t_end - t
             return (left_s / m.stop_s * self._cruise(), math.inf) if left_s > 0 else None
-        if isinstance(m, Blend) and t < m.t0 + m.duration_s:
+        if isinstance(m, Blend) and t < m.t_end:
             return self._cruise(), math.inf
         leg = self.before if self.before is not None and t < self.profile.t_dep else self
         prof = leg.profile
@@ -148,8 +148,12 @@ class Leg:
         """This leg stopped from time ``t`` on, along the same path and common clock.
 
         On a straight leg, its profile braked (:class:`planner.ulmc.Braked`);
-        in a blend's window, the blend halted along its path
-        (:func:`planner.blend.halt`), which every UAV does alike.
+        on a blended leg, in its window and after it, the blend halted along
+        its path (:func:`planner.blend.halt`), which every UAV does alike: UAVs
+        holding either side of the window's end stop on the same clock (on the
+        straight profile after it, a UAV halting a little earlier on the
+        blend's clock stops elsewhere: 69.2 m edges on the demo's scenario).
+        A brake the swarm plans is :meth:`planned_brake`.
         """
         m = self.motion
         if isinstance(m, Halt):
@@ -157,9 +161,9 @@ class Leg:
                 return self
             return Leg(self.start, self.dest, self.profile, None, Halt(m.motion, t, m.stop_s))
         if isinstance(m, Blend):
-            if t < m.t0 + m.duration_s:
+            if t < m.t_end:
                 return Leg(self.start, self.dest, self.profile, None, halt(m, t))
-            return Leg(self.start, self.dest, self.profile).braked(t)  # the blend is over
+            return Leg(self.start, self.dest, self.profile).braked(t)  # at rest already
         if self.before is not None and t < self.profile.t_dep:
             return self.before  # already braking into a leg that has not started
         if isinstance(self.profile, Braked):
@@ -169,6 +173,29 @@ class Leg:
                 else Leg(self.start, self.dest, Braked(self.profile.base, t))
             )
         return Leg(self.start, self.dest, Braked(self.profile, t))
+
+    def planned_brake(self, t: float) -> Leg:
+        """This leg as a planned brake-to-rest from ``t`` stops it (``Decision.t_brake``).
+
+        The swarm plans a brake only on a straight course (never inside a
+        blend's window), on its common profile, as the coordinator does
+        (``Committed.braked``, :func:`planner.blend.brake`): after a blend's
+        window, on the course it ends on, not on the blend's clock as a hold
+        (:meth:`braked`) halts it.
+
+        Examples
+        --------
+        >>> from planner.blend import blend_into, course
+        >>> old = course({0: (0.0, 0.0)}, {0: (300.0, 0.0)}, t_dep=0.0, v_max=10.0, a_max=2.0)
+        >>> b = blend_into(old, {0: (250.0, 20.0)}, 10.0, v_max=10.0, a_max=2.0)
+        >>> leg = Leg(b.new.start[0], b.new.dest[0], b.new.profile, None, b)
+        >>> t = b.t0 + b.duration_s + 1.0
+        >>> leg.planned_brake(t).motion is None, type(leg.braked(t).motion).__name__
+        (True, 'Halt')
+        """
+        if isinstance(self.motion, Blend) and t >= self.motion.t0 + self.motion.duration_s:
+            return Leg(self.start, self.dest, self.profile).braked(t)
+        return self.braked(t)
 
 
 @dataclass(frozen=True, slots=True)

@@ -193,7 +193,7 @@ def problem(view: SwarmView, m: Decision, now: float) -> str | None:
     same = (m.t_dep, m.t_move, starts, dests) == (c.t_dep, c.t_move, c.starts, c.dests)
     if mine is not None and not same and view.member and view.me in c.dests:
         # our start must be where we will be: no decision makes a UAV jump
-        leg = view.leg.braked(m.t_brake) if m.t_brake > 0 else view.leg
+        leg = view.leg.planned_brake(m.t_brake) if m.t_brake > 0 else view.leg
         expect = leg.setpoint(max(m.t_dep, now))[0]
         tol = max(START_TOLERANCE_M, 3 * cfg.timing.arrival_tolerance_m)
         off = min(math.dist(mine, expect), math.dist(mine, view.position))

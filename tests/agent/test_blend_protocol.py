@@ -135,7 +135,7 @@ def test_a_hold_inside_the_window_halts_everyone_along_the_blended_path() -> Non
         assert math.dist(leg.setpoint(t_end + 1.0)[0], on_path) < 1e-9, "stopped on the path"
 
 
-def test_a_leg_in_a_blend_brakes_into_a_halt_and_after_it_on_its_line() -> None:
+def test_a_leg_in_a_blend_holds_into_a_halt_and_a_plan_brakes_it_on_its_line() -> None:
     h = line()
     _, d = fold(h)
     leg = h.protos[1].leg
@@ -151,9 +151,18 @@ def test_a_leg_in_a_blend_brakes_into_a_halt_and_after_it_on_its_line() -> None:
     assert lead is not None and 0 < lead[0] < V_MAX
     assert leg.lead(t_mid) == (V_MAX, math.inf), "inside the window: each end halts in v/a"
     after = d.t_dep + d.blend_s + 0.5
-    straight = leg.braked(after)
+    # a hold after the window halts on the blend's clock still (UAVs holding either side of
+    # its end stop alike), a brake the swarm plans stops the straight course (as Committed.braked)
+    held = leg.braked(after)
+    assert isinstance(held.motion, Halt) and held.motion.t_brake == after
+    assert leg.lead(after) == (V_MAX, math.inf), "after the window: each end halts in v/a still"
+    straight = leg.planned_brake(after)
     (p1, v1), (p2, v2) = straight.setpoint(after), leg.setpoint(after)
     assert straight.motion is None and [*p1, *v1] == pytest.approx([*p2, *v2], abs=1e-9)
+    stop = h.protos[1].committed.braked(after)
+    assert straight.setpoint(stop.profile.t_end)[0] == pytest.approx(
+        stop.position(1, stop.profile.t_end), abs=1e-9
+    ), "the planned brake stops where the coordinator's does"
     assert isinstance(straight, Leg)
 
 

@@ -149,15 +149,6 @@ def test_an_unsound_blend_alarms_before_the_edge_is_long() -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-@pytest.mark.xfail(
-    strict=True,
-    reason="known (issue 15): with the plan bound, 6 alarms remain (of 26), all at blend "
-    "windows' ends: "
-    "a hold halts on the blend's clock inside the window and on the straight profile after it, "
-    "so UAVs holding either side of the end stop apart (halted edges up to 69.2 m); halting on "
-    "the blend's clock after the window too removes them (0 alarms) but disagrees with the "
-    "coordinator's braked starts (Committed.braked), so it is not in",
-)
 def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
     """The demo's scenario through the protocol on ideal airframes, every edge watched."""
     sc = generate(10, 20, 1, size_m=500.0, mean_interval_s=3.0)
