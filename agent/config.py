@@ -222,9 +222,10 @@ class SwarmConfig:
     """Launch as soon as the autopilot is connected, without waiting for ``takeoff``."""
     blend: bool = False
     """Fold a midway target in by blending the running motion into the new plan (issue 15)
-    instead of braking to rest first. Off by default: on ideal airframes the safety monitor
-    can bound blends by their planned halts (6 alarms left of 26, at window ends), but the
-    live agents do not use that yet: on the mock it still alarmed on sound blends (issue 15)."""
+    instead of braking to rest first. Off by default: the safety monitor bounds blended edges
+    by their planned halts (0 alarms on ideal airframes and on the 5-UAV live test), but with
+    10 agents on one loaded host neighbours' states arrive up to 0.9 s old, and the bound
+    then alarms on sound blends at 65 m edges (``docs/interpretations.md``)."""
 
     @property
     def topology(self) -> Topology:
