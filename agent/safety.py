@@ -439,8 +439,8 @@ class SafetyMonitor:
         self._parts = (
             f"halted edge {longest:.1f} m, deviations {mine[2]:.1f} + {theirs[2]:.1f} m "
             f"(off the plan {mine[3]:.1f} / {theirs[3]:.1f} m, velocity mismatches "
-            f"{mine[4]:.1f} / {theirs[4]:.1f} m/s, time shifts {shifts[0]:.2f} / {shifts[1]:.2f} s, "
-            f"reports {own_age_s:.2f} / {now - t_rep:.2f} s old)"
+            f"{mine[4]:.1f} / {theirs[4]:.1f} m/s, time shifts {shifts[0]:.2f} / "
+            f"{shifts[1]:.2f} s, reports {own_age_s:.2f} / {now - t_rep:.2f} s old)"
         )
         return longest + between + mine[2] + theirs[2]
 
