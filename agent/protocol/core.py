@@ -168,7 +168,7 @@ class SwarmProtocol(Inputs):
         return out
 
     def _fault_cleared(self, now: float) -> list[Action]:
-        """A fault hold ends by itself once everyone is heard, settled and within range."""
+        """A fault hold ends by itself once everyone is heard, settled, at rest and in range."""
         tm = self.cfg.timing
         if self.gone or not self.link_ok or now - self.fault_at < tm.fault_clear_s:
             return []
@@ -181,6 +181,12 @@ class SwarmProtocol(Inputs):
                 return []
             if st.phase in _UNSETTLED:
                 return []
+            if math.hypot(st.vx, st.vy) > tm.rest_speed_m_s:
+                return []  # still halting (see below)
+        if math.hypot(*self.velocity) > tm.rest_speed_m_s:
+            # the resumption plan starts everyone where they are, at rest: flown while the
+            # swarm still halts, every autopilot stops dead and overshoots by v^2 / 2a
+            return []
         return self.resume(now, auto=True)
 
     def _alone(self, now: float) -> list[Action]:
