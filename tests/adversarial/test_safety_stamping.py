@@ -39,7 +39,7 @@ def test_a_fix_is_stamped_when_it_came_and_ages_while_the_telemetry_stops() -> N
                 assert fix is not None
                 ages.append(time.time() - fix[2])
                 time.sleep(0.05)
-            assert 0.0 <= min(ages) and max(ages) < 0.3, ages
+            assert min(ages) >= 0.0 and max(ages) < 0.3, ages
             fleet.inject(0, "link-loss", 2.0)
             t_lost = time.time()
             wait_until(lambda: time.time() - t_lost > 1.0, 5)
