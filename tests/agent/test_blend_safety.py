@@ -18,7 +18,8 @@ import pytest
 
 from agent.config import load
 from agent.messages import Decision
-from agent.protocol import Leg, SwarmProtocol
+from agent.node import watched_plans
+from agent.protocol import Leg
 from agent.safety import SafetyMonitor
 from experiments.scenario import generate
 from experiments.swarmfiles import write_swarm_files
@@ -33,25 +34,6 @@ PERIOD_S = 0.05
 STATE_PERIOD_S = 0.2
 LATENCY_S = 0.05
 EDGES = ((0, 1), (1, 2), (2, 3), (3, 4))
-
-
-def watched_plans(proto: SwarmProtocol, neighbors: list[int]) -> dict[int, Leg]:
-    """Each watched neighbour's leg of the committed motion, where either end blends.
-
-    (What the node would pass the monitor; the live agents do not pass it yet:
-    on the mock the plan bound still alarmed on sound blends, see docs/results.md.)
-    """
-    c = proto.committed
-    out: dict[int, Leg] = {}
-    for n in neighbors:
-        if n in c.dests and n in c.starts and (c.blend is None or n in c.blend.ids):
-            try:
-                leg = c.leg(n)
-            except KeyError:
-                continue
-            if leg.blending or proto.leg.blending:
-                out[n] = leg
-    return out
 
 
 def chain(spacing_m: float, heading: float, origin: Point = (0.0, 0.0)) -> dict[int, Point]:
@@ -167,15 +149,6 @@ def test_an_unsound_blend_alarms_before_the_edge_is_long() -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-@pytest.mark.xfail(
-    strict=True,
-    reason="known (issue 15): with the plan bound, 6 alarms remain (of 26), all at blend "
-    "windows' ends: "
-    "a hold halts on the blend's clock inside the window and on the straight profile after it, "
-    "so UAVs holding either side of the end stop apart (halted edges up to 69.2 m); halting on "
-    "the blend's clock after the window too removes them (0 alarms) but disagrees with the "
-    "coordinator's braked starts (Committed.braked), so it is not in",
-)
 def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
     """The demo's scenario through the protocol on ideal airframes, every edge watched."""
     sc = generate(10, 20, 1, size_m=500.0, mean_interval_s=3.0)
