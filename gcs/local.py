@@ -170,6 +170,22 @@ class GroundTruth(threading.Thread):
         return len(self.samples) / len(self.info.uavs) / span if span > 0 else 0.0
 
 
+def _terminate(procs: list[subprocess.Popen[bytes]], grace_s: float = 5.0) -> None:
+    """SIGTERM each process's group, then SIGKILL those still running after ``grace_s``."""
+    for p in procs:
+        if p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+    deadline = time.time() + grace_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.1, deadline - time.time()))
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
 class LocalSwarm:
     """Start the mock fleet and the agents for ``scenario``; stop them all on exit.
 
@@ -214,6 +230,8 @@ class LocalSwarm:
         self.workdir = workdir
         self.on_truth = on_truth
         self.procs: list[subprocess.Popen[bytes]] = []
+        self.mock: subprocess.Popen[bytes] | None = None
+        """The `tpmp sitl` process, once started."""
         self.agents: dict[int, subprocess.Popen[bytes]] = {}
         """UAV id -> the process running its agent (shared by a hosted group)."""
         self.logs: list[Path] = []
@@ -235,7 +253,7 @@ class LocalSwarm:
     def __enter__(self) -> LocalSwarm:
         f = self.files
         try:
-            self._spawn(
+            self.mock = self._spawn(
                 "sitl",
                 "sitl",
                 "--config",
@@ -267,19 +285,14 @@ class LocalSwarm:
         self.stop()
 
     def stop(self) -> None:
-        """SIGTERM every child's process group, SIGKILL what is left after 5 s."""
-        for p in self.procs:
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, signal.SIGTERM)
-        deadline = time.time() + 5
-        for p in self.procs:
-            try:
-                p.wait(timeout=max(0.1, deadline - time.time()))
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
+        """Stop the agents, then the mock: SIGTERM each child's process group, SIGKILL after 5 s.
+
+        The agents go first, while their autopilots still answer: each puts back the
+        parameters it changed on its way out, which against a stopped mock waits out the
+        parameter timeouts instead (about 3 s a swarm).
+        """
+        _terminate([p for p in self.procs if p is not self.mock])
+        _terminate([self.mock] if self.mock is not None else [])
         truth = getattr(self, "truth", None)
         if truth is not None:
             truth.stop()
