@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -11,12 +12,12 @@ from agent.config import load
 from agent.messages import Decision, Event, Message, Routes, TargetStatus, TargetSubmit
 from experiments.scenario import Scenario, UavSpec
 from gcs.local import LocalSwarm
-from gcs.session import GcsError, Session
+from gcs.session import GcsError, Session, SwarmInfo
 from gcs.view import TopologyTimeline
 from planner import Topology
 from tests.planner.swarms import random_swarm
 
-__all__ = ["Swarm", "small_swarm"]
+__all__ = ["OBSERVER_REDIAL", "Swarm", "observer_info", "small_swarm"]
 
 
 def small_swarm(k: int, seed: int) -> Scenario:
@@ -24,6 +25,23 @@ def small_swarm(k: int, seed: int) -> Scenario:
     topo, pos = random_swarm(k, seed, spread=0.85)
     uavs = tuple(UavSpec(u, round(pos[u][0], 2), round(pos[u][1], 2)) for u in topo.ids)
     return Scenario(50.0, 70.0, 8.0, uavs, topo.edges, ())
+
+
+OBSERVER_REDIAL = "#retry_period_init_ms=100;retry_period_max_ms=250"
+"""Zenoh endpoint options: redial an endpoint not yet listening every 0.1 to 0.25 s."""
+
+
+def observer_info(info: SwarmInfo) -> SwarmInfo:
+    """``info`` with the agents' endpoints redialled at :data:`OBSERVER_REDIAL`.
+
+    Zenoh backs off between dials of an endpoint that refuses (1, 2, then 4 s), so a
+    session opened before the agents listen reaches them seconds late, after their
+    first announcements. Only the observer's dialling changes: no agent, no setting.
+    """
+    agents = tuple(
+        e if e in info.zenoh.connect or "#" in e else e + OBSERVER_REDIAL for e in info.endpoints
+    )
+    return dataclasses.replace(info, endpoints=agents)
 
 
 class Swarm(LocalSwarm):
@@ -46,8 +64,15 @@ class Swarm(LocalSwarm):
         self.received_at: list[float] = []
 
     def __enter__(self) -> Swarm:
-        super().__enter__()
-        self.gcs = Session(self.info)
+        # The session listens before the agents start, and dials each until it answers: an
+        # agent announces some things once (``standby`` about 2 s after its start), which a
+        # session opened after them, or still backing off between dials, misses.
+        self.gcs = Session(observer_info(self.info))
+        try:
+            super().__enter__()
+        except BaseException:
+            self.gcs.close()
+            raise
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -19,7 +19,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.config import load
 from agent.messages import State
-from gcs.session import Session
 from sitl_mock import control_request
 
 from .swarm_proc import Swarm, small_swarm
@@ -51,12 +50,7 @@ def test_standby_until_gcs_command_takeoff_one_uav_then_all(tmp_path: Path) -> N
     sw.files.swarm.write_text(text.replace("autostart = true", "autostart = false"))
     sw.cfg = load(sw.files.swarm)
     assert not sw.cfg.autostart
-    # the ground station listens before the agents start: each announces standby once,
-    # about 2 s after its start, which a session opened after them can miss
-    early = Session(sw.info)
-    with sw:
-        sw.gcs.close()
-        sw.gcs = early
+    with sw:  # its session listens from before the agents start: none of the events is missed
         uavs = list(sw.cfg.topology.ids)
         sw.wait(lambda: all(phase(sw, u) == "standby" for u in uavs), 120, "all in standby")
         assert {e.uav for e in sw.events("standby")} == set(uavs), "announced as events"
