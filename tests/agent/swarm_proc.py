@@ -17,7 +17,18 @@ from gcs.view import TopologyTimeline
 from planner import Topology
 from tests.planner.swarms import random_swarm
 
-__all__ = ["OBSERVER_REDIAL", "Swarm", "observer_info", "small_swarm"]
+__all__ = ["FAST_CLIMB", "OBSERVER_REDIAL", "Swarm", "observer_info", "small_swarm"]
+
+FAST_CLIMB: dict[str, dict[str, float]] = {
+    "ardupilot": {"WPNAV_SPEED_UP": 800, "WPNAV_ACCEL_Z": 400},  # cm/s, cm/s²
+    "px4": {"MPC_Z_VEL_MAX_UP": 8.0, "MPC_ACC_UP_MAX": 8.0},  # m/s, m/s²
+}
+"""Climb limits for the mock vehicles of a test swarm: 8 m/s up, within each firmware's range.
+
+Take-off is not what these tests are about, and at the firmware defaults
+(2.5 m/s and 1 m/s² on ArduCopter, 3 m/s on PX4) the climb to the swarm's
+altitude is most of every swarm's start-up. Horizontal limits stay the defaults.
+"""
 
 
 def small_swarm(k: int, seed: int) -> Scenario:
@@ -54,9 +65,14 @@ class Swarm(LocalSwarm):
         *,
         flavour: str = "px4",
         reserves: tuple[UavSpec, ...] = (),
+        fast_climb: bool = True,
         **swarm: Any,
     ) -> None:
         super().__init__(scenario, tmp, flavour=flavour, reserves=reserves, **swarm)
+        if fast_climb:  # the mock's [params] table: each vehicle's parameters at boot
+            params = "".join(f"{k} = {v}\n" for k, v in FAST_CLIMB[flavour].items())
+            with self.files.sitl.open("a") as f:
+                f.write(f"\n[params]\n{params}")
         self.cfg = load(self.files.swarm)
         self.out: dict[int, float] = {}  # UAVs taken out on purpose, and when
         self.exits_ok: set[int] = set()  # agents that may exit
