@@ -17,7 +17,16 @@ from gcs.view import TopologyTimeline
 from planner import Topology
 from tests.planner.swarms import random_swarm
 
-__all__ = ["FAST_CLIMB", "OBSERVER_REDIAL", "Swarm", "observer_info", "small_swarm"]
+__all__ = [
+    "FAST_CLIMB",
+    "FAST_DESCENT",
+    "OBSERVER_REDIAL",
+    "Swarm",
+    "climb_fast",
+    "fast_vertical",
+    "observer_info",
+    "small_swarm",
+]
 
 FAST_CLIMB: dict[str, dict[str, float]] = {
     "ardupilot": {"WPNAV_SPEED_UP": 800, "WPNAV_ACCEL_Z": 400},  # cm/s, cm/s²
@@ -29,6 +38,27 @@ Take-off is not what these tests are about, and at the firmware defaults
 (2.5 m/s and 1 m/s² on ArduCopter, 3 m/s on PX4) the climb to the swarm's
 altitude is most of every swarm's start-up. Horizontal limits stay the defaults.
 """
+FAST_DESCENT: dict[str, dict[str, float]] = {
+    "ardupilot": {"WPNAV_SPEED_DN": 300, "LAND_SPEED": 200},  # cm/s
+    "px4": {"MPC_Z_VEL_MAX_DN": 3.0, "MPC_LAND_SPEED": 2.0},  # m/s
+}
+"""Descent limits for a test whose vehicle lands but is not about landing (2 m/s to touch-down).
+
+At the defaults the last 10 m take 20 s on ArduCopter (LAND_SPEED 0.5 m/s),
+14 s on PX4 (0.7 m/s).
+"""
+
+
+def climb_fast(sitl: Path, flavour: str) -> None:
+    """Give every vehicle of the fleet file ``sitl`` the :data:`FAST_CLIMB` limits at boot."""
+    params = "".join(f"{k} = {v}\n" for k, v in FAST_CLIMB[flavour].items())
+    with sitl.open("a") as f:  # the mock's [params] table: each vehicle's parameters at boot
+        f.write(f"\n[params]\n{params}")
+
+
+def fast_vertical(flavour: str) -> tuple[tuple[str, float], ...]:
+    """:data:`FAST_CLIMB` and :data:`FAST_DESCENT` for ``flavour``, as ``FleetConfig.params``."""
+    return (*FAST_CLIMB[flavour].items(), *FAST_DESCENT[flavour].items())
 
 
 def small_swarm(k: int, seed: int) -> Scenario:
@@ -69,10 +99,8 @@ class Swarm(LocalSwarm):
         **swarm: Any,
     ) -> None:
         super().__init__(scenario, tmp, flavour=flavour, reserves=reserves, **swarm)
-        if fast_climb:  # the mock's [params] table: each vehicle's parameters at boot
-            params = "".join(f"{k} = {v}\n" for k, v in FAST_CLIMB[flavour].items())
-            with self.files.sitl.open("a") as f:
-                f.write(f"\n[params]\n{params}")
+        if fast_climb:
+            climb_fast(self.files.sitl, flavour)
         self.cfg = load(self.files.swarm)
         self.out: dict[int, float] = {}  # UAVs taken out on purpose, and when
         self.exits_ok: set[int] = set()  # agents that may exit

@@ -17,6 +17,7 @@ from gcs.local import free_port_base
 from sitl_mock import Fleet, FleetConfig
 
 from .link_peer import Peer, wait_until
+from .swarm_proc import fast_vertical
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -158,7 +159,10 @@ def test_ardupilot_circle_fence_does_not_send_home_a_vehicle_inside_the_area() -
         "config/demo.toml",
         ["swarm.altitude_m=20.0", "swarm.v_max=12.0", "mavlink.startup_timeout_s=30"],
     )
-    with Fleet(FleetConfig(count=1, flavour="ardupilot", base_port=base, ekf_delay_s=0.5)):
+    # the 400 m is the point, not the climb to 20 m and the landing: 8 m/s up, 2 m/s down
+    fc = FleetConfig(count=1, flavour="ardupilot", base_port=base, ekf_delay_s=0.5,
+                     params=fast_vertical("ardupilot"))  # fmt: skip
+    with Fleet(fc):
         link = MavlinkLink(f"udpin://127.0.0.1:{base}", 1)
         flight = Flight(cfg, 0, link)
         try:

@@ -12,6 +12,8 @@ from agent.mavlink_link import MavlinkLink
 from gcs.local import free_port_base
 from sitl_mock import Fleet, FleetConfig
 
+from .swarm_proc import fast_vertical
+
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 CHANGED = ("MIS_TAKEOFF_ALT", "MPC_XY_VEL_MAX")
@@ -23,7 +25,9 @@ def test_px4_parameters_are_read_first_and_restored_on_landing() -> None:
         "config/demo.toml",
         ["swarm.altitude_m=6.0", "swarm.v_max=5.0", "mavlink.startup_timeout_s=30"],
     )
-    fleet_cfg = FleetConfig(count=1, flavour="px4", base_port=base, ekf_delay_s=0.5)
+    # the climb and the landing are not the point: 8 m/s up, 2 m/s down (none of CHANGED)
+    fleet_cfg = FleetConfig(count=1, flavour="px4", base_port=base, ekf_delay_s=0.5,
+                            params=fast_vertical("px4"))  # fmt: skip
     with Fleet(fleet_cfg):
         link = MavlinkLink(f"udpin://127.0.0.1:{base}", 1)
         flight = Flight(cfg, 0, link)

@@ -27,6 +27,7 @@ from planner.ulmc import Profile
 from sitl_mock import Fleet, FleetConfig, SigningConfig
 
 from .link_peer import wait_until
+from .swarm_proc import fast_vertical
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
@@ -58,7 +59,8 @@ def ours(fleet: Fleet, since_wall_s: float) -> list[str]:
 
 @pytest.fixture(params=["ardupilot", "px4"])
 def flying(request: pytest.FixtureRequest) -> Iterator[tuple[Fleet, Flight]]:
-    fc = fleet_config(request.param, ekf_delay_s=3.0)
+    # the climb to 6 m and the landing are not what these tests are about: 8 m/s up, 2 m/s down
+    fc = fleet_config(request.param, ekf_delay_s=3.0, params=fast_vertical(request.param))
     with Fleet(fc) as fleet:
         link = MavlinkLink(f"udpin://127.0.0.1:{fc.base_port}", 1)
         flight = Flight(config(), 0, link)
