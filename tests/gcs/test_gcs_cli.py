@@ -13,6 +13,7 @@ import pytest
 from experiments.scenario import Scenario, UavSpec
 from gcs.local import LocalSwarm
 from gcs.session import Session, SwarmInfo
+from tests.agent.swarm_proc import climb_fast
 from tests.conditions import wait_until
 from tests.planner.swarms import random_swarm
 
@@ -32,7 +33,9 @@ def four_uavs() -> Scenario:
 
 
 def test_gcs_commands_against_a_live_swarm(tmp_path: Path) -> None:
-    with LocalSwarm(four_uavs(), tmp_path / "swarm", area_half_m=300.0) as sw:
+    sw = LocalSwarm(four_uavs(), tmp_path / "swarm", area_half_m=300.0)
+    climb_fast(sw.files.sitl, "px4")  # the take-off is not the point
+    with sw:
         swarm = str(sw.files.swarm)
         info = SwarmInfo.load(swarm)
         with Session(info, connect_timeout_s=30) as s:

@@ -17,7 +17,7 @@ from gcs.cli import _console, _status_table
 from gcs.local import LocalSwarm
 from gcs.session import Session
 from gcs.view import SwarmView, snapshot
-from tests.agent.swarm_proc import small_swarm
+from tests.agent.swarm_proc import climb_fast, small_swarm
 
 
 def tpmp(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
@@ -69,7 +69,9 @@ def test_snapshot_fields() -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_status_json_and_plain_table_against_a_live_swarm(tmp_path: Path) -> None:
-    with LocalSwarm(small_swarm(3, 5), tmp_path / "swarm", area_half_m=300.0) as sw:
+    sw = LocalSwarm(small_swarm(3, 5), tmp_path / "swarm", area_half_m=300.0)
+    climb_fast(sw.files.sitl, "px4")  # the take-off is not the point
+    with sw:
         swarm = str(sw.files.swarm)
         with Session(sw.info, connect_timeout_s=30) as s:
             s.wait_for_swarm()

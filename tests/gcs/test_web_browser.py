@@ -38,7 +38,7 @@ from selenium.webdriver.common.by import By
 from agent.messages import State
 from gcs.local import LocalSwarm, free_port_base
 from gcs.session import Session
-from tests.agent.swarm_proc import small_swarm
+from tests.agent.swarm_proc import climb_fast, small_swarm
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
@@ -143,7 +143,9 @@ def log_texts(driver: webdriver.Chrome) -> list[str]:
 def test_the_operator_flies_the_swarm_from_the_browser(
     tmp_path: Path, browser: webdriver.Chrome
 ) -> None:
-    with LocalSwarm(small_swarm(3, 4), tmp_path / "swarm", area_half_m=250.0) as sw:
+    sw = LocalSwarm(small_swarm(3, 4), tmp_path / "swarm", area_half_m=250.0)
+    climb_fast(sw.files.sitl, "px4")  # the take-off is not the point
+    with sw:
         swarm = str(sw.files.swarm)
         with Session(sw.info, connect_timeout_s=30) as s:
             s.wait_for_swarm()
