@@ -57,10 +57,10 @@ def ours(fleet: Fleet, since_wall_s: float) -> list[str]:
     ]
 
 
-@pytest.fixture(params=["ardupilot", "px4"])
-def flying(request: pytest.FixtureRequest) -> Iterator[tuple[Fleet, Flight]]:
+def fly(flavour: str, ekf_delay_s: float) -> Iterator[tuple[Fleet, Flight]]:
+    """A mock vehicle of ``flavour`` and a Flight started on it, in formation."""
     # the climb to 6 m and the landing are not what these tests are about: 8 m/s up, 2 m/s down
-    fc = fleet_config(request.param, ekf_delay_s=3.0, params=fast_vertical(request.param))
+    fc = fleet_config(flavour, ekf_delay_s=ekf_delay_s, params=fast_vertical(flavour))
     with Fleet(fc) as fleet:
         link = MavlinkLink(f"udpin://127.0.0.1:{fc.base_port}", 1)
         flight = Flight(config(), 0, link)
@@ -71,6 +71,18 @@ def flying(request: pytest.FixtureRequest) -> Iterator[tuple[Fleet, Flight]]:
         finally:
             flight.close()
             link.close()
+
+
+@pytest.fixture(params=["ardupilot", "px4"])
+def flying(request: pytest.FixtureRequest) -> Iterator[tuple[Fleet, Flight]]:
+    """Started 3 s before the fix: the agent waits it out, then flies to its formation."""
+    yield from fly(request.param, 3.0)
+
+
+@pytest.fixture(params=["ardupilot", "px4"])
+def flying_soon(request: pytest.FixtureRequest) -> Iterator[tuple[Fleet, Flight]]:
+    """Started with the fix 0.5 s away, for tests about what happens in flight."""
+    yield from fly(request.param, 0.5)
 
 
 def operator(fleet: Fleet, custom_mode: int) -> None:
@@ -116,8 +128,8 @@ def test_startup_before_the_fix_then_a_take_over_by_the_operator(
     assert beats, "still a polite companion"
 
 
-def test_the_setpoint_thread_survives_a_bad_leg(flying: tuple[Fleet, Flight]) -> None:
-    fleet, flight = flying
+def test_the_setpoint_thread_survives_a_bad_leg(flying_soon: tuple[Fleet, Flight]) -> None:
+    fleet, flight = flying_soon
     here = flight.local()
     assert here is not None
     flight.fly(Leg(here, (math.nan, 0.0), Profile(flight.clock(), 10.0, 2.0, 1.0)))
@@ -130,9 +142,9 @@ def test_the_setpoint_thread_survives_a_bad_leg(flying: tuple[Fleet, Flight]) ->
 
 
 def test_a_reboot_in_flight_is_noticed_and_the_vehicle_left(
-    flying: tuple[Fleet, Flight],
+    flying_soon: tuple[Fleet, Flight],
 ) -> None:
-    fleet, flight = flying
+    fleet, flight = flying_soon
     link = flight.link
     assert link.streams is not None
     restarts = link.streams.restarts
