@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -11,12 +12,53 @@ from agent.config import load
 from agent.messages import Decision, Event, Message, Routes, TargetStatus, TargetSubmit
 from experiments.scenario import Scenario, UavSpec
 from gcs.local import LocalSwarm
-from gcs.session import GcsError, Session
+from gcs.session import GcsError, Session, SwarmInfo
 from gcs.view import TopologyTimeline
 from planner import Topology
 from tests.planner.swarms import random_swarm
 
-__all__ = ["Swarm", "small_swarm"]
+__all__ = [
+    "FAST_CLIMB",
+    "FAST_DESCENT",
+    "OBSERVER_REDIAL",
+    "Swarm",
+    "climb_fast",
+    "fast_vertical",
+    "observer_info",
+    "small_swarm",
+]
+
+FAST_CLIMB: dict[str, dict[str, float]] = {
+    "ardupilot": {"WPNAV_SPEED_UP": 800, "WPNAV_ACCEL_Z": 400},  # cm/s, cm/s²
+    "px4": {"MPC_Z_VEL_MAX_UP": 8.0, "MPC_ACC_UP_MAX": 8.0},  # m/s, m/s²
+}
+"""Climb limits for the mock vehicles of a test swarm: 8 m/s up, within each firmware's range.
+
+Take-off is not what these tests are about, and at the firmware defaults
+(2.5 m/s and 1 m/s² on ArduCopter, 3 m/s on PX4) the climb to the swarm's
+altitude is most of every swarm's start-up. Horizontal limits stay the defaults.
+"""
+FAST_DESCENT: dict[str, dict[str, float]] = {
+    "ardupilot": {"WPNAV_SPEED_DN": 300, "LAND_SPEED": 200},  # cm/s
+    "px4": {"MPC_Z_VEL_MAX_DN": 3.0, "MPC_LAND_SPEED": 2.0},  # m/s
+}
+"""Descent limits for a test whose vehicle lands but is not about landing (2 m/s to touch-down).
+
+At the defaults the last 10 m take 20 s on ArduCopter (LAND_SPEED 0.5 m/s),
+14 s on PX4 (0.7 m/s).
+"""
+
+
+def climb_fast(sitl: Path, flavour: str) -> None:
+    """Give every vehicle of the fleet file ``sitl`` the :data:`FAST_CLIMB` limits at boot."""
+    params = "".join(f"{k} = {v}\n" for k, v in FAST_CLIMB[flavour].items())
+    with sitl.open("a") as f:  # the mock's [params] table: each vehicle's parameters at boot
+        f.write(f"\n[params]\n{params}")
+
+
+def fast_vertical(flavour: str) -> tuple[tuple[str, float], ...]:
+    """:data:`FAST_CLIMB` and :data:`FAST_DESCENT` for ``flavour``, as ``FleetConfig.params``."""
+    return (*FAST_CLIMB[flavour].items(), *FAST_DESCENT[flavour].items())
 
 
 def small_swarm(k: int, seed: int) -> Scenario:
@@ -24,6 +66,23 @@ def small_swarm(k: int, seed: int) -> Scenario:
     topo, pos = random_swarm(k, seed, spread=0.85)
     uavs = tuple(UavSpec(u, round(pos[u][0], 2), round(pos[u][1], 2)) for u in topo.ids)
     return Scenario(50.0, 70.0, 8.0, uavs, topo.edges, ())
+
+
+OBSERVER_REDIAL = "#retry_period_init_ms=100;retry_period_max_ms=250"
+"""Zenoh endpoint options: redial an endpoint not yet listening every 0.1 to 0.25 s."""
+
+
+def observer_info(info: SwarmInfo) -> SwarmInfo:
+    """``info`` with the agents' endpoints redialled at :data:`OBSERVER_REDIAL`.
+
+    Zenoh backs off between dials of an endpoint that refuses (1, 2, then 4 s), so a
+    session opened before the agents listen reaches them seconds late, after their
+    first announcements. Only the observer's dialling changes: no agent, no setting.
+    """
+    agents = tuple(
+        e if e in info.zenoh.connect or "#" in e else e + OBSERVER_REDIAL for e in info.endpoints
+    )
+    return dataclasses.replace(info, endpoints=agents)
 
 
 class Swarm(LocalSwarm):
@@ -36,9 +95,12 @@ class Swarm(LocalSwarm):
         *,
         flavour: str = "px4",
         reserves: tuple[UavSpec, ...] = (),
+        fast_climb: bool = True,
         **swarm: Any,
     ) -> None:
         super().__init__(scenario, tmp, flavour=flavour, reserves=reserves, **swarm)
+        if fast_climb:
+            climb_fast(self.files.sitl, flavour)
         self.cfg = load(self.files.swarm)
         self.out: dict[int, float] = {}  # UAVs taken out on purpose, and when
         self.exits_ok: set[int] = set()  # agents that may exit
@@ -46,8 +108,15 @@ class Swarm(LocalSwarm):
         self.received_at: list[float] = []
 
     def __enter__(self) -> Swarm:
-        super().__enter__()
-        self.gcs = Session(self.info)
+        # The session listens before the agents start, and dials each until it answers: an
+        # agent announces some things once (``standby`` about 2 s after its start), which a
+        # session opened after them, or still backing off between dials, misses.
+        self.gcs = Session(observer_info(self.info))
+        try:
+            super().__enter__()
+        except BaseException:
+            self.gcs.close()
+            raise
         return self
 
     def __exit__(self, *exc: object) -> None:
