@@ -7,14 +7,19 @@ Learned from the autopilot's HEARTBEAT (``autopilot`` field).
 
 from __future__ import annotations
 
+import logging
 from typing import TYPE_CHECKING, ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from agent.errors import LinkError
 
 if TYPE_CHECKING:
     from agent.mavlink_link import MavlinkLink
 
 __all__ = ["ArduPilot", "Autopilot", "Px4", "ardupilot_fence_type", "flavour_for"]
+
+log = logging.getLogger("tpmp.mavlink")
 
 _PX4_AUTO = 4
 
@@ -59,6 +64,8 @@ class Autopilot:
     """Integer parameters packed bytewise into PARAM_VALUE's float (PX4), not cast (ArduPilot)."""
     params_changed: ClassVar[tuple[str, ...]] = ()
     """Parameters this flavour sets (read first, restored when the agent is done)."""
+    setpoint_timeout_param: ClassVar[str]
+    """The parameter bounding how long the vehicle follows a setpoint stream that stopped."""
 
     def mode_name(self, custom_mode: int) -> str:
         """Human name of a heartbeat's custom_mode."""
@@ -83,6 +90,23 @@ class Autopilot:
     def allow_speed(self, link: MavlinkLink, speed: float) -> None:
         """Let the setpoint mode fly at least ``speed`` m/s horizontally."""
         raise NotImplementedError
+
+    def bound_setpoint_loss(self, link: MavlinkLink, timeout_s: float) -> None:
+        """Make the vehicle stop following its last setpoint ``timeout_s`` after the stream stops.
+
+        Without it a vehicle whose companion link fails mid-leg flies on for the
+        firmware's default (3 s on ArduCopter) while the swarm already brakes.
+        The parameter goes through :class:`~agent.params.ParamGuard` (restored
+        when the agent is done); it is only ever lowered. An autopilot without
+        the parameter (old firmware) is flown as it is, with a warning.
+        """
+        name = self.setpoint_timeout_param
+        try:
+            if link.get_param(name) > timeout_s:
+                link.params.set(name, timeout_s)
+        except LinkError as e:
+            log.warning("%s not lowered to %.2f s (%s): a link gap mid-leg may stretch edges",
+                        name, timeout_s, e)  # fmt: skip
 
     def enable_fence(self, link: MavlinkLink, alt_m: float, reach_m: float) -> None:
         """Turn the uploaded fence on (its breach action is the autopilot's failsafe).
@@ -119,6 +143,8 @@ class ArduPilot(Autopilot):
     land_mode = 9
     failsafe_modes = frozenset({6, 9, 17, 21})  # RTL, LAND, BRAKE, SMART_RTL
     estimator_msg = mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT
+    setpoint_timeout_param = "GUID_TIMEOUT"  # then it drops the velocity and brakes
+    params_changed = ("GUID_TIMEOUT", "FENCE_TYPE", "FENCE_ENABLE")
 
     def takeoff(self, link: MavlinkLink, alt_m: float, timeout_s: float) -> None:
         """GUIDED, arm (retrying while the EKF settles), NAV_TAKEOFF with param7 = altitude."""
@@ -177,7 +203,8 @@ class Px4(Autopilot):
     }
     failsafe_modes = frozenset({_px4(_PX4_AUTO, 5), _px4(_PX4_AUTO, 6)})
     estimator_msg = mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS
-    params_changed = ("MIS_TAKEOFF_ALT", "MPC_XY_VEL_MAX", "GF_ACTION")
+    setpoint_timeout_param = "COM_OF_LOSS_T"  # then its offboard-loss failsafe (a take-over)
+    params_changed = ("MIS_TAKEOFF_ALT", "MPC_XY_VEL_MAX", "GF_ACTION", "COM_OF_LOSS_T")
     param_bytewise = True
 
     def takeoff_modes(self) -> frozenset[int]:

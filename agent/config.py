@@ -15,7 +15,7 @@ import math
 import stat
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -121,6 +121,9 @@ class LinkConfig:
     """Start-up progress lines come this often."""
     position_hz: float = 10.0
     """GLOBAL_POSITION_INT rate asked of the autopilot."""
+    position_silence_s: float = 0.5
+    """No position report for this long counts as a lost link: the swarm holds. The autopilot
+    is set to stop following a stopped setpoint stream :data:`SETPOINT_LOSS_MARGIN_S` later."""
     clock_limit_s: float = 0.5
     """The agent refuses to depart when its clock is further than this from the autopilot's
     GPS time (ULMC departs on wall-clock time)."""
@@ -134,6 +137,14 @@ class LinkConfig:
     tlog: str | None = None
     """Record the MAVLink traffic to this .tlog file (``tpmp agent --tlog PATH``)."""
 
+
+SETPOINT_LOSS_MARGIN_S = 0.3
+"""GUID_TIMEOUT / COM_OF_LOSS_T is ``position_silence_s`` plus this: the swarm's hold
+(the alarm's latency and one tick) starts before the cut-off vehicle stops."""
+POSITION_SILENCE_MIN_PERIODS = 3.0
+"""``position_silence_s`` spans at least this many position periods (one lost report is no gap)."""
+POSITION_SILENCE_MAX_S = 3.0
+"""Longest ``position_silence_s``: the heartbeat's own timeout (3 s) sees a longer gap first."""
 
 SUMMARY_PERIOD_MAX_S = 5.0
 """Longest summary period: summaries confirm leaves, bring members back and clear fault holds."""
@@ -162,8 +173,9 @@ class Timing:
     """A UAV within this of its destination counts as arrived."""
     rest_speed_m_s: float = 0.5
     """Below this speed a UAV counts as standing still (topology changes wait for it)."""
-    autopilot_fail_s: float = 3.0
-    """An autopilot silent this long counts as failed: the UAV leaves the swarm."""
+    autopilot_fail_s: float = 6.0
+    """An autopilot silent this long, from its last position report, counts as failed: the
+    UAV leaves the swarm. The swarm holds from ``[mavlink] position_silence_s`` on."""
     leave_timeout_s: float = 10.0
     """A leaving UAV waits this long for the swarm's recovery decision, then goes anyway."""
     neighbor_timeout_s: float = 1.0
@@ -415,6 +427,12 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
         )
 
     link = _link(_get(data, "mavlink", "config", dict, {}))
+    if timing.autopilot_fail_s <= link.position_silence_s:
+        raise ConfigError(
+            f"timing.autopilot_fail_s ({timing.autopilot_fail_s:g} s) must exceed "
+            f"mavlink.position_silence_s ({link.position_silence_s:g} s): a gap is seen "
+            "before it is called a failure"
+        )
     uavs = []
     for i, u in enumerate(_get(data, "uav", "config", list)):
         where = f"uav[{i}]"
@@ -570,7 +588,15 @@ def _link(m: Mapping[str, Any]) -> LinkConfig:
     )
     if link.position_hz > 50:
         raise ConfigError("mavlink.position_hz: at most 50 Hz")
-    return link
+    silence = _num(m, "position_silence_s", "mavlink", d.position_silence_s, positive=True)
+    shortest = POSITION_SILENCE_MIN_PERIODS / link.position_hz
+    if not shortest <= silence <= POSITION_SILENCE_MAX_S:
+        raise ConfigError(
+            f"mavlink.position_silence_s: {silence:g} s is outside [{shortest:g}, "
+            f"{POSITION_SILENCE_MAX_S:g}] s ({POSITION_SILENCE_MIN_PERIODS:g} position periods "
+            "at position_hz up to the heartbeat timeout)"
+        )
+    return replace(link, position_silence_s=silence)
 
 
 def parse_zenoh(

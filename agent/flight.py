@@ -35,7 +35,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.config import SwarmConfig
+from agent.config import SETPOINT_LOSS_MARGIN_S, SwarmConfig
 from agent.errors import LinkError
 from agent.fence import install_fence, remove_fence
 from agent.geo import to_geo, to_local
@@ -280,6 +280,8 @@ class Flight:
         fl = link.flavour
         assert fl is not None
         watch.expect(fl.takeoff_modes())
+        lc = self.cfg.link  # a vehicle cut off from us stops about when the swarm holds
+        fl.bound_setpoint_loss(link, lc.position_silence_s + SETPOINT_LOSS_MARGIN_S)
         t = link.telemetry
         if not (t.armed and t.alt_rel > 0.8 * self.alt_m):
             fl.takeoff(link, self.alt_m, timeout_s)

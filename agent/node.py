@@ -233,9 +233,10 @@ class Node:
                 here[0], here[1], now, tel.ve, tel.vn, battery=tel.battery, armed=tel.armed
             )
         out += proto.clock(now, *flight.clock_ok())
-        ok = link.alive()
+        silent_s = link.clock() - tel.position_t if tel.position_t > 0 else 0.0
+        ok = link.alive() and silent_s <= self.cfg.link.position_silence_s
         if ok != self._link_was_ok and tel.heartbeat_t > 0:
-            out += proto.link_lost(now) if not ok else proto.link_restored(now)
+            out += proto.link_lost(now, silent_s) if not ok else proto.link_restored(now)
             self._link_was_ok = ok
         if flight.fence.startswith("refused") and not self._fence_told:
             self._fence_told = True  # a refused geofence is reported, never fatal

@@ -138,15 +138,19 @@ class Inputs(Inbox):
                 out.append(Publish(InView(target_id=t.id, uav=self.me, t=now, x=x, y=y)))
         return out
 
-    def link_lost(self, now: float) -> list[Action]:
-        """The autopilot link is gone: stop planning and tell the swarm."""
+    def link_lost(self, now: float, silent_s: float = 0.0) -> list[Action]:
+        """The autopilot link is gone, its last report ``silent_s`` ago: stop planning, tell all.
+
+        ``autopilot_fail_s`` counts from that last report, not from when the gap was seen.
+        """
         self.link_ok = False
-        self.link_lost_since = now
+        self.link_lost_since = now - max(0.0, silent_s)
         if self.st.can(Input.LINK_LOST):
             self.st.apply(Input.LINK_LOST)
         out: list[Action] = [Publish(Alarm(t=now, uav=self.me, kind="link_lost"))]
         out += [Hold("autopilot link lost")]
-        out += self.event(now, "link_lost", "autopilot link lost; not planning", "error")
+        why = f"no position report for {silent_s:.1f} s" if silent_s > 0 else "no heartbeat"
+        out += self.event(now, "link_lost", f"autopilot link lost ({why}); not planning", "error")
         return self._loopback(out, now)
 
     def link_restored(self, now: float) -> list[Action]:

@@ -104,3 +104,26 @@ def test_agent_cli_refuses_a_bad_config(tmp_path: Path) -> None:
     )
     assert r.returncode == 2
     assert "disconnected" in r.stderr or "a tree needs" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["mavlink.position_silence_s=0.2"], r"position_silence_s: 0\.2 s is outside \[0\.3, 3\]"),
+        (["mavlink.position_silence_s=4"], r"outside \[0\.3, 3\] s"),
+        (["mavlink.position_hz=2"], r"0\.5 s is outside \[1\.5, 3\]"),
+        (["mavlink.position_silence_s=nan"], r"position_silence_s"),
+        (["timing.autopilot_fail_s=0.5"], r"autopilot_fail_s \(0\.5 s\) must exceed"),
+    ],
+)
+def test_the_link_gap_settings_are_bounded(overrides: list[str], message: str) -> None:
+    """A gap is a few missed position reports, shorter than a failure."""
+    with pytest.raises(ConfigError, match=message):
+        load(DEMO, overrides)
+
+
+def test_the_link_gap_settings_default_and_override() -> None:
+    cfg = load(DEMO)
+    assert (cfg.link.position_silence_s, cfg.timing.autopilot_fail_s) == (0.5, 6.0)
+    cfg = load(DEMO, ["mavlink.position_silence_s=1.0", "mavlink.position_hz=5"])
+    assert cfg.link.position_silence_s == 1.0

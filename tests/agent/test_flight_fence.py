@@ -9,7 +9,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.config import load
+from agent.config import SETPOINT_LOSS_MARGIN_S, load
 from agent.flight import Flight
 from agent.geo import to_geo
 from agent.mavlink_link import MavlinkLink
@@ -166,8 +166,11 @@ def test_ardupilot_circle_fence_does_not_send_home_a_vehicle_inside_the_area() -
             assert flight.failed is None and flight.fence == "enabled", flight.fence
             # Default 7 (ceiling 100 m, circle 300 m, polygon): 20 m keeps the ceiling.
             assert link.get_param("FENCE_TYPE") == 5
+            guided_timeout = link.get_param("GUID_TIMEOUT")
             flight.launch(60)
             assert flight.ready.is_set(), flight.failed
+            bound = cfg.link.position_silence_s + SETPOINT_LOSS_MARGIN_S
+            assert link.get_param("GUID_TIMEOUT") == pytest.approx(bound), "cut off, it stops"
             home = flight.local()
             assert home is not None
             goal = (home[0] + (400.0 if home[0] <= 0 else -400.0), home[1])
@@ -178,6 +181,7 @@ def test_ardupilot_circle_fence_does_not_send_home_a_vehicle_inside_the_area() -
             assert flight.in_setpoint_mode(), link.telemetry.custom_mode
             flight.land()
             assert link.get_param("FENCE_TYPE") == 5, "held: the fence is up while it lands"
+            assert link.get_param("GUID_TIMEOUT") == guided_timeout, "the owner's, on landing"
             wait_until(lambda: not link.telemetry.armed, 120, "landed and disarmed")
             flight.close()
             assert link.get_param("FENCE_TYPE") == 7, "the owner's FENCE_TYPE is back"

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from agent.config import load
+from agent.config import SETPOINT_LOSS_MARGIN_S, load
 from agent.flight import Flight
 from agent.mavlink_link import MavlinkLink
 from gcs.local import free_port_base
@@ -14,7 +14,7 @@ from sitl_mock import Fleet, FleetConfig
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
-CHANGED = ("MIS_TAKEOFF_ALT", "MPC_XY_VEL_MAX")
+CHANGED = ("MIS_TAKEOFF_ALT", "MPC_XY_VEL_MAX", "COM_OF_LOSS_T")
 
 
 def test_px4_parameters_are_read_first_and_restored_on_landing() -> None:
@@ -38,6 +38,8 @@ def test_px4_parameters_are_read_first_and_restored_on_landing() -> None:
             during = {n: link.get_param(n) for n in (*CHANGED, "GF_ACTION")}
             assert during["MIS_TAKEOFF_ALT"] == pytest.approx(6.0)
             assert during["MPC_XY_VEL_MAX"] == pytest.approx(cfg.v_max * 1.5)
+            bound = cfg.link.position_silence_s + SETPOINT_LOSS_MARGIN_S
+            assert during["COM_OF_LOSS_T"] == pytest.approx(bound), "cut off, it stops"
             assert all(during[n] != before[n] for n in CHANGED), (before, during)
             assert set(link.params.saved) >= set(CHANGED)
             assert during["GF_ACTION"] == 3

@@ -7,6 +7,7 @@ import struct
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from agent.autopilots import ArduPilot, Px4
 from agent.commands import decode_param, encode_param
 from agent.errors import LinkError
 from agent.mavlink_link import MavlinkLink
@@ -48,6 +49,47 @@ def test_a_refused_parameter_value_is_an_error_not_a_silent_success() -> None:
         assert peer.params["FENCE_TYPE"] == 4
         with pytest.raises(LinkError, match=r"refused FENCE_RADIUS = 50 \(it stays 300"):
             link.set_param("FENCE_RADIUS", 50)
+    finally:
+        link.close()
+        peer.close()
+
+
+def test_the_setpoint_loss_timeout_is_only_lowered_and_remembered() -> None:
+    """GUID_TIMEOUT down to the bound (restored later); an owner's lower value stays."""
+    port = free_port_base(1)
+    link = MavlinkLink(f"udpin://127.0.0.1:{port}", 1)
+    peer = Peer(agent_port=port)
+    peer.params["GUID_TIMEOUT"] = 3.0
+    try:
+        wait_until(lambda: link.flavour is not None, 5, "heartbeat")
+        ArduPilot().bound_setpoint_loss(link, 0.8)
+        assert peer.params["GUID_TIMEOUT"] == pytest.approx(0.8)
+        assert link.params.saved == {"GUID_TIMEOUT": 3.0}, "the owner's value, for the restore"
+        assert link.params.restore() == []
+        assert peer.params["GUID_TIMEOUT"] == 3.0
+        peer.params["GUID_TIMEOUT"] = 0.5
+        ArduPilot().bound_setpoint_loss(link, 0.8)
+        assert peer.params["GUID_TIMEOUT"] == 0.5, "never raised"
+        assert link.params.saved == {}
+    finally:
+        link.close()
+        peer.close()
+
+
+def test_firmware_without_the_timeout_parameter_is_flown_with_a_warning(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Old firmware is silent on an unknown parameter: a warning, no failure, nothing saved."""
+    port = free_port_base(1)
+    link = MavlinkLink(f"udpin://127.0.0.1:{port}", 1)
+    peer = Peer(agent_port=port)
+    assert "COM_OF_LOSS_T" not in peer.params
+    try:
+        wait_until(lambda: link.flavour is not None, 5, "heartbeat")
+        with caplog.at_level("WARNING", logger="tpmp.mavlink"):
+            Px4().bound_setpoint_loss(link, 0.8)
+        assert "COM_OF_LOSS_T not lowered to 0.80 s" in caplog.text
+        assert link.params.saved == {}
     finally:
         link.close()
         peer.close()
