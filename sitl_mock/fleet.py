@@ -40,7 +40,7 @@ from sitl_mock.control import ControlServer
 from sitl_mock.endpoint import Endpoint
 from sitl_mock.geo import GeoPoint, geo_from_ned
 from sitl_mock.params import ParamTable
-from sitl_mock.protocol import VehicleProtocol
+from sitl_mock.protocol import OBSERVER, VehicleProtocol
 from sitl_mock.record import Received, ReceivedRecord, describe
 from sitl_mock.states import Fault
 from sitl_mock.telemetry import default_rates_hz
@@ -449,3 +449,5 @@ class Fleet:
         out = slot.protocol.tick()
         if out and vehicle.link_up() and now >= slot.silent_until:
             slot.endpoint.broadcast(out, wall)
+        elif OBSERVER in out:  # the ground-truth tap is no link: a link fault hides no truth
+            slot.endpoint.broadcast({OBSERVER: out[OBSERVER]}, wall)

@@ -92,21 +92,28 @@ def test_killed_vehicle_heartbeat_stops_others_continue() -> None:
 
 @pytest.mark.timeout(60)
 def test_link_loss_silences_the_vehicle_for_its_duration() -> None:
-    base = free_port_base(1)
-    with Fleet(FleetConfig(count=1, base_port=base, ekf_delay_s=0.0, speedup=2.0)) as fleet:
+    """Nothing either way on the link; the ground-truth tap (observer) is no link and goes on."""
+    base = free_port_base(2)
+    cfg = FleetConfig(count=1, base_port=base, observer_base_port=base + 1, ekf_delay_s=0.0,
+                      speedup=2.0)  # fmt: skip
+    with Fleet(cfg) as fleet:
         c = Client(base)
+        truth = Client(base + 1, request_streams=False)
         try:
             fleet.inject(0, "link-loss", duration_s=4.0)  # sim seconds: 2 s of wall time
             time.sleep(0.1)
             c.drain()
+            truth.drain()
             c.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
             with pytest.raises(AssertionError):
                 c.wait(["HEARTBEAT", "COMMAND_ACK"], timeout_s=1.2)
+            truth.wait("GLOBAL_POSITION_INT", timeout_s=0.5)  # still in the gap
             c.wait("HEARTBEAT", timeout_s=5.0)
             assert not fleet.state(0).armed  # the command was lost with the link
             assert fleet.stats(0)["link_down_drop"] >= 1
         finally:
             c.close()
+            truth.close()
 
 
 @pytest.mark.timeout(90)
