@@ -102,8 +102,11 @@ class Autopilot:
         """
         name = self.setpoint_timeout_param
         try:
-            if link.get_param(name) > timeout_s:
+            before = link.get_param(name)
+            if before > timeout_s:
                 link.params.set(name, timeout_s)
+                log.info("%s lowered from %g to %.2f s (restored when the agent is done)",
+                         name, before, timeout_s)  # fmt: skip
         except LinkError as e:
             log.warning("%s not lowered to %.2f s (%s): a link gap mid-leg may stretch edges",
                         name, timeout_s, e)  # fmt: skip

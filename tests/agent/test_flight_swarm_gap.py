@@ -5,8 +5,7 @@ session. The highest-degree UAV's MAVLink link goes silent mid-leg. Its vehicle
 flies on along the last setpoint for GUID_TIMEOUT (lowered by the agent from
 ArduCopter's 3 s), then brakes; its agent sees the gap after
 ``position_silence_s`` of missing position reports, not the 3 s heartbeat
-timeout, and the swarm holds on the common halt at about the same time. On
-main before this, the same 5 s gap stretched an edge to 74–78 m (r_c 70 m).
+timeout, and the swarm holds on the common halt at about the same time.
 
 - A short gap (2 s): the agent resumes as a member, the target is covered.
 - A long gap (8 s, past ``autopilot_fail_s`` = 6 s from the last report):
@@ -83,7 +82,8 @@ def test_link_gaps_mid_plan_hold_in_time_a_short_one_resumes_a_long_one_leaves(
         assert note is not None and note.reason == "autopilot", note
         silent = note.t - t_gap
         print(f"long gap: left after {silent:.2f} s of silence")
-        assert silent >= sw.cfg.timing.autopilot_fail_s, "not before autopilot_fail_s"
+        period = 1.0 / sw.cfg.link.position_hz  # the last report came up to one before the gap
+        assert silent >= sw.cfg.timing.autopilot_fail_s - period, "not before autopilot_fail_s"
         d = recovered(sw, f"UAV {gapped} left", 90)
         assert gapped not in d.members and len(d.members) == 4, d.members
         sw.wait(lambda: tid in sw.statuses("covered"), 180, f"target {tid} covered by the four")
