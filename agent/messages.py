@@ -130,10 +130,14 @@ class State(_Msg, tag="state", frozen=True):
     covered: list[int] = []
     link_ok: bool = True
     coordinator: bool = False
+    clock_offset_s: float | None = None
+    """The autopilot's GPS time minus this computer's clock (None: not measured yet)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         _finite(self, t=self.t, battery=self.battery, x=self.x, y=self.y, alt=self.alt)
+        if self.clock_offset_s is not None:
+            _finite(self, clock_offset_s=self.clock_offset_s)
         _finite(self, vx=self.vx, vy=self.vy)
         _finite(self, dest_x=self.dest_x, dest_y=self.dest_y)
 
@@ -620,6 +624,9 @@ MAX_DURATION_S = 86400.0
 MAX_ALT_M = 10_000.0
 """Largest altitude magnitude a UAV may report."""
 
+MAX_CLOCK_OFFSET_S = MAX_TIME_S
+"""Farthest a computer's clock may be reported from GPS time (a clock never set is years off)."""
+
 MAX_TEXT = 2000
 """Longest free text (reasons, event texts); ids and names are much shorter."""
 
@@ -790,6 +797,8 @@ def _state(c: _Checker, m: State) -> None:
     c.count("epoch", m.epoch)
     c.count("version", m.version)
     c.length("covered", m.covered, c.b.max_targets)
+    if m.clock_offset_s is not None:
+        c.number("clock_offset_s", m.clock_offset_s, -MAX_CLOCK_OFFSET_S, MAX_CLOCK_OFFSET_S, " s")
 
 
 def _submit(c: _Checker, m: TargetSubmit) -> None:

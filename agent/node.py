@@ -293,6 +293,7 @@ class Node:
             alt=t.alt_rel if math.isfinite(t.alt_rel) else 0.0,
             vx=t.ve if math.isfinite(t.ve) else 0.0,
             vy=t.vn if math.isfinite(t.vn) else 0.0,
+            clock_offset_s=link.clock_offset_s,
         )
         bus.publish(state, summary=summary)
 

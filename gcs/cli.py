@@ -254,13 +254,14 @@ def _status_table(view: SwarmView, now: float) -> Table:
         "covered",
         "edges (m)",
         "heard",
+        "clock",
     ):
         tab.add_column(col)
     lengths = view.edge_lengths()
     for u in view.uavs:
         s = view.states.get(u)
         if s is None:
-            tab.add_row(str(u), "—", "", "", "", "", "", "", "", "never")
+            tab.add_row(str(u), "—", "", "", "", "", "", "", "", "never", "")
             continue
         edges = " ".join(
             f"{b if a == u else a}:{d:.0f}{'!' if d > view.r_c else ''}"
@@ -278,6 +279,7 @@ def _status_table(view: SwarmView, now: float) -> Table:
             ",".join(map(str, s.covered)) or "—",
             edges,
             f"{now - view.heard[u]:.1f} s ago",
+            f"{s.clock_offset_s:+.3f} s" if s.clock_offset_s is not None else "?",
         )
     return tab
 

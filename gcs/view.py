@@ -251,6 +251,9 @@ def snapshot(
                 "coordinator": s.coordinator,
                 "link_ok": s.link_ok,
                 "version": s.version,
+                "clock_offset_s": _num(s.clock_offset_s, 3)
+                if s.clock_offset_s is not None
+                else None,
             }
         )
     out_edges = []

@@ -237,8 +237,10 @@ class Inputs(Inbox):
         alt: float = 0.0,
         vx: float = 0.0,
         vy: float = 0.0,
+        clock_offset_s: float | None = None,
     ) -> State:
-        """This UAV's state message; the flight layer adds mode, armed, battery, altitude, speed."""
+        """This UAV's state message; the flight layer adds mode, armed, battery, altitude, speed
+        and the clock's offset from the autopilot's GPS time."""
         dest = self.committed.dests.get(self.me, self._join_aim or self.leg.dest)
         cov = coverage({self.me: self.position}, self.target_points(), self.cfg.r_s)[self.me]
         msg = State(
@@ -253,6 +255,7 @@ class Inputs(Inbox):
             version=self.version,
             covered=sorted(cov),
             link_ok=self.link_ok,
+            clock_offset_s=clock_offset_s,
             coordinator=self.is_coordinator,
             mode=mode,
             armed=armed,

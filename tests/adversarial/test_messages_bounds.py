@@ -48,6 +48,7 @@ def good() -> list[Message]:
     """One well-formed, plausible message of every type for the demo swarm."""
     return [
         State(uav=1, t=T, phase="ready", x=50.0, y=0.0, vx=8.0, covered=[1, 2]),
+        State(uav=2, t=T, phase="ready", clock_offset_s=-1.7e9),  # a clock never set: 1970
         TargetSubmit(x=100.0, y=100.0),
         TargetSubmit(lat=47.4, lon=8.5),
         SubmitReply(accepted=True, target_id=3, seq=1),
@@ -118,6 +119,7 @@ BAD: list[tuple[Message, str]] = [
     (State(uav=1, t=T, phase="x" * 1000), "State.phase: 1000 characters"),
     (State(uav=1, t=T, phase="ready", covered=list(range(5000))), "State.covered: 5000 items"),
     (State(uav=1, t=T, phase="ready", epoch=-1), "State.epoch"),
+    (State(uav=1, t=T, phase="ready", clock_offset_s=1e300), "State.clock_offset_s"),
     (TargetSubmit(x=1.0, y=2.0, target_id=-7), "TargetSubmit.target_id"),
     (TargetSubmit(x=1.0, y=2.0, source="s" * 100), "TargetSubmit.source"),
     (TargetStatus(target_id=3, status="accepted", t=T, x=650.0, y=0.0), "outside the area"),

@@ -30,7 +30,8 @@ def a_view() -> SwarmView:
     view = SwarmView((0, 1, 2), ((0, 1), (1, 2)), 70.0)
     t = time.time()
     view.add(t, State(uav=0, t=t, phase="ready", mode="OFFBOARD", battery=0.87, x=-123.45,
-                      y=456.78, vx=3.0, vy=0.0, dest_x=-200.5, dest_y=400.25))  # fmt: skip
+                      y=456.78, vx=3.0, vy=0.0, dest_x=-200.5, dest_y=400.25,
+                      clock_offset_s=-0.0123))  # fmt: skip
     view.add(t, State(uav=1, t=t, phase="moving", mode="OFFBOARD", x=-60.0, y=456.78))
     view.add(t, State(uav=2, t=t, phase="ready", mode="OFFBOARD", x=7.0, y=456.78))
     view.add(t, TargetStatus(target_id=4, status="waiting", t=t, x=1, y=2, reason="no root"))
@@ -48,6 +49,7 @@ def test_the_table_is_not_cut_when_stdout_is_not_a_terminal(
     assert "…" not in out
     assert " -123.5   456.8" in out and " -200.5   400.2" in out  # position, destination
     assert "0:63" in out and "2:67" in out  # UAV 1's edge lengths, whole
+    assert "-0.012 s" in out  # UAV 0's clock against its autopilot's GPS time; the others "?"
     assert max(len(line) for line in out.splitlines()) > 80  # wider than rich's fallback
 
 
@@ -58,6 +60,7 @@ def test_snapshot_fields() -> None:
     assert u0["id"] == 0 and u0["x"] == -123.45 and u0["battery"] == 0.87
     assert u0["heading_deg"] == 90.0  # flying east
     assert snap["uavs"][1]["battery"] is None  # not reported
+    assert u0["clock_offset_s"] == -0.012 and snap["uavs"][1]["clock_offset_s"] is None
     bands = {(e["a"], e["b"]): (e["length_m"], e["band"]) for e in snap["edges"]}
     assert bands == {(0, 1): (63.45, "ok"), (1, 2): (67.0, "amber")}
     assert snap["counts"] == {
@@ -93,6 +96,7 @@ def test_status_json_and_plain_table_against_a_live_swarm(tmp_path: Path) -> Non
         for u in snap["uavs"]:
             assert u["phase"] == "ready" and u["armed"] and u["heard_s_ago"] < 2
             assert math.dist((u["x"], u["y"]), truth[u["id"]]) < 3.0
+            assert abs(u["clock_offset_s"]) < 0.5, "measured and published (one host: ~0)"
         assert {(e["a"], e["b"]) for e in snap["edges"]} == set(sw.info.edges)
         assert all(e["band"] == "ok" and e["length_m"] < sw.info.r_c for e in snap["edges"])
 
@@ -116,7 +120,7 @@ def test_status_json_and_plain_table_against_a_live_swarm(tmp_path: Path) -> Non
             row = next(line for line in r.stdout.splitlines() if line.startswith(f"│ {u['id']} "))
             assert "ready" in row and "s ago" in row
             numbers = [float(v) for v in re.findall(r"-?\d+\.\d", row)]
-            assert len(numbers) == 5  # position, destination (x, y each) and heard
+            assert len(numbers) == 6  # position, destination (x, y each), heard and clock
             assert math.dist(numbers[:2], (u["x"], u["y"])) < 1.0
             assert re.search(r"│ (\d+:\d+ ?)+ +│", row)  # its edge lengths
 
