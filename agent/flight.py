@@ -67,9 +67,13 @@ class Flight:
         link: MavlinkLink,
         *,
         clock: Callable[[], float] = time.time,
+        join: bool = False,
     ) -> None:
         self.cfg = cfg
         self.me = me
+        self.join = join
+        """Joining a running swarm: after take-off it waits where it is, not at its configured
+        spot (the swarm may be far from there; the protocol flies it to the rendezvous)."""
         self.link = link
         self.clock = clock
         self.alt_m = cfg.altitude_of(me)
@@ -298,7 +302,7 @@ class Flight:
         watch.expect({fl.setpoint_mode})
         self._halt.wait(0.2)  # the first target after takeoff resets ArduCopter's speed: after it
         fl.allow_speed(link, self.cfg.v_max * SPEED_HEADROOM)
-        goal = self.cfg.formation[self.me]
+        goal = here if self.join else self.cfg.formation[self.me]
         d = math.dist(here, goal)
         if d > self.cfg.timing.arrival_tolerance_m:
             v = min(self.cfg.v_max, 5.0)

@@ -97,7 +97,7 @@ class Node:
             log.error("%s", e)
             bus.close()
             return 1
-        flight = Flight(self.cfg, self.me, link, clock=self.clock)
+        flight = Flight(self.cfg, self.me, link, clock=self.clock, join=self.join)
         try:
             return self._loop(bus, link, flight)
         finally:

@@ -311,8 +311,10 @@ class SwarmView:
         return min(self._live_members(), default=-1)
 
     def _live_members(self) -> list[int]:
-        """Members of Ẽ whose token we hear and that are not counted gone."""
-        return [u for u in self.topo.ids if u in self.alive and u not in self.gone]
+        """Members of Ẽ whose token we hear, not gone; us only as a member (a joiner's Ẽ is
+        still the configured one: it must not take itself for the coordinator)."""
+        return [u for u in self.topo.ids if u in self.alive and u not in self.gone
+                and (self.member or u != self.me)]  # fmt: skip
 
     def quorum(self) -> bool:
         """True while the members we hear (us included) outnumber those lost by their tokens alone.

@@ -10,7 +10,8 @@ timeout, and the swarm holds on the common halt at about the same time.
 - A short gap (2 s): the agent resumes as a member, the target is covered.
 - A long gap (8 s, past ``autopilot_fail_s`` = 6 s from the last report):
   the agent leaves with reason ``autopilot``, the swarm recovers around it and
-  covers the target.
+  covers the target. The UAV stays out once its link is back, until its agent
+  is restarted with ``--join``: then it joins again.
 
 Ground truth (the mock's true positions) keeps every edge in force within r_c.
 """
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.messages import Event, Leaving
+from agent.messages import Decision, Event, Leaving
 from sitl_mock import control_request
 
 from .swarm_proc import Swarm, small_swarm
@@ -87,4 +88,12 @@ def test_link_gaps_mid_plan_hold_in_time_a_short_one_resumes_a_long_one_leaves(
         d = recovered(sw, f"UAV {gapped} left", 90)
         assert gapped not in d.members and len(d.members) == 4, d.members
         sw.wait(lambda: tid in sw.statuses("covered"), 180, f"target {tid} covered by the four")
+
+        # -- back only by --join: the link is back, yet the UAV stays out until restarted so
+        members = [m.members for m in sw.received if isinstance(m, Decision) and m.members]
+        assert gapped not in members[-1], "it did not rejoin by itself"
+        sw.kill_agent(gapped)
+        sw.start_agent(gapped, join=True)
+        joined = recovered(sw, f"UAV {gapped} joined", 180)
+        assert gapped in joined.members and len(joined.members) == 5, joined.members
         assert_ground_truth(sw)

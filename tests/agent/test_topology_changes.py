@@ -288,9 +288,12 @@ def test_the_coordinator_leaves_by_command_and_hands_over() -> None:
     h.run_until(lambda: tid in covered(h), 60)
 
 
-def test_a_uav_that_left_comes_back_with_join() -> None:
+@pytest.mark.parametrize("which", ["highest id", "lowest id (the coordinator's)"])
+def test_a_uav_that_left_comes_back_with_join(which: str) -> None:
+    """Also the lowest id: a joiner is no member, so it never takes itself for the coordinator
+    (it would refuse the real coordinator's decisions and never learn where the swarm is)."""
     h = flying(5, 13)
-    leaver = max(h.protos)
+    leaver = max(h.protos) if which == "highest id" else min(h.protos)
     for u in h.protos:
         h.handle(u, h.protos[u].receive(Command(cmd="leave", uav=leaver), h.now))
     h.run_until(lambda: leaver in h.departed, 30)
