@@ -35,7 +35,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.config import SwarmConfig
+from agent.config import SETPOINT_LOSS_MARGIN_S, SwarmConfig
 from agent.errors import LinkError
 from agent.fence import install_fence, remove_fence
 from agent.geo import to_geo, to_local
@@ -67,9 +67,13 @@ class Flight:
         link: MavlinkLink,
         *,
         clock: Callable[[], float] = time.time,
+        join: bool = False,
     ) -> None:
         self.cfg = cfg
         self.me = me
+        self.join = join
+        """Joining a running swarm: after take-off it waits where it is, not at its configured
+        spot (the swarm may be far from there; the protocol flies it to the rendezvous)."""
         self.link = link
         self.clock = clock
         self.alt_m = cfg.altitude_of(me)
@@ -295,6 +299,8 @@ class Flight:
         fl = link.flavour
         assert fl is not None
         watch.expect(fl.takeoff_modes())
+        lc = self.cfg.link  # a vehicle cut off from us stops about when the swarm holds
+        fl.bound_setpoint_loss(link, lc.position_silence_s + SETPOINT_LOSS_MARGIN_S)
         t = link.telemetry
         if not (t.armed and t.alt_rel > 0.8 * self.alt_m):
             fl.takeoff(link, self.alt_m, timeout_s)
@@ -311,7 +317,7 @@ class Flight:
         watch.expect({fl.setpoint_mode})
         self._halt.wait(0.2)  # the first target after takeoff resets ArduCopter's speed: after it
         fl.allow_speed(link, self.cfg.v_max * SPEED_HEADROOM)
-        goal = self.cfg.formation[self.me]
+        goal = here if self.join else self.cfg.formation[self.me]
         d = math.dist(here, goal)
         if d > self.cfg.timing.arrival_tolerance_m:
             v = min(self.cfg.v_max, 5.0)

@@ -123,7 +123,7 @@ class Node:
             log.error("%s", e)
             bus.close()
             return 1
-        flight = Flight(self.cfg, self.me, link, clock=self.clock)
+        flight = Flight(self.cfg, self.me, link, clock=self.clock, join=self.join)
         try:
             return self._loop(bus, link, flight)
         finally:
@@ -259,9 +259,10 @@ class Node:
             (x, y), (ve, vn), self._fix_t = fix
             proto.telemetry(x, y, now, ve, vn, battery=tel.battery, armed=tel.armed)
         out += proto.clock(now, *flight.clock_ok())
-        ok = link.alive()
+        silent_s = link.clock() - tel.position_t if tel.position_t > 0 else 0.0
+        ok = link.alive() and silent_s <= self.cfg.link.position_silence_s
         if ok != self._link_was_ok and tel.heartbeat_t > 0:
-            out += proto.link_lost(now) if not ok else proto.link_restored(now)
+            out += proto.link_lost(now, silent_s) if not ok else proto.link_restored(now)
             self._link_was_ok = ok
         if flight.fence.startswith("refused") and not self._fence_told:
             self._fence_told = True  # a refused geofence is reported, never fatal
@@ -324,6 +325,7 @@ class Node:
             alt=t.alt_rel if math.isfinite(t.alt_rel) else 0.0,
             vx=proto.velocity[0],
             vy=proto.velocity[1],
+            clock_offset_s=link.clock_offset_s,
         )
         bus.publish(state, summary=summary)
 

@@ -138,15 +138,19 @@ class Inputs(Inbox):
                 out.append(Publish(InView(target_id=t.id, uav=self.me, t=now, x=x, y=y)))
         return out
 
-    def link_lost(self, now: float) -> list[Action]:
-        """The autopilot link is gone: stop planning and tell the swarm."""
+    def link_lost(self, now: float, silent_s: float = 0.0) -> list[Action]:
+        """The autopilot link is gone, its last report ``silent_s`` ago: stop planning, tell all.
+
+        ``autopilot_fail_s`` counts from that last report, not from when the gap was seen.
+        """
         self.link_ok = False
-        self.link_lost_since = now
+        self.link_lost_since = now - max(0.0, silent_s)
         if self.st.can(Input.LINK_LOST):
             self.st.apply(Input.LINK_LOST)
         out: list[Action] = [Publish(Alarm(t=now, uav=self.me, kind="link_lost"))]
         out += [Hold("autopilot link lost")]
-        out += self.event(now, "link_lost", "autopilot link lost; not planning", "error")
+        why = f"no position report for {silent_s:.1f} s" if silent_s > 0 else "no heartbeat"
+        out += self.event(now, "link_lost", f"autopilot link lost ({why}); not planning", "error")
         return self._loopback(out, now)
 
     def link_restored(self, now: float) -> list[Action]:
@@ -233,8 +237,10 @@ class Inputs(Inbox):
         alt: float = 0.0,
         vx: float = 0.0,
         vy: float = 0.0,
+        clock_offset_s: float | None = None,
     ) -> State:
-        """This UAV's state message; the flight layer adds mode, armed, battery, altitude, speed."""
+        """This UAV's state message; the flight layer adds mode, armed, battery, altitude, speed
+        and the clock's offset from the autopilot's GPS time."""
         dest = self.committed.dests.get(self.me, self._join_aim or self.leg.dest)
         cov = coverage({self.me: self.position}, self.target_points(), self.cfg.r_s)[self.me]
         msg = State(
@@ -249,6 +255,7 @@ class Inputs(Inbox):
             version=self.version,
             covered=sorted(cov),
             link_ok=self.link_ok,
+            clock_offset_s=clock_offset_s,
             coordinator=self.is_coordinator,
             mode=mode,
             armed=armed,
