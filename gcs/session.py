@@ -32,7 +32,6 @@ from agent.errors import ConfigError, LinkError, RemoteProtocolError
 from agent.keys import Keys
 from agent.messages import (
     Command,
-    InView,
     Message,
     Reconfigure,
     SubmitReply,
@@ -165,8 +164,8 @@ class Session:
             msg: Message | None = decode(raw)
         except RemoteProtocolError:
             msg = None
-        if isinstance(msg, InView) and check_sender(key, self.keys.sender(key), msg, None):
-            msg = None  # a sighting reported for another UAV, or on a key not its own
+        if msg is not None and check_sender(key, self.keys.sender(key), msg, None):
+            msg = None  # on a key not its kind's, or speaking for another: kept raw, not believed
         self.inbox.put((time.time(), key, msg, raw))
 
     def _on_live(self, sample: zenoh.Sample) -> None:

@@ -12,7 +12,7 @@ import zenoh
 from rich.console import Console
 
 from agent.keys import Keys
-from agent.messages import InView, TargetStatus, encode
+from agent.messages import Alarm, Command, Event, InView, Routes, State, TargetStatus, encode
 from experiments.scenario import Scenario, TargetSpec, UavSpec
 from gcs import demo
 from gcs.local import GroundTruth, free_port_base
@@ -115,20 +115,37 @@ def test_the_plot_marks_the_first_sightings(tmp_path: Path) -> None:
     assert (tmp_path / "p.png").stat().st_size > 10_000
 
 
-def test_the_ground_station_refuses_a_sighting_put_for_another_uav() -> None:
-    """A peer (no access control here) puts sightings: only one naming the key's UAV counts."""
+def test_the_ground_station_believes_only_what_a_key_may_carry_from_its_owner() -> None:
+    """A peer (no access control here) puts every kind on wrong keys or in another's name.
+
+    The ground station checks what the agents check (:func:`agent.wire.check_sender`): each
+    forged sample is kept raw for the recording and shown nowhere; the genuine ones count.
+    """
     port = free_port_base(1, socket.SOCK_STREAM)
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     k = Keys("seen")
+    sight = InView(target_id=5, uav=1, t=1.0, x=0.0, y=0.0)
     forged = [
-        (k.in_view(2), InView(target_id=5, uav=1, t=1.0, x=0.0, y=0.0)),  # UAV 2 speaks for 1
-        (k.events(1), InView(target_id=5, uav=1, t=1.0, x=0.0, y=0.0)),  # not its key
-        (k.in_view("ops"), InView(target_id=5, uav=1, t=1.0, x=0.0, y=0.0)),  # no UAV's key
+        (k.in_view(2), sight),  # UAV 2 speaks for 1
+        (k.events(1), sight),  # not its key
+        (k.in_view("ops"), sight),  # no UAV's key
+        (k.state(2), State(uav=1, t=1.0, phase="ready", x=500.0)),  # a position put for UAV 1
+        (k.summary(0), State(uav=1, t=1.0, phase="ready")),
+        (k.routes(2), Routes(uav=0, table=[(1, 1)])),
+        (k.events(2), Alarm(t=1.0, uav=0, kind="edge", peer=1, length=80.0)),
+        (k.events(0), Event(t=1.0, code="leaving", text="UAV 1 leaves", uav=1)),
+        (k.plan(2), Command(cmd="land")),  # a command is a ground station's
+        (k.command("ops"), status(5, "covered", 1.0)),  # target news on a command key
     ]
-    genuine = (k.in_view(2), InView(target_id=5, uav=2, t=2.0, x=1.0, y=1.0))
+    genuine = [
+        (k.in_view(2), InView(target_id=5, uav=2, t=2.0, x=1.0, y=1.0)),
+        (k.state(1), State(uav=1, t=2.0, phase="ready", x=10.0)),
+        (k.events(0), Event(t=2.0, code="hold", text="hold", uav=0)),
+        (k.command("ops"), Command(cmd="hold")),
+    ]
     peer = zenoh.open(conf)
     try:
         with Session(info(port)) as s:
@@ -137,21 +154,26 @@ def test_the_ground_station_refuses_a_sighting_put_for_another_uav() -> None:
             forged_keys = {key for key, _ in forged}
 
             def all_heard() -> bool:
-                raw = {key for _, key, m, _ in heard if m is None}
-                return forged_keys <= raw and any(m == genuine[1] for _, _, m, _ in heard)
+                raw = {(key, r) for _, key, m, r in heard if m is None}
+                believed = [m for _, _, m, _ in heard]
+                return {(key, encode(m)) for key, m in forged} <= raw and all(
+                    m in believed for _, m in genuine
+                )
 
             while not all_heard():  # samples may be dispatched out of order: wait for them all
-                assert time.time() < deadline, "the sightings never arrived"
-                for key, msg in [*forged, genuine]:
+                assert time.time() < deadline, "the samples never all arrived"
+                for key, msg in [*forged, *genuine]:
                     peer.put(key, encode(msg))
                 heard += s.drain(0.2)
             v = SwarmView((0, 1, 2), ((0, 1), (1, 2)), 70.0)
             for t, _, m, _ in heard:
                 if m is not None:
                     v.add(t, m)
-            assert {m for _, _, m, _ in heard if isinstance(m, InView)} == {genuine[1]}
+            believed = [m for _, _, m, _ in heard if m is not None]
+            assert all(m in [g for _, g in genuine] for m in believed), believed
             refused = {key for _, key, m, raw in heard if m is None and raw}
             assert refused == forged_keys  # kept raw, for the recording
             assert v.in_view[5].uav == 2
+            assert v.states[1].x == 10.0 and 0 not in v.states and 2 not in v.states
     finally:
         peer.close()
