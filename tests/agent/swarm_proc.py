@@ -217,3 +217,16 @@ class Swarm(LocalSwarm):
 
     def events(self, code: str) -> list[Event]:
         return [m for m in self.received if isinstance(m, Event) and m.code == code]
+
+    def wait_event(
+        self, code: str, uav: int, timeout_s: float, what: str, since: float = -math.inf
+    ) -> Event:
+        """Wait for UAV ``uav``'s first event ``code`` stamped at ``since`` or later; return it."""
+
+        def first() -> Event | None:
+            return next((e for e in self.events(code) if e.uav == uav and e.t >= since), None)
+
+        self.wait(lambda: first() is not None, timeout_s, what)
+        event = first()
+        assert event is not None
+        return event

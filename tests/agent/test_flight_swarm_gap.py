@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.messages import Decision, Event, Leaving
+from agent.messages import Decision, Leaving
 from sitl_mock import control_request
 
 from .swarm_proc import Swarm, small_swarm
@@ -45,11 +45,6 @@ def gap(sw: Swarm, uav: int, duration_s: float) -> float:
     return t
 
 
-def link_lost_after(sw: Swarm, uav: int, since: float) -> Event | None:
-    return next((m for m in sw.received if isinstance(m, Event) and m.code == "link_lost"
-                 and m.uav == uav and m.t >= since), None)  # fmt: skip
-
-
 def test_link_gaps_mid_plan_hold_in_time_a_short_one_resumes_a_long_one_leaves(
     tmp_path: Path,
 ) -> None:
@@ -61,9 +56,8 @@ def test_link_gaps_mid_plan_hold_in_time_a_short_one_resumes_a_long_one_leaves(
         # -- a short gap mid-leg: seen from the missing positions, then resumed
         tid = fly_and_wait_mid_flight(sw, 260.0, 200.0)
         t_gap = gap(sw, gapped, SHORT_GAP_S)
-        sw.wait(lambda: link_lost_after(sw, gapped, t_gap) is not None, 10, "the gap seen")
-        seen = link_lost_after(sw, gapped, t_gap)
-        assert seen is not None and "no position report" in seen.text, seen
+        seen = sw.wait_event("link_lost", gapped, 10, "the gap seen", since=t_gap)
+        assert "no position report" in seen.text, seen
         print(f"short gap seen after {seen.t - t_gap:.2f} s: {seen.text}")
         sw.wait(lambda: tid in sw.statuses("covered"), 180, f"target {tid} covered after it")
         assert not [m for m in sw.received if isinstance(m, Leaving) and m.uav == gapped]

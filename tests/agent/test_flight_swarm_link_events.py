@@ -34,7 +34,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.config import load
-from agent.messages import Event, Leaving, State
+from agent.messages import Leaving, State
 from sitl_mock import control_request
 
 from .swarm_proc import Swarm, small_swarm
@@ -158,13 +158,7 @@ def link_gap_then_reboot_in_flight(sw: Swarm) -> None:
     sw.out[rebooted] = t_reboot
     sw.exits_ok.add(rebooted)
 
-    def told() -> bool:
-        return any(isinstance(m, Event) and m.code == "taken_over" and m.uav == rebooted
-                   for m in sw.received)  # fmt: skip
-
-    sw.wait(told, 20, "the reboot noticed and announced")
-    event = next(m for m in sw.received if isinstance(m, Event) and m.code == "taken_over"
-                 and m.uav == rebooted)  # fmt: skip
+    event = sw.wait_event("taken_over", rebooted, 20, "the reboot noticed and announced")
     print(f"reboot noticed after {event.t - t_reboot:.2f} s: {event.text}")
     d = recovered(sw, f"UAV {rebooted} left", 90)
     note = next(m for m in sw.received if isinstance(m, Leaving) and m.uav == rebooted)

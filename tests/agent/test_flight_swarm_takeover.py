@@ -17,7 +17,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.messages import Event, Leaving
+from agent.messages import Leaving
 from sitl_mock import control_request
 
 from .swarm_proc import Swarm, small_swarm
@@ -61,12 +61,7 @@ def test_operator_loiter_takes_one_vehicle_and_the_swarm_recovers(tmp_path: Path
         sw.out[victim] = taken_at
         sw.exits_ok.add(victim)
 
-        def told() -> bool:
-            return any(isinstance(m, Event) and m.code == "taken_over" and m.uav == victim
-                       for m in sw.received)  # fmt: skip
-
-        sw.wait(told, 10, "the take-over announced")
-        event = next(m for m in sw.received if isinstance(m, Event) and m.code == "taken_over")
+        event = sw.wait_event("taken_over", victim, 10, "the take-over announced")
         print(f"noticed {event.t - taken_at:.2f} s after the operator's mode change")
         assert event.t - taken_at < 2.0, "noticed at the next heartbeat (1 Hz)"
         d = recovered(sw, f"UAV {victim} left", 90)
