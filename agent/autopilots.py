@@ -63,7 +63,8 @@ class Autopilot:
     param_bytewise: ClassVar[bool] = False
     """Integer parameters packed bytewise into PARAM_VALUE's float (PX4), not cast (ArduPilot)."""
     params_changed: ClassVar[tuple[str, ...]] = ()
-    """Parameters this flavour sets (read first, restored when the agent is done)."""
+    """Parameters this flavour sets (read first, restored when the agent is done); the live
+    flight tests check that the guard saved exactly these."""
     setpoint_timeout_param: ClassVar[str]
     """The parameter bounding how long the vehicle follows a setpoint stream that stopped."""
 

@@ -9,6 +9,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from agent.autopilots import ArduPilot
 from agent.config import SETPOINT_LOSS_MARGIN_S, load
 from agent.flight import Flight
 from agent.geo import to_geo
@@ -175,6 +176,7 @@ def test_ardupilot_circle_fence_does_not_send_home_a_vehicle_inside_the_area() -
             assert flight.ready.is_set(), flight.failed
             bound = cfg.link.position_silence_s + SETPOINT_LOSS_MARGIN_S
             assert link.get_param("GUID_TIMEOUT") == pytest.approx(bound), "cut off, it stops"
+            assert set(link.params.saved) == set(ArduPilot.params_changed), "as documented"
             home = flight.local()
             assert home is not None
             goal = (home[0] + (400.0 if home[0] <= 0 else -400.0), home[1])

@@ -6,6 +6,7 @@ import time
 
 import pytest
 
+from agent.autopilots import Px4
 from agent.config import SETPOINT_LOSS_MARGIN_S, load
 from agent.flight import Flight
 from agent.mavlink_link import MavlinkLink
@@ -45,7 +46,7 @@ def test_px4_parameters_are_read_first_and_restored_on_landing() -> None:
             bound = cfg.link.position_silence_s + SETPOINT_LOSS_MARGIN_S
             assert during["COM_OF_LOSS_T"] == pytest.approx(bound), "cut off, it stops"
             assert all(during[n] != before[n] for n in CHANGED), (before, during)
-            assert set(link.params.saved) >= set(CHANGED)
+            assert set(link.params.saved) == set(Px4.params_changed), "as documented"
             assert during["GF_ACTION"] == 3
             flight.land()
             after = {n: link.get_param(n) for n in CHANGED}
