@@ -25,8 +25,11 @@ from shapely.geometry import Polygon
 from agent.errors import ConfigError
 from agent.urls import DEFAULT_BAUD, parse_url
 from planner import Point, Topology, TopologyError
+from planner.tp3 import Obstacle
 
 __all__ = [
+    "MAX_OBSTACLES",
+    "MAX_OBSTACLE_R_M",
     "SUMMARY_PERIOD_MAX_S",
     "LinkConfig",
     "Origin",
@@ -42,6 +45,12 @@ __all__ = [
 ]
 
 log = logging.getLogger("tpmp.config")
+
+MAX_OBSTACLES = 256
+"""At most this many obstacle circles in ``[swarm] obstacles``."""
+
+MAX_OBSTACLE_R_M = 5000.0
+"""The largest obstacle radius ``[swarm] obstacles`` accepts, metres."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,6 +228,9 @@ class SwarmConfig:
     """A UAV leaves the swarm when its battery falls to this fraction (0 disables)."""
     area: tuple[Point, ...]
     """The operating area: a polygon in local metres."""
+    obstacles: tuple[Obstacle, ...] = field(default=(), kw_only=True)
+    """Circles no UAV may enter, at rest or in flight (local metres, issue 15); the area's
+    polygon is the fence."""
     edges: tuple[tuple[int, int], ...]
     """The communication topology Ẽ."""
     uavs: tuple[UavConfig, ...]
@@ -337,6 +349,7 @@ _KNOWN = {
         "guard_m",
         "battery_leave",
         "area",
+        "obstacles",
         "edges",
         "signing_key_file",
         "autostart",
@@ -489,6 +502,7 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
         guard_m=guard,
         battery_leave=battery_leave,
         area=area,
+        obstacles=_obstacles(s, area),
         edges=tuple(edges),
         uavs=tuple(uavs),
         zenoh=zcfg,
@@ -513,7 +527,36 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
     outside = [u.id for u in uavs if not cfg.in_area((u.x, u.y))]
     if outside:
         raise ConfigError(f"uav: formation positions of {outside} lie outside swarm.area")
+    for u in uavs:
+        for k, ob in enumerate(cfg.obstacles):
+            if math.dist((u.x, u.y), (ob.x, ob.y)) < ob.r:
+                raise ConfigError(
+                    f"uav: UAV {u.id} starts at ({u.x:g}, {u.y:g}), inside swarm.obstacles[{k}]"
+                )
     return cfg
+
+
+def _obstacles(s: Mapping[str, Any], area: Sequence[Point]) -> tuple[Obstacle, ...]:
+    """``[swarm] obstacles``: bounded circles ``{ x, y, r }`` whose centres lie in the area."""
+    raw = _get(s, "obstacles", "swarm", list, [])
+    if len(raw) > MAX_OBSTACLES:
+        raise ConfigError(f"swarm.obstacles: at most {MAX_OBSTACLES} circles, got {len(raw)}")
+    poly = Polygon(area)
+    out = []
+    for i, o in enumerate(raw):
+        where = f"swarm.obstacles[{i}]"
+        if not isinstance(o, dict):
+            raise ConfigError(f"{where}: expected {{ x = .., y = .., r = .. }}, got {o!r}")
+        extra = sorted(set(o) - {"x", "y", "r"})
+        if extra:
+            raise ConfigError(f"{where}: unknown key(s) {', '.join(extra)}")
+        x, y, r = _num(o, "x", where), _num(o, "y", where), _num(o, "r", where, positive=True)
+        if r > MAX_OBSTACLE_R_M:
+            raise ConfigError(f"{where}.r: at most {MAX_OBSTACLE_R_M:g} m, got {r:g}")
+        if not poly.covers(ShapelyPoint(x, y)):
+            raise ConfigError(f"{where}: centre ({x:g}, {y:g}) lies outside swarm.area")
+        out.append(Obstacle(x, y, r))
+    return tuple(out)
 
 
 def _path(d: Mapping[str, Any], key: str, where: str, base_dir: Path | None) -> str | None:
