@@ -27,12 +27,12 @@ This class is sans-IO: methods return the messages to send.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from agent.messages import HelpReply, HelpRequest, Tp3Done
 from planner import AskHelp, DropTarget, Move, Point, Topology, tpub_step
-from planner.tp3 import default_max_steps
+from planner.tp3 import Obstacle, default_max_steps
 
 __all__ = ["TpubRunner"]
 
@@ -65,6 +65,9 @@ class TpubRunner:
         The round's target.
     r_plan, r_s : float
         Planning communication range (``r_c - margin``) and sensing range.
+    obstacles : sequence of Obstacle
+        Circles destinations stay out of (the swarm's ``[swarm] obstacles``), as
+        :func:`planner.tp3` is given them.
     """
 
     def __init__(
@@ -78,6 +81,7 @@ class TpubRunner:
         *,
         r_plan: float,
         r_s: float,
+        obstacles: Sequence[Obstacle] = (),
     ) -> None:
         self.r = r
         self.me = me
@@ -92,6 +96,7 @@ class TpubRunner:
         self.tau = tau
         self.r_plan = r_plan
         self.r_s = r_s
+        self.obstacles = tuple(obstacles)
         self.steps = 0
         self.cap = default_max_steps(len(topology))
         self.frame: _Frame | None = None
@@ -163,6 +168,7 @@ class TpubRunner:
                 self.covered,
                 r_c=self.r_plan,
                 r_s=self.r_s,
+                obstacles=self.obstacles,
                 parent=f.parent,
             )
             if isinstance(step, Move):

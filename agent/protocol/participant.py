@@ -68,7 +68,15 @@ class Participant(Coordinator):
         mine = coverage(base, xy(m.existing), self.cfg.r_s)[self.me]  # as planner.tp3 finds it
         tau = (m.tx, m.ty)
         runner = TpubRunner(
-            m.r, self.me, self.topo, base, mine, tau, r_plan=self.r_plan, r_s=self.cfg.r_s
+            m.r,
+            self.me,
+            self.topo,
+            base,
+            mine,
+            tau,
+            r_plan=self.r_plan,
+            r_s=self.cfg.r_s,
+            obstacles=self.cfg.obstacles,
         )
         self.part = Part(m, runner)
         if m.root == self.me:
