@@ -10,8 +10,10 @@ is TP3 (:class:`~agent.protocol.states.RoundPhase`). It closes the round with a
 decision built by :func:`agent.protocol.decisions.build`. A hold closes an
 open round with its target requeued (``aborted``, the target ``waiting``);
 a target is given up only when TP3 fails for it, after :data:`MAX_ATTEMPTS`
-rounds that failed by themselves, or when the swarm ends — never because of
-a hold.
+rounds that failed by themselves, when no clear path around the obstacles
+reaches it, or when the swarm ends — never because of a hold.
+
+No motion is decided whose legs or blend enter an obstacle (:mod:`.motions`).
 """
 
 from __future__ import annotations
@@ -20,29 +22,21 @@ import math
 
 from agent.errors import RemoteProtocolError
 from agent.messages import (
-    MAX_STAGES,
     Decision,
     RoundStart,
     TargetStatus,
     Tp3Done,
 )
 from agent.protocol.actions import Action, Hold, Publish
-from agent.protocol.decisions import Outcome, build, stages
+from agent.protocol.decisions import Outcome, build, legs_problem
+from agent.protocol.motions import RouteLegs, first_leg, next_leg, switch
 from agent.protocol.states import HoldCause, Input, Membership, Motion, RoundPhase
 from agent.protocol.targets import Targets
 from agent.protocol.view import Round, Target, pack, xy
 from planner import PlannerError, Point, anchors, coverage, elect_root
-from planner.blend import Blend, Course, transition
-from planner.ulmc import Braked
+from planner.blend import Blend
 
 __all__ = ["MAX_ATTEMPTS", "Coordinator"]
-
-
-def _t_move(c: Course) -> float:
-    """The move time at ``v_max`` of a course's longest leg (what a decision carries)."""
-    p = c.profile
-    base = p.base if isinstance(p, Braked) else p
-    return base.length / base.v
 
 
 MAX_ATTEMPTS = 5
@@ -51,6 +45,9 @@ MAX_ATTEMPTS = 5
 
 class Coordinator(Targets):
     """The coordinator's part of every round, and the holds that cut rounds short."""
+
+    route: RouteLegs | None = None
+    """The route being flown, leg by leg (None: none)."""
 
     # -- holds --------------------------------------------------------------------------
 
@@ -131,12 +128,16 @@ class Coordinator(Targets):
         if not self.ready(now):
             return []
         c = self.committed
+        if self.route is not None and self.route.r != c.r:
+            self.route = None  # something else was decided (a resume, a change): plan again
         if not c.running(now) and (self.after_switch or self.reconfig or self.join_requests):
             if self.after_switch is not None:
                 return self.coord_move(now)
             if self.reconfig is not None:
                 return self.coord_reconfigure(now)
             return self.coord_join(now)
+        if self.route is not None:  # new targets wait for the route's last leg
+            return [] if c.running(now) else self.coord_route(now)
         if self.fold_backlog:
             tid, kind = self.fold_backlog.pop(0), "midway"
         elif c.waiting and not c.running(now):
@@ -265,6 +266,11 @@ class Coordinator(Targets):
         else:
             t_dep = t_go
             starts = {u: c.position(u, t_dep) for u in self.topo.ids}
+        blocked = legs_problem(self.cfg, starts, dests)
+        if blocked is not None:
+            if s.kind == "midway" or c.running(t_go):
+                return self._decide_deferred(now, f"{blocked}; it waits for the swarm to stop")
+            return self._decide_route(starts, dests, t_dep, now, blocked)
         plan_targets = dict(xy(s.plan_targets)) if s.kind == "midway" else {}
         plan_targets[s.target_id] = (s.tx, s.ty)
         d = build(
@@ -285,33 +291,41 @@ class Coordinator(Targets):
             out += self.event(now, "braked_transition", text, "warning")
         return out
 
+    def _decide_route(
+        self, starts: dict[int, Point], dests: dict[int, Point], t_dep: float, now: float, why: str
+    ) -> list[Action]:
+        """From rest, TP3's straight legs are not clear: fly a route's first leg, or give up."""
+        rd = self.round
+        assert rd is not None
+        try:
+            d, rt = first_leg(self, rd.start, starts, dests, t_dep, why)
+        except PlannerError as e:
+            return self._decide_given_up(now, f"no clear path around the obstacles: {e}")
+        out = self.close(d, now)
+        if not any(isinstance(a, Publish) and a.msg is d for a in out):
+            return out
+        self.route = rt
+        text = f"target {d.target_id}: a route of {rt.n} legs around the obstacles ({why})"
+        return [*out, *self.event(now, "routed", text)]
+
+    def coord_route(self, now: float) -> list[Action]:
+        """The route's leg has ended: decide the next one from rest (the last with the target)."""
+        rt, self.route = self.route, None
+        assert rt is not None
+        nxt = next_leg(self, rt, now)
+        if nxt is None:
+            return []
+        d, self.route = nxt
+        out = self.close(d, now)
+        if not any(isinstance(a, Publish) and a.msg is d for a in out):
+            self.route = None
+        return out
+
     def _switch(
         self, dests: dict[int, Point], t_go: float
     ) -> tuple[dict[int, Point], float, float, float, Blend | None, str]:
-        """How the running plan becomes the one to ``dests`` from ``t_go``.
-
-        Returns ``(starts, t_dep, t_move, t_brake, blend, why)``: a blend
-        (``blend`` set, departing at ``t_go``), or braking from ``t_brake``
-        then departing from rest at ``t_dep`` (``why`` says why). A blend in
-        its window cannot brake along a line: when no blend fits (or blends would
-        nest deeper than the wire carries), the switch waits for the window's
-        end, where the motion is a straight course.
-        """
-        c = self.committed
-        v, a = self.cfg.v_max, self.cfg.a_max
-        t0 = t_go
-        tr = transition(c.motion, dests, t0, v_max=v, a_max=a)
-        if tr is None or (isinstance(tr.motion, Blend) and len(stages(tr.motion.old)) > MAX_STAGES):
-            t0 = max(t_go, c.blend_end)
-            tr = transition(c.motion, dests, t0, v_max=v, a_max=a)
-        assert tr is not None  # at the window's end the motion is a course, which can brake
-        if tr.then is not None:
-            then = tr.then
-            return dict(then.start), then.profile.t_dep, _t_move(then), t0, None, tr.reason
-        m = tr.motion
-        if isinstance(m, Blend):
-            return dict(m.new.start), m.t0, _t_move(m.new), 0.0, m, ""
-        return dict(m.start), t0, _t_move(m), 0.0, None, ""  # at rest: no blend needed
+        """How the running plan becomes the one to ``dests`` from ``t_go`` (:func:`.switch`)."""
+        return switch(self, dests, t_go)
 
     def _decide_deferred(self, now: float, reason: str, aborted: bool = False) -> list[Action]:
         """Close the round; its target waits for the swarm to stop (Alg. 4) or for a change."""

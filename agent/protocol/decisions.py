@@ -6,14 +6,22 @@ topology in force — so a decision carries the swarm's whole state.
 numbers are finite, every destination lies in the operating area, each leg
 fits ``v_max`` in ``t_move``, every edge holds at the start (within r_c) and at
 the destination (within r_c - margin, or no longer than it already was), and
-the lists are consistent. It returns the reason to refuse, or None.
+the lists are consistent, and no UAV's motion enters an obstacle circle or
+leaves the fence (issue 15 §2). It returns the reason to refuse, or None.
+:func:`legs_problem` and :func:`blend_problem` are the obstacle checks, which
+the coordinator also asks before it picks a motion.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Mapping
 from typing import Literal
 
+from shapely.geometry import Polygon
+
+from agent.config import SwarmConfig
 from agent.messages import MAX_STAGES, XY, Decision, Stage
 from agent.protocol.view import SwarmView, pack, xy
 from planner import Point, Topology, TopologyError
@@ -27,9 +35,21 @@ from planner.blend import (
     extremes,
 )
 from planner.errors import PlannerError
+from planner.obstacles import in_fence, legs_clear, motion_clear, segment_clear
+from planner.tp3 import Obstacle
 from planner.ulmc import Profile
 
-__all__ = ["START_TOLERANCE_M", "Outcome", "blend_of", "build", "problem", "stages"]
+__all__ = [
+    "START_TOLERANCE_M",
+    "Outcome",
+    "blend_of",
+    "blend_problem",
+    "build",
+    "fence",
+    "legs_problem",
+    "problem",
+    "stages",
+]
 
 Outcome = Literal["committed", "deferred", "given_up", "aborted", "topology"]
 
@@ -163,6 +183,98 @@ def build(
     )
 
 
+@functools.cache
+def _fence_of(area: tuple[Point, ...]) -> tuple[Point, ...] | None:
+    poly = Polygon(area)
+    return None if poly.convex_hull.area <= poly.area * (1 + 1e-9) else area
+
+
+def fence(cfg: SwarmConfig) -> tuple[Point, ...] | None:
+    """The operating area as a fence for legs, or None where it is convex.
+
+    A straight leg, a braking stretch along it, and a blend (a convex
+    combination of two such) between points of a convex area stay inside
+    it: only a non-convex area needs checking along the way.
+    """
+    return _fence_of(cfg.area)
+
+
+def _grown(cfg: SwarmConfig, grow_m: float) -> tuple[Obstacle, ...]:
+    if grow_m <= 0:
+        return cfg.obstacles
+    return tuple(Obstacle(o.x, o.y, o.r + grow_m) for o in cfg.obstacles)
+
+
+def legs_problem(
+    cfg: SwarmConfig,
+    starts: Mapping[int, Point],
+    dests: Mapping[int, Point],
+    *,
+    grow_m: float = 0.0,
+) -> str | None:
+    """Why some UAV's straight leg ``starts[u] -> dests[u]`` is not clear, or None.
+
+    Clear: out of every ``[swarm] obstacles`` circle (grown by ``grow_m``)
+    and, for a UAV that starts inside a non-convex area, inside it all along.
+    """
+    fen = fence(cfg)
+    if not cfg.obstacles and fen is None:
+        return None
+    obstacles = _grown(cfg, grow_m)
+    ids = [u for u in sorted(dests) if u in starts]
+    a, b = {u: starts[u] for u in ids}, {u: dests[u] for u in ids}
+    if legs_clear(a, b, obstacles):
+        blocked = None
+    else:
+        blocked = next(
+            (u, k)
+            for u in ids
+            for k, o in enumerate(obstacles)
+            if not segment_clear(a[u], b[u], [o])
+        )
+    if blocked is not None:
+        u, k = blocked
+        o = cfg.obstacles[k]
+        return (
+            f"UAV {u}'s leg {_pt(a[u])} -> {_pt(b[u])} crosses obstacle {k} "
+            f"({o.x:g}, {o.y:g}, r = {o.r:g} m)"
+        )
+    if fen is not None:
+        for u in ids:
+            if in_fence(a[u], fen) and not legs_clear({u: a[u]}, {u: b[u]}, (), fen):
+                return f"UAV {u}'s leg {_pt(a[u])} -> {_pt(b[u])} leaves the operating area"
+    return None
+
+
+def blend_problem(
+    cfg: SwarmConfig, blend: Blend, *, dt_s: float = 0.1, grow_m: float = 0.0
+) -> str | None:
+    """Why blend ``blend`` cuts into an obstacle (or out of the fence) in its window, or None.
+
+    After the window the motion is its new course's straight legs, which
+    :func:`legs_problem` checks.
+    """
+    fen = fence(cfg)
+    if not cfg.obstacles and fen is None:
+        return None
+    t0 = blend.t0
+    if motion_clear(
+        blend,
+        _grown(cfg, grow_m),
+        fen,
+        t0,
+        t0 + blend.duration_s,
+        a_max=A_HEADROOM * cfg.a_max,
+        dt=dt_s,
+    ):
+        return None
+    return f"its blend ({blend.duration_s:.1f} s) cuts into an obstacle or out of the area"
+
+
+def _pt(p: Point) -> str:
+    return f"({p[0]:.1f}, {p[1]:.1f})"
+
+
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
@@ -238,7 +350,21 @@ def problem(view: SwarmView, m: Decision, now: float) -> str | None:
             return (
                 f"edge ({a}, {b}) would be {at_dest:.1f} m, over r_c - margin = {view.r_plan:g} m"
             )
-    return _blend_problem(view, m, members, flown)
+    return _blend_problem(view, m, members, flown) or _clear_problem(view.cfg, m)
+
+
+def _clear_problem(cfg: SwarmConfig, m: Decision) -> str | None:
+    """Why decision ``m``'s motion is not clear of the obstacles and the fence, or None.
+
+    Its straight legs and its blend's window; a braking stretch runs along
+    the running plan's legs, which were checked when it was decided.
+    """
+    why = legs_problem(cfg, xy(m.starts), xy(m.dests))
+    if why is not None or m.blend_s <= 0:
+        return why
+    motion = blend_of(m, v_max=cfg.v_max, a_max=cfg.a_max)  # (_blend_problem built it already)
+    assert motion is not None
+    return blend_problem(cfg, motion)
 
 
 def _blend_problem(

@@ -2,7 +2,8 @@
 
 Every change is decided by the coordinator with the swarm at rest and flown
 as one move that keeps the old edges among the remaining UAVs; the new
-topology holds from the move's end (``t_switch``). A leave counts only once
+topology holds from the move's end (``t_switch``). A move crossing an obstacle
+is not routed: the swarm holds where it is and says why. A leave counts only once
 the leaving UAV's own agent says so (its state reports ``leaving``) or its
 liveliness token vanishes: a ``leaving`` message alone, which any peer could
 forge, strands nobody.
@@ -16,7 +17,7 @@ from typing import Literal
 from agent.errors import RemoteProtocolError
 from agent.messages import Decision, JoinRequest, Leaving, Reconfigure
 from agent.protocol.actions import Action, Depart, Fly, Hold, Leg, Publish
-from agent.protocol.decisions import build, problem
+from agent.protocol.decisions import build, legs_problem, problem
 from agent.protocol.states import HoldCause, Input, Membership, Motion
 from agent.protocol.view import SwarmView, xy
 from planner import (
@@ -104,6 +105,10 @@ class TopologyChanges(SwarmView):
         reason: str = "",
     ) -> list[Action]:
         """Decide a topology change: fly starts -> dests under the old edges, then switch."""
+        blocked = legs_problem(self.cfg, starts, dests)
+        if blocked is not None:
+            text = f"{change}: not flown, {blocked}; holding"
+            return self._refuse_change(now, "change_blocked", text)
         longest, t_dep, t_move = self.move_times(now, starts, dests)
         t_switch = Profile(t_dep, longest, self.cfg.v_max, self.cfg.a_max).t_end
         d = build(
@@ -249,6 +254,10 @@ class TopologyChanges(SwarmView):
             )
         except PlannerError as e:
             return self.event(now, "reconfigure_refused", f"{method}: {e}", "error")
+        blocked = legs_problem(self.cfg, pos, rc.at_switch)  # (coord_move checks the rest)
+        if blocked is not None:
+            why = f"{method}: its move is not routed around the obstacles: {blocked}"
+            return self.event(now, "reconfigure_refused", why, "error")
         self.after_switch = targets
         return self._change(
             now,
@@ -265,6 +274,10 @@ class TopologyChanges(SwarmView):
         if pos is None or self.after_switch is None:
             return []
         dests, self.after_switch = self.after_switch, None
+        blocked = legs_problem(self.cfg, pos, dests)
+        if blocked is not None:
+            why = f"the move to the given positions is not routed around the obstacles: {blocked}"
+            return self.event(now, "reconfigure_refused", why, "error")
         _, t_dep, t_move = self.move_times(now, pos, dests)
         d = build(
             self,
@@ -426,6 +439,9 @@ class TopologyChanges(SwarmView):
         aim = self._rendezvous()
         out: list[Action] = []
         if self._join_aim is None or math.dist(aim, self._join_aim) > 1.0:
+            blocked = legs_problem(self.cfg, {self.me: self.position}, {self.me: aim})
+            if blocked is not None:  # not routed: wait where we are, and say so now and then
+                return self._refuse_change(now, "join_blocked", f"not flown: {blocked}")
             self._join_aim = aim
             d = math.dist(self.position, aim)
             if d > 0.5:
