@@ -14,7 +14,7 @@ import itertools
 import math
 
 from agent.messages import Decision, Event, TargetStatus
-from agent.protocol.decisions import legs_problem, problem
+from agent.protocol.decisions import blend_of, legs_problem, problem
 from agent.protocol.view import xy
 from planner import Topology
 from planner.tp3 import Obstacle
@@ -152,3 +152,94 @@ def test_the_same_decision_without_the_circle_passes() -> None:
         waiting=[],
     )
     assert all(problem(p, m, h.now) is None for p in h.protos.values())
+
+
+def _to_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    dd = dx * dx + dy * dy
+    s = 0.0 if dd == 0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / dd))
+    return math.dist(p, (a[0] + s * dx, a[1] + s * dy))
+
+
+def _blend_line(obstacles: list[Obstacle]) -> Harness:
+    """test_blend_protocol's chain of five, 60 m apart, blending, among ``obstacles``."""
+    topo = Topology(range(5), [(i, i + 1) for i in range(4)])
+    pos = {i: (60.0 * i, 0.0) for i in range(5)}
+    cfg = swarm_config(
+        topo,
+        pos,
+        margin=MARGIN_M,
+        v_max=V_MAX,
+        a_max=A_MAX,
+        blend=True,
+        obstacles=[{"x": o.x, "y": o.y, "r": o.r} for o in obstacles],
+    )
+    return Harness(cfg, seed=1, check=clear_and_linked)
+
+
+def _fold(h: Harness) -> tuple[Decision, Decision]:
+    h.submit(600.0, 40.0)
+    h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
+    first = h.decisions[-1]
+    while h.now < first.t_dep + 6.0:
+        h.step()
+    h.submit(560.0, -50.0)
+    h.run_until(lambda: len(h.decisions) > 1, timeout_s=10)
+    return first, h.decisions[-1]
+
+
+def test_a_blend_that_would_cut_into_a_circle_is_not_flown() -> None:
+    first, second = _fold(_blend_line([]))
+    blend = blend_of(second, v_max=V_MAX, a_max=A_MAX)
+    assert blend is not None
+    # the point of the blended paths farthest from both straight legs (the old and the new)
+    best = (0.0, (0.0, 0.0))
+    for k in range(201):
+        t = blend.t0 + blend.duration_s * k / 200
+        for u in blend.ids:
+            p = blend.setpoint(u, t)[0]
+            off = min(
+                _to_segment(p, xy(d.starts)[v], xy(d.dests)[v])
+                for d in (first, second)
+                for v in blend.ids
+            )
+            best = max(best, (off, p))
+    off, p = best
+    assert off >= 1.5, f"the blend stays within {off:.2f} m of the straight legs"
+    circle = Obstacle(p[0], p[1], off - 0.3)  # 0.3 m clear of every straight leg
+    h = _blend_line([circle])
+    first2, d = _fold(h)
+    assert (first2.dests, first2.starts) == (first.dests, first.starts)  # the same first plan
+    assert d.blend_s == 0 and not d.blend_from, "the blend into the circle was not flown"
+    if d.outcome == "committed":  # braked along the running leg, then straight from the stop
+        assert d.t_brake > 0
+        braked = events(h, "braked_transition")
+        assert braked and "cuts into an obstacle" in braked[-1].text, braked
+    else:
+        assert d.outcome == "deferred" and "crosses obstacle 0" in d.reason, d
+    for _ in range(3000):  # fly on: the check callback sees every step
+        h.step()
+    assert not events(h, "decision_refused")
+
+
+def test_a_recovery_move_through_a_circle_is_held_with_the_reason() -> None:
+    # 0 -- 1 -- 2 round a circle; with 1 lost, Alg. 5 pulls 0 and 2 towards 1, into it
+    topo = Topology(range(3), [(0, 1), (1, 2)])
+    pos = {0: (0.0, 0.0), 1: (50.0, 40.0), 2: (100.0, 0.0)}
+    cfg = swarm_config(
+        topo,
+        pos,
+        margin=MARGIN_M,
+        v_max=V_MAX,
+        a_max=A_MAX,
+        obstacles=[{"x": 50.0, "y": 0.0, "r": 38.0}],
+    )
+    h = Harness(cfg, seed=2, fly=True, check=clear_and_linked)
+    h.kill(1)
+    h.run_until(lambda: bool(events(h, "change_blocked")), timeout_s=30)
+    text = events(h, "change_blocked")[0].text
+    assert "UAV 1 left: not flown" in text and "crosses obstacle 0" in text, text
+    for _ in range(700):  # it stays held: no topology decision, nobody moves
+        h.step()
+    assert not [d for d in h.decisions if d.outcome == "topology"]
+    assert all(math.dist(h.position(u), pos[u]) < 1e-6 for u in (0, 2))
