@@ -4,13 +4,16 @@ A UAV checks the round's self-contained start, runs its side of distributed
 TP3 (:class:`agent.tpub.TpubRunner`; the round names the root, which starts
 it) and then flies the decision — but only after checking it itself
 (:func:`agent.protocol.decisions.problem`, and its own destination against
-its TP3 frame's): a decision it cannot trust is refused with an event and an
-alarm, and the UAV holds. It sends no bids: the coordinator computes them
+its TP3 frame's, and a route's last leg against the TP3 frame of the round
+that started the route): a decision it cannot trust is refused with an event
+and an alarm, and the UAV holds. It sends no bids: the coordinator computes them
 from the round's messages (``docs/interpretations.md``, "Bids without a
 round trip").
 """
 
 from __future__ import annotations
+
+import math
 
 from agent.errors import RemoteProtocolError
 from agent.messages import (
@@ -27,7 +30,7 @@ from agent.protocol.decisions import blend_of, problem
 from agent.protocol.states import Membership
 from agent.protocol.view import Committed, Part, Target, xy
 from agent.tpub import TpubRunner
-from planner import coverage
+from planner import Point, coverage
 from planner.ulmc import Profile
 
 __all__ = ["Participant"]
@@ -35,6 +38,9 @@ __all__ = ["Participant"]
 
 class Participant(Coordinator):
     """One UAV's part in every round, and the decisions it applies."""
+
+    route_end: tuple[int, Point] | None = None
+    """Where our TP3 frame put us for the target a route is being flown to (``.motions``)."""
 
     def on_round_start(self, m: RoundStart, now: float) -> list[Action]:
         """A round opens: prepare the TPUB frame; the root starts TP3."""
@@ -128,7 +134,7 @@ class Participant(Coordinator):
             raise RemoteProtocolError(
                 f"decision {m.r} is for topology version {m.version}; ours is {self.version}"
             )
-        why = problem(self, m, now) or self._not_my_tp3(m)
+        why = problem(self, m, now) or self._not_my_tp3(m) or self._not_my_route_end(m)
         if why is None and self.clock_off is not None:
             why = f"this UAV's clock is off: {self.clock_off}"
         if why is not None:
@@ -167,6 +173,12 @@ class Participant(Coordinator):
         )
         self.next_round = max(self.next_round, m.r + 1)
         self.applied_at = now
+        moved = (starts, dests) != (c.starts, c.dests)
+        if self.part is not None and self.part.start.r == m.r and m.outcome == "deferred" and moved:
+            # a route's first leg: its last leg must bring us where our frame did
+            self.route_end = (m.target_id, self.part.runner.dest)
+        elif m.outcome == "committed" and self.route_end and self.route_end[0] == m.target_id:
+            self.route_end = None
         if self.part is not None and self.part.start.r <= m.r:
             self.part = None  # a late decision must not end a newer round
         if m.target_id in self.pending:
@@ -181,6 +193,18 @@ class Participant(Coordinator):
         # Every decision carries the running plan, so a missed commit is caught up here.
         self.leg = leg
         return out if self.held else [*out, Fly(leg)]
+
+    def _not_my_route_end(self, m: Decision) -> str | None:
+        """Why a route's last leg (a committed decision of no round of ours) ends elsewhere."""
+        p, end = self.part, self.route_end
+        if end is None or m.outcome != "committed" or m.target_id != end[0]:
+            return None
+        if p is not None and p.start.r == m.r:
+            return None  # a round of ours: its own frame is the reference (_not_my_tp3)
+        mine = xy(m.dests).get(self.me)
+        if mine is not None and math.dist(mine, end[1]) > 1e-6:
+            return f"its route ends UAV {self.me} at {mine}, its TP3 at {end[1]}"
+        return None
 
     def _not_my_tp3(self, m: Decision) -> str | None:
         """Why a round's decision does not send us where our own TP3 frame did, or None.

@@ -13,6 +13,8 @@ from __future__ import annotations
 import itertools
 import math
 
+import msgspec
+
 from agent.messages import Decision, Event, TargetStatus
 from agent.protocol.decisions import blend_of, legs_problem, problem
 from agent.protocol.view import xy
@@ -243,3 +245,36 @@ def test_a_recovery_move_through_a_circle_is_held_with_the_reason() -> None:
         h.step()
     assert not [d for d in h.decisions if d.outcome == "topology"]
     assert all(math.dist(h.position(u), pos[u]) < 1e-6 for u in (0, 2))
+
+
+def test_a_forged_last_leg_that_ends_the_route_elsewhere_is_refused() -> None:
+    h = harness([Obstacle(40.0, 180.0, 45.0)])
+    reply = h.submit(40.0, 420.0)
+    h.run_until(lambda: bool(h.decisions), timeout_s=10)
+    first = h.decisions[0]
+    assert first.outcome == "deferred" and "leg 1 of" in first.reason
+    h.run_until(lambda: all(p.committed.r == first.r for p in h.protos.values()), timeout_s=2)
+    while h.now < first.t_dep + first.t_move + 4.0:  # leg 1 flown, the rest not yet decided
+        h.step()
+    assert all(p.committed.r == first.r for p in h.protos.values()), "leg 2 not decided yet"
+    here = xy(first.dests)
+    # a "last leg" for the target that leaves everyone where leg 1 ended: clear, keeps Ẽ
+    forged = msgspec.structs.replace(
+        first,
+        r=first.r + 50,
+        outcome="committed",
+        t_dep=h.now + 1.0,
+        t_move=0.0,
+        starts=sorted((u, *p) for u, p in here.items()),
+        plan_targets=[(reply.target_id, 40.0, 420.0)],
+        waiting=[],
+        reason="",
+    )
+    others = [u for u in h.protos if u != h.coordinator]
+    for u in others:
+        why = problem(h.protos[u], forged, h.now)
+        assert why is None, why  # every check but the route's end passes
+    h.inject(forged, sender=h.coordinator, to=others)
+    h.run_until(lambda: len(events(h, "decision_refused")) >= len(others), timeout_s=2)
+    texts = [e.text for e in events(h, "decision_refused")]
+    assert all("its route ends UAV" in t and "its TP3 at" in t for t in texts), texts
