@@ -223,16 +223,16 @@ def legs_problem(
     obstacles = _grown(cfg, grow_m)
     ids = [u for u in sorted(dests) if u in starts]
     a, b = {u: starts[u] for u in ids}, {u: dests[u] for u in ids}
-    if legs_clear(a, b, obstacles):
-        blocked = None
-    else:
+    if not legs_clear(a, b, obstacles):
         blocked = next(
-            (u, k)
-            for u in ids
-            for k, o in enumerate(obstacles)
-            if not segment_clear(a[u], b[u], [o])
+            (
+                (u, k)
+                for u in ids
+                for k, o in enumerate(obstacles)
+                if not segment_clear(a[u], b[u], [o])
+            ),
+            (ids[0], 0),  # (one check of all circles at once and one per circle agree)
         )
-    if blocked is not None:
         u, k = blocked
         o = cfg.obstacles[k]
         return (

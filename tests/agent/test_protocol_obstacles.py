@@ -16,7 +16,7 @@ import math
 import msgspec
 
 from agent.messages import Decision, Event, TargetStatus
-from agent.protocol.decisions import blend_of, legs_problem, problem
+from agent.protocol.decisions import blend_of, fence, legs_problem, problem
 from agent.protocol.view import xy
 from planner import Topology
 from planner.tp3 import Obstacle
@@ -278,3 +278,17 @@ def test_a_forged_last_leg_that_ends_the_route_elsewhere_is_refused() -> None:
     h.run_until(lambda: len(events(h, "decision_refused")) >= len(others), timeout_s=2)
     texts = [e.text for e in events(h, "decision_refused")]
     assert all("its route ends UAV" in t and "its TP3 at" in t for t in texts), texts
+
+
+def test_legs_keep_inside_a_non_convex_area_and_a_convex_one_needs_no_check() -> None:
+    topo = Topology(range(2), [(0, 1)])
+    pos = {0: (0.0, 0.0), 1: (40.0, 0.0)}
+    ell = [[-100.0, -100.0], [500.0, -100.0], [500.0, 100.0], [100.0, 100.0], [100.0, 500.0]]
+    ell.append([-100.0, 500.0])
+    cfg = swarm_config(topo, pos, area=ell)
+    assert fence(cfg) == tuple(map(tuple, ell))
+    assert fence(swarm_config(topo, pos, area=AREA)) is None
+    # from the top arm to the right arm, straight across the missing corner
+    why = legs_problem(cfg, {0: (0.0, 400.0), 1: (40.0, 400.0)}, {0: (400.0, 0.0), 1: (440.0, 0.0)})
+    assert why is not None and "UAV 0's leg" in why and "leaves the operating area" in why, why
+    assert legs_problem(cfg, pos, {0: (0.0, 300.0), 1: (40.0, 300.0)}) is None
