@@ -76,6 +76,8 @@ def test_distributed_tp3_equals_centralised_among_obstacles(seed: int) -> None:
         n = len(h.decisions)
         assert h.submit(*rng.uniform(-400, 400, 2)).accepted
         h.run_until(lambda n=n: len(h.decisions) > n, timeout_s=120)
-        outcomes += [check_tp3(cfg, h.published, d.r) for d in h.decisions[n:]]
+        rounds = {m.r for m in h.published if isinstance(m, RoundStart)}
+        # (a route's later legs are decisions of no round: no TP3 to compare)
+        outcomes += [check_tp3(cfg, h.published, d.r) for d in h.decisions[n:] if d.r in rounds]
         h.settle()
     assert "planned" in outcomes
