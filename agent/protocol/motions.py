@@ -22,12 +22,17 @@ from dataclasses import dataclass, replace
 from agent.messages import MAX_STAGES, Decision, RoundStart
 from agent.protocol.decisions import blend_problem, build, stages
 from agent.protocol.topology import TopologyChanges
-from planner import Point
+from planner import PlannerError, Point
 from planner.blend import Blend, Course, transition
 from planner.obstacles import route
+from planner.tp3 import Obstacle
 from planner.ulmc import Braked
 
-__all__ = ["BLEND_CLEARANCE_M", "RouteLegs", "first_leg", "next_leg", "switch"]
+__all__ = ["BLEND_CLEARANCE_M", "ROUTE_CLEARANCE_M", "RouteLegs", "first_leg", "next_leg", "switch"]
+
+ROUTE_CLEARANCE_M = 2.0
+"""A route is planned around circles grown by this much where one exists (room for the
+airframes' tracking), else around the circles themselves."""
 
 BLEND_CLEARANCE_M = 0.05
 """The coordinator keeps its blends this much farther from each circle than every agent's
@@ -114,14 +119,14 @@ def first_leg(
     PlannerError
         No clear route (:class:`planner.obstacles.NoPathError` says why).
     """
-    configs = route(
-        view.topo,
-        starts,
-        dests,
-        obstacles=view.cfg.obstacles,
-        fence=view.cfg.area,
-        r_link=view.cfg.r_c,
-    )
+    cfg = view.cfg
+    grown = tuple(Obstacle(o.x, o.y, o.r + ROUTE_CLEARANCE_M) for o in cfg.obstacles)
+    try:  # with room to spare; TP3's destinations may touch a circle, though
+        configs = route(view.topo, starts, dests, obstacles=grown, fence=cfg.area, r_link=cfg.r_c)
+    except PlannerError:
+        configs = route(
+            view.topo, starts, dests, obstacles=cfg.obstacles, fence=cfg.area, r_link=cfg.r_c
+        )
     legs = tuple(configs[1:])
     first = legs[0]
     t_move = max(math.dist(starts[u], first[u]) for u in first) / view.cfg.v_max
