@@ -17,6 +17,7 @@ import msgspec
 
 from agent.messages import Decision, Event, TargetStatus
 from agent.protocol.decisions import blend_of, fence, legs_problem, problem
+from agent.protocol.motions import ROUTE_CLEARANCE_M
 from agent.protocol.view import xy
 from planner import Topology
 from planner.tp3 import Obstacle
@@ -85,6 +86,9 @@ def test_a_target_behind_a_circle_is_reached_by_a_route_of_clear_legs() -> None:
     assert all(d.t_brake == 0 and d.blend_s == 0 for d in legs)  # each leg from rest
     for d in legs:  # every leg straight and clear, each from where the one before ended
         assert legs_problem(h.cfg, xy(d.starts), xy(d.dests)) is None
+        for u, a in xy(d.starts).items():  # with ROUTE_CLEARANCE_M to spare
+            off = _to_segment((wall.x, wall.y), a, xy(d.dests)[u])
+            assert off >= wall.r + ROUTE_CLEARANCE_M - 1e-6, (d.r, u, off)
     for a, b in itertools.pairwise(legs):
         assert all(math.dist(xy(a.dests)[u], xy(b.starts)[u]) < 1e-9 for u in h.protos)
     # the straight way was not: TP3's destinations lie behind the circle
