@@ -37,6 +37,8 @@ class _Job:
     what: str
     run: Callable[[], None]
     keep: bool
+    queued_at: float
+    """When it was queued (``time.monotonic``): its wait is logged at debug level."""
 
 
 class Outbox:
@@ -85,7 +87,7 @@ class Outbox:
                     return
                 self._jobs.remove(victim)
                 self._count_drop(victim.what)
-            self._jobs.append(_Job(what, job, keep))
+            self._jobs.append(_Job(what, job, keep, time.monotonic()))
             self._cond.notify()
 
     def pending(self) -> int:
@@ -132,7 +134,7 @@ class Outbox:
                 if not self._jobs:
                     return
                 job = self._jobs.popleft()
-                self._busy_since = time.monotonic()
+                self._busy_since = start = time.monotonic()
             try:
                 job.run()
             except Exception:  # a failed put must not end the sender
@@ -140,3 +142,10 @@ class Outbox:
                 log.exception("outbox: %s failed", job.what)
             finally:
                 self._busy_since = None
+            if log.isEnabledFor(logging.DEBUG):  # where a round's latency goes (docs/results.md)
+                log.debug(
+                    "outbox: %s waited %.1f ms, ran %.1f ms",
+                    job.what,
+                    (start - job.queued_at) * 1e3,
+                    (time.monotonic() - start) * 1e3,
+                )

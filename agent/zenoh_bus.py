@@ -351,6 +351,7 @@ class ZenohBus:
                 )
             )
             return
+        log.debug("submission from %s queued for the loop", sender)
         self.inbox.put(("submit", msg, reply, sender))
 
     # -- outbound ---------------------------------------------------------------------
