@@ -281,9 +281,14 @@ class Node:
         if fix is None or proto.st.motion not in _WATCHED:
             return []
         here, own_v, own_t = fix
-        reports = {u: ((s.x, s.y), s.t, (s.vx, s.vy)) for u, s in proto.states.items()}
         lead, left = proto.leg.lead(now) or (None, None)
         neighbors = list(proto.guarded_neighbors(now))
+        states = proto.states  # the monitor judges the neighbours' reports only
+        reports = {
+            u: ((s.x, s.y), s.t, (s.vx, s.vy))
+            for u in neighbors
+            if (s := states.get(u)) is not None
+        }
         out: list[Action] = []
         for peer, length in safety.check(
             here,

@@ -567,14 +567,25 @@ class SafetyMonitor:
             mine = _Motion(own, own_v, own_age_s + lag, a, plan, own_age_s, cap)
             theirs = _Motion(peer, peer_v, delay, a, plan, age_s, cap)
             ends = (mine, theirs)
-            t_end = max(e.t_rest - e.offset for e in ends)
-            times = {0.0, t_end} | {t_end * k / _SAMPLES for k in range(1, _SAMPLES)}
-            times |= {max(0.0, e.t_rest - e.offset) for e in ends}
-            times |= {max(0.0, e.delay - e.offset) for e in ends}
-            longest = max(longest, *(math.dist(mine.at(t), theirs.at(t)) for t in times))
             # an end at rest may start off in any direction: a_max for its delay, then a stop
             pad = sum(a * e.delay**2 for e in ends if e.speed == 0.0)
+            if mine.speed == 0.0 and theirs.speed == 0.0:
+                # both at rest (a hovering swarm): every sample is today's length, and the
+                # cap moves neither end, so the other cap gives the same; exact, not sampled
+                longest = max(longest, math.dist(mine.at(0.0), theirs.at(0.0)))
+                break
+            longest = max(longest, _longest(mine, theirs))
         return longest + pad
+
+
+def _longest(mine: _Motion, theirs: _Motion) -> float:
+    """The longest the edge between two ends gets, sampled until both are at rest."""
+    ends = (mine, theirs)
+    t_end = max(e.t_rest - e.offset for e in ends)
+    times = {0.0, t_end} | {t_end * k / _SAMPLES for k in range(1, _SAMPLES)}
+    times |= {max(0.0, e.t_rest - e.offset) for e in ends}
+    times |= {max(0.0, e.delay - e.offset) for e in ends}
+    return max(math.dist(mine.at(t), theirs.at(t)) for t in times)
 
 
 class _Motion:
