@@ -40,7 +40,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from typing import Any
 
 import zenoh
@@ -64,7 +64,7 @@ from agent.replay import RateLimit, ReplayGuard, Verdict
 from agent.security import session_config
 from agent.wire import check_sender, key_of
 
-__all__ = ["ZenohBus", "key_of", "zenoh_config"]
+__all__ = ["ZenohBus", "direct", "key_of", "zenoh_config"]
 
 log = logging.getLogger("tpmp.zenoh")
 
@@ -75,6 +75,19 @@ SUBMIT_WINDOW_S = 10.0
 
 BAD_PER_S = 10
 """Refusals reported per second and sender key; beyond, they are counted (flood guard)."""
+
+
+def direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
+    """``fn`` as a Zenoh callback run on Zenoh's own receiving thread.
+
+    zenoh-python's default hands every sample to a Python thread of its own
+    per subscriber (``indirect=True``): one more thread per declaration and
+    one more wake-up per sample, which costs an agent CPU and a round's
+    messages latency on a loaded machine (``docs/results.md``, issue 16).
+    Our callbacks only decode, check and queue (they never wait on the
+    network), so they may run where the sample arrives.
+    """
+    return zenoh.handlers.Callback(fn, indirect=False)
 
 
 def zenoh_config(cfg: SwarmConfig, me: int | None, identity: str | None = None) -> zenoh.Config:
@@ -132,7 +145,7 @@ class ZenohBus:
         self._follow_failed = False
         self._follow_lock = threading.Lock()
         self._live = self.session.liveliness().declare_subscriber(
-            k.alive(), self._on_liveliness, history=True
+            k.alive(), direct(self._on_liveliness), history=True
         )
         self._token = (
             self.session.liveliness().declare_token(k.alive(me)) if me is not None else None
@@ -144,7 +157,7 @@ class ZenohBus:
 
     def _subscribe(self, key: str) -> Any:
         return self.session.declare_subscriber(
-            key, self._on_sample, allowed_origin=zenoh.Locality.REMOTE
+            key, direct(self._on_sample), allowed_origin=zenoh.Locality.REMOTE
         )
 
     def follow(self, peers: Collection[int] | None) -> None:
@@ -307,7 +320,9 @@ class ZenohBus:
     def _declare(self, on: bool) -> None:
         """On the outbox's thread: make the queryable's state ``on``."""
         if on and self._queryable is None:
-            self._queryable = self.session.declare_queryable(self.keys.submit(), self._on_query)
+            self._queryable = self.session.declare_queryable(
+                self.keys.submit(), direct(self._on_query)
+            )
         elif not on and self._queryable is not None:
             self._queryable.undeclare()
             self._queryable = None

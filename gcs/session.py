@@ -151,9 +151,13 @@ class Session:
         self._last: tuple[Command | Reconfigure, Command | Reconfigure, float] | None = None
         self.inbox: queue.Queue[tuple[float, str, Message | None, bytes]] = queue.Queue()
         self.alive: set[int] = set()
-        self._sub = self.z.declare_subscriber(self.keys.everything, self._on_sample)
+        self._sub = self.z.declare_subscriber(
+            self.keys.everything, zenoh.handlers.Callback(self._on_sample, indirect=False)
+        )
         self._live = self.z.liveliness().declare_subscriber(
-            self.keys.alive(), self._on_live, history=True
+            self.keys.alive(),
+            zenoh.handlers.Callback(self._on_live, indirect=False),
+            history=True,
         )
         self.connect_timeout_s = connect_timeout_s
 
