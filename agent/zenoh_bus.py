@@ -333,7 +333,12 @@ class ZenohBus:
 
         def reply(answer: SubmitReply) -> None:
             payload = encode(answer)  # here, so that a bad reply fails its caller
-            self.outbox.put("submit reply", lambda: query.reply(key, payload))
+            self.outbox.put(
+                "submit reply",
+                lambda: query.reply(
+                    key, payload, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True
+                ),
+            )
 
         if not isinstance(sender, str):
             reply(SubmitReply(accepted=False, reason="submissions come from ground stations"))
@@ -411,6 +416,7 @@ class ZenohBus:
                 payload,
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 priority=zenoh.Priority.INTERACTIVE_HIGH,
+                express=True,  # a round's message goes out at once, not batched with others
             )
 
         self.outbox.put(what, put, keep=keep)

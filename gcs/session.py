@@ -199,7 +199,14 @@ class Session:
         deadline = time.time() + timeout_s
         key = self.keys.submit(self.identity)
         while time.time() < deadline:
-            for reply in self.z.get(key, payload=encode(sub), timeout=2.0):
+            replies = self.z.get(
+                key,
+                payload=encode(sub),
+                timeout=2.0,
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+                express=True,
+            )
+            for reply in replies:
                 if reply.ok is None:
                     continue
                 try:
