@@ -335,9 +335,7 @@ class ZenohBus:
             payload = encode(answer)  # here, so that a bad reply fails its caller
             self.outbox.put(
                 "submit reply",
-                lambda: query.reply(
-                    key, payload, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True
-                ),
+                lambda: query.reply(key, payload, express=True),  # at its query's priority
             )
 
         if not isinstance(sender, str):
