@@ -151,9 +151,13 @@ class Session:
         self._last: tuple[Command | Reconfigure, Command | Reconfigure, float] | None = None
         self.inbox: queue.Queue[tuple[float, str, Message | None, bytes]] = queue.Queue()
         self.alive: set[int] = set()
-        self._sub = self.z.declare_subscriber(self.keys.everything, self._on_sample)
+        self._sub = self.z.declare_subscriber(
+            self.keys.everything, zenoh.handlers.Callback(self._on_sample, indirect=False)
+        )
         self._live = self.z.liveliness().declare_subscriber(
-            self.keys.alive(), self._on_live, history=True
+            self.keys.alive(),
+            zenoh.handlers.Callback(self._on_live, indirect=False),
+            history=True,
         )
         self.connect_timeout_s = connect_timeout_s
 
@@ -195,7 +199,14 @@ class Session:
         deadline = time.time() + timeout_s
         key = self.keys.submit(self.identity)
         while time.time() < deadline:
-            for reply in self.z.get(key, payload=encode(sub), timeout=2.0):
+            replies = self.z.get(
+                key,
+                payload=encode(sub),
+                timeout=2.0,
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+                express=True,
+            )
+            for reply in replies:
                 if reply.ok is None:
                     continue
                 try:
