@@ -42,6 +42,7 @@ from agent.protocol import (
     SwarmProtocol,
 )
 from agent.safety import SafetyMonitor
+from agent.state_push import StatePush
 from agent.zenoh_bus import ZenohBus
 from planner.errors import InfeasibleError
 
@@ -143,6 +144,8 @@ class Node:
             period_s=1.0 / cfg.timing.setpoint_hz,
             v_max=cfg.v_max,
         )
+        self._push = StatePush(bus.publish)  # a state per position report while moving
+        link.add_listener(lambda msg, _t: self._on_report(msg, flight, link))
         threading.Thread(target=flight.connect, name="connect", daemon=True).start()
         period = 1.0 / cfg.timing.setpoint_hz
         next_tick = next_state = next_summary = next_routes = self.clock()
@@ -175,6 +178,8 @@ class Node:
             if code is not None:
                 return code
             self._guard(now, "bus", self._serve, bus, proto, now)
+            if self._push.armed is not None and not self._pushing(proto):
+                next_state = now  # its states stop or change: the loop's state now
             if now >= next_state:
                 next_state = now + cfg.timing.state_period_s
                 summary = now >= next_summary  # this one to everyone, the others to followers
@@ -305,6 +310,26 @@ class Node:
         bus.serve_submissions(proto.is_coordinator)
         bus.follow(proto.full_rate_peers(now))  # subscriptions follow the topology in force
 
+    def _pushing(self, proto: SwarmProtocol) -> bool:
+        """Whether the armed template still describes the protocol (the UAV flies a leg of the
+        same plan and topology); else the loop publishes and re-arms now."""
+        tpl = self._push.armed
+        return (
+            tpl is not None
+            and proto.st.motion is Motion.MOVING
+            and (tpl.phase, tpl.epoch, tpl.version, tpl.coordinator)
+            == (proto.phase.value, proto.committed.r, proto.version, proto.is_coordinator)
+        )
+
+    def _on_report(self, msg: Any, flight: Flight, link: MavlinkLink) -> None:
+        """On the MAVLink reader thread: a position report goes to the neighbours at once."""
+        if msg.get_type() != "GLOBAL_POSITION_INT" or self._push.armed is None:
+            return
+        fix = flight.fix()
+        if fix is not None:
+            (x, y), (ve, vn), t = fix
+            self._push.on_fix(x, y, ve, vn, link.telemetry.alt_rel, t)
+
     def _publish_state(
         self,
         bus: ZenohBus,
@@ -313,6 +338,9 @@ class Node:
         now: float,
         summary: bool,
     ) -> None:
+        """The loop's state: the summary to everyone when due, else to the followers unless the
+        reports' pushes (:class:`~agent.state_push.StatePush`, armed here while moving) are
+        fresher than a state period."""
         t = link.telemetry
         mode = link.flavour.mode_name(t.custom_mode) if link.flavour else ""
         # stamped when its position came from the autopilot (what a neighbour compares with
@@ -327,7 +355,10 @@ class Node:
             vy=proto.velocity[1],
             clock_offset_s=link.clock_offset_s,
         )
-        bus.publish(state, summary=summary)
+        self._push.arm(state if proto.st.motion is Motion.MOVING else None)
+        fresh = self._push.pushed_at >= state.t - self.cfg.timing.state_period_s
+        if summary or not (fresh and self._push.armed is not None):
+            bus.publish(state, summary=summary)
 
     def _publish_routes(self, bus: ZenohBus, proto: SwarmProtocol, now: float) -> None:
         bus.publish(proto.routes(now))
