@@ -230,12 +230,12 @@ class SwarmConfig:
     """The autopilot link's behaviour (section ``[mavlink]``)."""
     autostart: bool = False
     """Launch as soon as the autopilot is connected, without waiting for ``takeoff``."""
-    blend: bool = False
+    blend: bool = True
     """Fold a midway target in by blending the running motion into the new plan (issue 15)
-    instead of braking to rest first. Off by default: the safety monitor bounds blended edges
-    by their planned halts (0 alarms on ideal airframes and on the 5-UAV live test), but with
-    10 agents on one loaded host neighbours' states arrive up to 0.9 s old, and the bound
-    then alarms on sound blends at 65 m edges (``docs/interpretations.md``)."""
+    instead of braking to rest first (``false``: always brake). The safety monitor bounds
+    blended edges by their planned halts, on neighbours' states pushed at each position
+    report while moving (:mod:`agent.state_push`: 0.16 s old at p99 with 10 agents on 2
+    loaded cores, 0.34 s before), so sound blends do not alarm (``docs/results.md``)."""
 
     @property
     def topology(self) -> Topology:

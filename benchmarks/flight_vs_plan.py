@@ -4,11 +4,12 @@ For each seed, the demo's scenario (``tpmp demo``: 10 UAVs, 20 targets, a
 500 m area, 3 s mean gap, 12 m/s, 2 m/s², planning margin 5 m) runs through
 ``tpmp plan``'s online simulator with blended transitions and through the
 flying swarm on the mock (:func:`gcs.demo.run`: real agent processes, Zenoh,
-MAVLink) at the same speed and acceleration. Printed per seed: mean coverage
-time (from submission to the phase-end ``covered``; and to the first
-``in_view`` where the recording has it), average coverage, braked and
-blended transitions, the longest Ẽ edge (the plan's trajectories; the
-flight's ground truth) and violations; then the flight over the plan; then
+MAVLink, the agent's defaults: blended transitions) at the same speed and
+acceleration. Printed per seed: mean coverage time (from submission to the
+phase-end ``covered``; and to the first ``in_view`` where the recording has
+it), average coverage, braked and blended transitions, the longest Ẽ edge
+(the plan's trajectories; the flight's ground truth) and violations, and the
+flight's covered targets and safety alarms; then the flight over the plan; then
 the same over all seeds (means; the longest edge is the longest). The issue
 asks three seeds (the default). The flight takes a few minutes of wall time
 per seed.
@@ -83,6 +84,7 @@ def flight_row(seed: int, uavs: int, targets: int, out: Path) -> dict[str, float
         "longest_m": r.get("longest_edge_m", math.nan),
         "violations": r.get("violations", math.nan),
         "covered": r.get("covered", math.nan),
+        "alarms": r.get("alarms", math.nan),
         "status": float(status),
     }
 
@@ -101,7 +103,8 @@ def main(seeds: list[int], *, uavs: int = 10, targets: int = 20, out: Path | Non
         flight = flight_row(seed, uavs, targets, base / f"seed{seed}")
         rows["plan"].append(plan)
         rows["flight"].append(flight)
-        _print(f"{seed}", plan, flight, f"covered {flight['covered']:.0f}/{targets}")
+        tail = f"covered {flight['covered']:.0f}/{targets}, alarms {flight['alarms']:.0f}"
+        _print(f"{seed}", plan, flight, tail)
     mean = {
         name: {k: (max if k == "longest_m" else _mean)([r[k] for r in rs]) for k in rs[0] if rs}
         for name, rs in rows.items()
@@ -109,7 +112,9 @@ def main(seeds: list[int], *, uavs: int = 10, targets: int = 20, out: Path | Non
     }
     if mean:
         covered = sum(r["covered"] for r in rows["flight"])
-        _print("all", mean["plan"], mean["flight"], f"covered {covered:.0f}/{targets * len(seeds)}")
+        alarms = sum(r["alarms"] for r in rows["flight"])
+        tail = f"covered {covered:.0f}/{targets * len(seeds)}, alarms {alarms:.0f}"
+        _print("all", mean["plan"], mean["flight"], tail)
     return 0
 
 

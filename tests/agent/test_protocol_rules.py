@@ -22,10 +22,10 @@ from planner import Topology
 from .harness import Harness, swarm_config
 
 
-def line(k: int = 4, gap: float = 60.0) -> Harness:
+def line(k: int = 4, gap: float = 60.0, *, blend: bool = True) -> Harness:
     topo = Topology(range(k), [(i, i + 1) for i in range(k - 1)])
     pos = {i: (gap * i, 0.0) for i in range(k)}
-    return Harness(swarm_config(topo, pos), seed=1)
+    return Harness(swarm_config(topo, pos, blend=blend), seed=1)
 
 
 def test_a_silent_uav_aborts_the_round_its_target_waits_and_no_round_opens() -> None:
@@ -175,7 +175,7 @@ def test_a_uav_without_its_autopilot_stops_planning_and_the_swarm_holds() -> Non
 
 
 def test_a_midway_plan_first_brakes_the_running_one_to_rest() -> None:
-    h = line(5, 65.0)
+    h = line(5, 65.0, blend=False)  # blending (the default) brakes only where it cannot blend
     h.submit(500.0, 40.0)
     h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
     first = h.decisions[-1]
