@@ -230,12 +230,14 @@ class SwarmConfig:
     """The autopilot link's behaviour (section ``[mavlink]``)."""
     autostart: bool = False
     """Launch as soon as the autopilot is connected, without waiting for ``takeoff``."""
-    blend: bool = True
+    blend: bool = False
     """Fold a midway target in by blending the running motion into the new plan (issue 15)
-    instead of braking to rest first (``false``: always brake). The safety monitor bounds
-    blended edges by their planned halts, on neighbours' states pushed at each position
-    report while moving (:mod:`agent.state_push`: 0.16 s old at p99 with 10 agents on 2
-    loaded cores, 0.34 s before), so sound blends do not alarm (``docs/results.md``)."""
+    instead of braking to rest first. The safety monitor bounds blended edges by their
+    planned halts, on neighbours' states pushed at each position report while moving
+    (:mod:`agent.state_push`: 0.16 s old at p99 with 10 agents on 2 loaded cores, 0.34 s
+    before), and the default demo flies clean with it; still off by default: a late blended
+    decision is refused by its start check (the benchmark's seed 2) and a UAV killed during
+    a blend halts an edge at 68 m (``docs/results.md``)."""
 
     @property
     def topology(self) -> Topology:

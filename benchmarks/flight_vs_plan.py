@@ -4,7 +4,9 @@ For each seed, the demo's scenario (``tpmp demo``: 10 UAVs, 20 targets, a
 500 m area, 3 s mean gap, 12 m/s, 2 m/s², planning margin 5 m) runs through
 ``tpmp plan``'s online simulator with blended transitions and through the
 flying swarm on the mock (:func:`gcs.demo.run`: real agent processes, Zenoh,
-MAVLink, the agent's defaults: blended transitions) at the same speed and
+MAVLink, the agent's default transitions: ``[swarm] blend``, off by default
+until issue 15's blends hold for every seed; the figures in
+``docs/results.md`` were taken with it on) at the same speed and
 acceleration. Printed per seed: mean coverage time (from submission to the
 phase-end ``covered``; and to the first ``in_view`` where the recording has
 it), average coverage, braked and blended transitions, the longest Ẽ edge
