@@ -114,13 +114,11 @@ def test_a_target_behind_a_closed_wall_is_given_up_with_the_reason() -> None:
     assert all(math.dist(h.position(u), h.cfg.formation[u]) < 1e-6 for u in h.protos)
 
 
-def test_a_forged_decision_through_a_circle_is_refused_by_every_agent() -> None:
-    h = harness([Obstacle(40.0, 150.0, 30.0)])
-    coord = h.protos[h.coordinator]
-    c = coord.committed
-    dests = {u: (p[0], p[1] + 300.0) for u, p in c.dests.items()}  # straight through it
-    assert not h.cfg.topology.violations(dests, h.cfg.r_c - MARGIN_M)
-    m = Decision(
+def forged_north(h: Harness) -> Decision:
+    """A committed decision, not the coordinator's, flying the formation 300 m north."""
+    c = h.protos[h.coordinator].committed
+    dests = {u: (p[0], p[1] + 300.0) for u, p in c.dests.items()}
+    return Decision(
         r=c.r + 5,
         outcome="committed",
         target_id=-1,
@@ -131,6 +129,12 @@ def test_a_forged_decision_through_a_circle_is_refused_by_every_agent() -> None:
         plan_targets=[],
         waiting=[],
     )
+
+
+def test_a_forged_decision_through_a_circle_is_refused_by_every_agent() -> None:
+    h = harness([Obstacle(40.0, 150.0, 30.0)])
+    m = forged_north(h)  # straight through it
+    assert not h.cfg.topology.violations(dict(xy(m.dests)), h.cfg.r_c - MARGIN_M)
     for p in h.protos.values():
         why = problem(p, m, h.now)
         assert why is not None and "UAV 1's leg" in why and "crosses obstacle 0" in why, why
@@ -144,19 +148,7 @@ def test_a_forged_decision_through_a_circle_is_refused_by_every_agent() -> None:
 def test_the_same_decision_without_the_circle_passes() -> None:
     """The refusal above is the circle's doing: without it the forged plan is a sound one."""
     h = harness([])
-    c = h.protos[0].committed
-    dests = {u: (p[0], p[1] + 300.0) for u, p in c.dests.items()}
-    m = Decision(
-        r=c.r + 5,
-        outcome="committed",
-        target_id=-1,
-        t_dep=h.now + 1.0,
-        t_move=300.0 / V_MAX,
-        starts=sorted((u, *p) for u, p in c.dests.items()),
-        dests=sorted((u, *p) for u, p in dests.items()),
-        plan_targets=[],
-        waiting=[],
-    )
+    m = forged_north(h)
     assert all(problem(p, m, h.now) is None for p in h.protos.values())
 
 
