@@ -9,27 +9,31 @@ import pytest
 
 from agent.config import SwarmConfig
 from agent.messages import Decision, Message, RoundStart, Tp3Done
-from planner import PlannerError, plan_target
+from planner import PlannerError, TargetPlan, plan_target
 from tests.planner.swarms import random_swarm
 
 from .harness import Harness, swarm_config
 
 
+def reference(cfg: SwarmConfig, start: RoundStart) -> TargetPlan:
+    """The centralised planner's plan (KMA, TP3) for a round's inputs, obstacles included."""
+    return plan_target(
+        cfg.topology,
+        {i: (x, y) for i, x, y in start.base},
+        (start.tx, start.ty),
+        {i: (x, y) for i, x, y in start.existing},
+        r_c=cfg.r_c,
+        r_s=cfg.r_s,
+        margin=cfg.margin_m,
+        obstacles=cfg.obstacles,
+    )
+
+
 def check_round(cfg: SwarmConfig, published: list[Message], d: Decision) -> str:
     """Compare one decided round with planner.plan_target on the same inputs."""
     start = next(m for m in published if isinstance(m, RoundStart) and m.r == d.r)
-    base = {i: (x, y) for i, x, y in start.base}
-    existing = {i: (x, y) for i, x, y in start.existing}
     try:
-        ref = plan_target(
-            cfg.topology,
-            base,
-            (start.tx, start.ty),
-            existing,
-            r_c=cfg.r_c,
-            r_s=cfg.r_s,
-            margin=cfg.margin_m,
-        )
+        ref = reference(cfg, start)
     except PlannerError:
         assert d.outcome in ("given_up", "deferred"), d
         return "failed"

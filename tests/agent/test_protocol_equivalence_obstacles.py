@@ -9,11 +9,12 @@ import pytest
 
 from agent.config import SwarmConfig
 from agent.messages import Message, RoundStart, Tp3Done
-from planner import PlannerError, plan_target
+from planner import PlannerError
 from planner.tp3 import Obstacle
 from tests.planner.swarms import random_swarm
 
 from .harness import Harness, swarm_config
+from .test_protocol_equivalence import reference
 
 
 def circles(rng: np.random.Generator, pos: dict[int, tuple[float, float]]) -> list[Obstacle]:
@@ -31,19 +32,8 @@ def check_tp3(cfg: SwarmConfig, published: list[Message], r: int) -> str:
     """The root's TP3 result for round ``r`` against planner.plan_target on the same inputs."""
     start = next(m for m in published if isinstance(m, RoundStart) and m.r == r)
     done = next((m for m in published if isinstance(m, Tp3Done) and m.r == r), None)
-    base = {i: (x, y) for i, x, y in start.base}
-    existing = {i: (x, y) for i, x, y in start.existing}
     try:
-        ref = plan_target(
-            cfg.topology,
-            base,
-            (start.tx, start.ty),
-            existing,
-            r_c=cfg.r_c,
-            r_s=cfg.r_s,
-            margin=cfg.margin_m,
-            obstacles=cfg.obstacles,
-        )
+        ref = reference(cfg, start)
     except PlannerError:
         assert done is None or not done.ok, done
         return "failed"
