@@ -30,21 +30,34 @@ MARGIN_M = 5.0
 AREA = [[-500.0, -500.0], [500.0, -500.0], [500.0, 500.0], [-500.0, 500.0]]
 
 
-def harness(obstacles: list[Obstacle], *, k: int = 3, gap: float = 40.0, **kw: object) -> Harness:
-    """A chain of ``k`` UAVs along x, ``gap`` apart, among ``obstacles``; every step checked."""
+def harness(
+    obstacles: list[Obstacle],
+    *,
+    k: int = 3,
+    gap: float = 40.0,
+    seed: int = 3,
+    fly: bool = True,
+    area: list[list[float]] | None = AREA,
+    **kw: object,
+) -> Harness:
+    """A chain of ``k`` UAVs along x, ``gap`` apart, among ``obstacles``; every step checked.
+
+    ``area`` None keeps the harness's default (10 km square) operating area.
+    """
     topo = Topology(range(k), [(i, i + 1) for i in range(k - 1)])
     pos = {i: (gap * i, 0.0) for i in range(k)}
+    if area is not None:
+        kw["area"] = area
     cfg = swarm_config(
         topo,
         pos,
         margin=MARGIN_M,
         v_max=V_MAX,
         a_max=A_MAX,
-        area=AREA,
         obstacles=[{"x": o.x, "y": o.y, "r": o.r} for o in obstacles],
         **kw,
     )
-    return Harness(cfg, seed=3, fly=True, check=clear_and_linked)
+    return Harness(cfg, seed=seed, fly=fly, check=clear_and_linked)
 
 
 def clear_and_linked(h: Harness) -> None:
@@ -161,18 +174,7 @@ def _to_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, 
 
 def _blend_line(obstacles: list[Obstacle]) -> Harness:
     """test_blend_protocol's chain of five, 60 m apart, blending, among ``obstacles``."""
-    topo = Topology(range(5), [(i, i + 1) for i in range(4)])
-    pos = {i: (60.0 * i, 0.0) for i in range(5)}
-    cfg = swarm_config(
-        topo,
-        pos,
-        margin=MARGIN_M,
-        v_max=V_MAX,
-        a_max=A_MAX,
-        blend=True,
-        obstacles=[{"x": o.x, "y": o.y, "r": o.r} for o in obstacles],
-    )
-    return Harness(cfg, seed=1, check=clear_and_linked)
+    return harness(obstacles, k=5, gap=60.0, seed=1, fly=False, area=None, blend=True)
 
 
 def _fold(h: Harness) -> tuple[Decision, Decision]:
