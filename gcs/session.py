@@ -40,6 +40,7 @@ from agent.messages import (
     encode,
 )
 from agent.wire import check_sender
+from agent.zenoh_bus import direct
 
 __all__ = ["REPEAT_S", "GcsError", "Session", "SwarmInfo"]
 
@@ -151,12 +152,10 @@ class Session:
         self._last: tuple[Command | Reconfigure, Command | Reconfigure, float] | None = None
         self.inbox: queue.Queue[tuple[float, str, Message | None, bytes]] = queue.Queue()
         self.alive: set[int] = set()
-        self._sub = self.z.declare_subscriber(
-            self.keys.everything, zenoh.handlers.Callback(self._on_sample, indirect=False)
-        )
+        self._sub = self.z.declare_subscriber(self.keys.everything, direct(self._on_sample))
         self._live = self.z.liveliness().declare_subscriber(
             self.keys.alive(),
-            zenoh.handlers.Callback(self._on_live, indirect=False),
+            direct(self._on_live),
             history=True,
         )
         self.connect_timeout_s = connect_timeout_s
