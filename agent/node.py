@@ -360,9 +360,10 @@ class Node:
             vy=proto.velocity[1],
             clock_offset_s=link.clock_offset_s,
         )
-        self._push.arm(state if proto.st.motion is Motion.MOVING else None)
+        moving = proto.st.motion is Motion.MOVING
+        self._push.arm(state if moving else None)
         fresh = self._push.pushed_at >= state.t - self.cfg.timing.state_period_s
-        if summary or not (fresh and self._push.armed is not None):
+        if summary or not (moving and fresh):
             bus.publish(state, summary=summary)
 
     def _publish_routes(self, bus: ZenohBus, proto: SwarmProtocol, now: float) -> None:
