@@ -46,6 +46,7 @@ __all__ = [
     "blend_problem",
     "build",
     "fence",
+    "grown",
     "legs_problem",
     "problem",
     "stages",
@@ -199,7 +200,8 @@ def fence(cfg: SwarmConfig) -> tuple[Point, ...] | None:
     return _fence_of(cfg.area)
 
 
-def _grown(cfg: SwarmConfig, grow_m: float) -> tuple[Obstacle, ...]:
+def grown(cfg: SwarmConfig, grow_m: float) -> tuple[Obstacle, ...]:
+    """The configured obstacle circles, each radius grown by ``grow_m`` (room to spare)."""
     if grow_m <= 0:
         return cfg.obstacles
     return tuple(Obstacle(o.x, o.y, o.r + grow_m) for o in cfg.obstacles)
@@ -220,7 +222,7 @@ def legs_problem(
     fen = fence(cfg)
     if not cfg.obstacles and fen is None:
         return None
-    obstacles = _grown(cfg, grow_m)
+    obstacles = grown(cfg, grow_m)
     ids = [u for u in sorted(dests) if u in starts]
     a, b = {u: starts[u] for u in ids}, {u: dests[u] for u in ids}
     if not legs_clear(a, b, obstacles):
@@ -260,7 +262,7 @@ def blend_problem(
     t0 = blend.t0
     if motion_clear(
         blend,
-        _grown(cfg, grow_m),
+        grown(cfg, grow_m),
         fen,
         t0,
         t0 + blend.duration_s,

@@ -20,12 +20,11 @@ import math
 from dataclasses import dataclass, replace
 
 from agent.messages import MAX_STAGES, Decision, RoundStart
-from agent.protocol.decisions import blend_problem, build, stages
+from agent.protocol.decisions import blend_problem, build, grown, stages
 from agent.protocol.topology import TopologyChanges
 from planner import PlannerError, Point
 from planner.blend import Blend, Course, transition
 from planner.obstacles import route
-from planner.tp3 import Obstacle
 from planner.ulmc import Braked
 
 __all__ = ["BLEND_CLEARANCE_M", "ROUTE_CLEARANCE_M", "RouteLegs", "first_leg", "next_leg", "switch"]
@@ -120,9 +119,15 @@ def first_leg(
         No clear route (:class:`planner.obstacles.NoPathError` says why).
     """
     cfg = view.cfg
-    grown = tuple(Obstacle(o.x, o.y, o.r + ROUTE_CLEARANCE_M) for o in cfg.obstacles)
     try:  # with room to spare; TP3's destinations may touch a circle, though
-        configs = route(view.topo, starts, dests, obstacles=grown, fence=cfg.area, r_link=cfg.r_c)
+        configs = route(
+            view.topo,
+            starts,
+            dests,
+            obstacles=grown(cfg, ROUTE_CLEARANCE_M),
+            fence=cfg.area,
+            r_link=cfg.r_c,
+        )
     except PlannerError:
         configs = route(
             view.topo, starts, dests, obstacles=cfg.obstacles, fence=cfg.area, r_link=cfg.r_c
