@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -299,13 +299,16 @@ class SwarmView:
     @property
     def coordinator(self) -> int:
         """The coordinator: the lowest live id among the members (-1 if none is heard)."""
-        return min(self._live_members(), default=-1)
+        return next(self._live_members(), -1)
 
-    def _live_members(self) -> list[int]:
-        """Members of Ẽ whose token we hear, not gone; us only as a member (a joiner's Ẽ is
-        still the configured one: it must not take itself for the coordinator)."""
-        return [u for u in self.topo.ids if u in self.alive and u not in self.gone
-                and (self.member or u != self.me)]  # fmt: skip
+    def _live_members(self) -> Iterator[int]:
+        """Members of Ẽ whose token we hear, not gone, lowest id first; us only as a member
+        (a joiner's Ẽ is still the configured one: it must not take itself for the coordinator).
+
+        A generator: the coordinator is its first item, asked for on every input and tick.
+        """
+        alive, gone, me, member = self.alive, self.gone, self.me, self.member
+        return (u for u in self.topo.ids if u in alive and u not in gone and (member or u != me))
 
     def quorum(self) -> bool:
         """True while the members we hear (us included) outnumber those lost by their tokens alone.
@@ -315,7 +318,8 @@ class SwarmView:
         the swarm's topology versions. A member that announced its leave is
         out for sure and counts on neither side.
         """
-        return len(self._live_members()) > len([u for u in self.lost if u in self.topo])
+        lost = len([u for u in self.lost if u in self.topo])
+        return sum(1 for _ in self._live_members()) > lost
 
     @property
     def is_coordinator(self) -> bool:
