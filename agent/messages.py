@@ -132,9 +132,19 @@ class State(_Msg, tag="state", frozen=True):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        f = math.isfinite
+        try:  # the common case in one expression: every agent decodes K states a second
+            ok = (
+                f(self.t) and f(self.battery) and f(self.x) and f(self.y) and f(self.alt)
+                and f(self.vx) and f(self.vy) and f(self.dest_x) and f(self.dest_y)
+                and (self.clock_offset_s is None or f(self.clock_offset_s))
+            )  # fmt: skip
+        except TypeError:
+            ok = False
+        if ok:
+            return
         _finite(self, t=self.t, battery=self.battery, x=self.x, y=self.y, alt=self.alt)
-        if self.clock_offset_s is not None:
-            _finite(self, clock_offset_s=self.clock_offset_s)
+        _finite(self, clock_offset_s=self.clock_offset_s)
         _finite(self, vx=self.vx, vy=self.vy)
         _finite(self, dest_x=self.dest_x, dest_y=self.dest_y)
 
