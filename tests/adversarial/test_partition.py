@@ -69,10 +69,12 @@ class Partitioned(Harness):
                 self.decided.append((src, a.msg))
         super().handle(src, actions)
 
-    def _enqueue(self, dst: int, msg: Any, sender: int | str | None) -> None:
+    def _enqueue(
+        self, dst: int, msg: Any, sender: int | str | None, payload: bytes | None = None
+    ) -> None:
         if self.cut_off and (dst in self.cut_off) != (sender in self.cut_off):
             return
-        super()._enqueue(dst, msg, sender)
+        super()._enqueue(dst, msg, sender, payload)
 
     def tokens(self, lost: bool) -> None:
         """Each side's tokens vanish (``lost``) or come back, as seen from the other."""

@@ -139,9 +139,10 @@ class Harness:
                 is_new = isinstance(a.msg, Decision) and all(d.r != a.msg.r for d in self.decisions)
                 if is_new and src == self.coordinator:  # repeats are not new decisions
                     self.decisions.append(a.msg)
+                payload = encode(a.msg)  # once, as the bus puts it once for every subscriber
                 for dst in self.protos:
                     if dst != src:
-                        self._enqueue(dst, a.msg, src)
+                        self._enqueue(dst, a.msg, src, payload)
             elif isinstance(a, Send):
                 self._enqueue(a.uav, a.msg, src)
             elif isinstance(a, Fly):
@@ -160,11 +161,14 @@ class Harness:
             elif isinstance(a, Release):
                 self.released[src] = a
 
-    def _enqueue(self, dst: int, msg: Message, sender: int | str | None) -> None:
+    def _enqueue(
+        self, dst: int, msg: Message, sender: int | str | None, payload: bytes | None = None
+    ) -> None:
         if dst in self.silent or self.drop_if(dst, msg) or self.rng.random() < self.drop:
             return
         at = self.now + self.rng.uniform(*self.latency)
-        heapq.heappush(self.queue, (at, next(self._n), dst, encode(msg), sender))
+        data = encode(msg) if payload is None else payload
+        heapq.heappush(self.queue, (at, next(self._n), dst, data, sender))
 
     def inject(
         self, msg: Message, sender: int | str | None = None, to: list[int] | None = None
