@@ -21,6 +21,10 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import pytest
+
+pytestmark = pytest.mark.live
+
 __all__ = ["Relay"]
 
 _CHUNK = 65536

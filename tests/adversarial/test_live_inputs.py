@@ -29,7 +29,7 @@ from shapely.geometry import Polygon
 from agent.messages import Alarm, Decision, State, SubmitReply, TargetStatus, decode, encode
 from tests.agent.swarm_proc import Swarm, small_swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(420)]
 
 AREA_HALF_M = 500.0
 """The issue's demo area: (650, 0) lies outside it."""

@@ -12,6 +12,8 @@ import pytest
 
 from gcs import cli
 
+pytestmark = pytest.mark.live
+
 DEMO = "config/demo.toml"  # no swarm runs: the refusal must come before connecting
 
 

@@ -42,6 +42,8 @@ from tests.conditions import wait_until
 from tests.relay import Relay
 from tests.security.helpers import CHAIN, POSITIONS, raw_session
 
+pytestmark = pytest.mark.live
+
 PARTITION_S = 10.0
 """How long the cut-off agent hears nothing and is heard by no one."""
 

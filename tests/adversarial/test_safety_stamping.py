@@ -21,7 +21,7 @@ from gcs.local import free_port_base
 from sitl_mock import Fleet, FleetConfig
 from tests.agent.link_peer import wait_until
 
-pytestmark = [pytest.mark.timeout(60)]
+pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
 
 
 def test_a_fix_is_stamped_when_it_came_and_ages_while_the_telemetry_stops() -> None:

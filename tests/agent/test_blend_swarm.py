@@ -21,7 +21,7 @@ from agent.messages import Decision, State
 
 from .swarm_proc import Swarm, small_swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(400)]
 
 REST_M_S = 0.5
 """A UAV reporting less than this is at rest (the agent's ``rest_speed_m_s``)."""

@@ -10,6 +10,8 @@ import pytest
 from agent.config import load, parse
 from agent.errors import ConfigError
 
+pytestmark = pytest.mark.live
+
 DEMO = Path(__file__).parents[2] / "config" / "demo.toml"
 
 

@@ -20,7 +20,7 @@ from sitl_mock import Fleet, FleetConfig
 from .link_peer import Peer, wait_until
 from .swarm_proc import fast_vertical
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
 
 
 def test_the_area_is_uploaded_enabled_and_removed_on_the_ground() -> None:

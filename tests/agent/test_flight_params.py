@@ -15,7 +15,7 @@ from sitl_mock import Fleet, FleetConfig
 
 from .swarm_proc import fast_vertical
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(120)]
 
 CHANGED = ("MIS_TAKEOFF_ALT", "MPC_XY_VEL_MAX", "COM_OF_LOSS_T")
 

@@ -16,7 +16,7 @@ from agent.mavlink_link import MavlinkLink
 from gcs.local import free_port_base
 from sitl_mock import Fleet, FleetConfig
 
-pytestmark = [pytest.mark.timeout(60)]
+pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
 
 FLAVOURS = ["ardupilot", "px4"]
 

@@ -29,7 +29,7 @@ from sitl_mock import control_request
 from .swarm_proc import Swarm, small_swarm
 from .test_swarm_topology import assert_ground_truth, fly_and_wait_mid_flight, recovered
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(600)]
 
 SHORT_GAP_S, LONG_GAP_S = 2.0, 8.0
 """Sim seconds of silence on the link (speedup 1: wall seconds too)."""

@@ -40,7 +40,7 @@ from sitl_mock import control_request
 from .swarm_proc import Swarm, small_swarm
 from .test_swarm_topology import assert_ground_truth, gcs, inner, recovered
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(600)]
 
 GAP_S = 5.0
 """Sim seconds of silence on the link (speedup 1: wall seconds too)."""

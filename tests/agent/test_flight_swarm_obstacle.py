@@ -20,7 +20,7 @@ from agent.messages import Decision
 
 from .swarm_proc import Swarm, small_swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(500)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(500)]
 
 R_M = 35.0
 """The circle's configured (safe) radius."""

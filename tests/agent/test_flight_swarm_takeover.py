@@ -23,7 +23,7 @@ from sitl_mock import control_request
 from .swarm_proc import Swarm, small_swarm
 from .test_swarm_topology import assert_ground_truth, inner, recovered
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(600)]
 
 LOITER = 5
 

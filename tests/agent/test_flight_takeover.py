@@ -29,7 +29,7 @@ from sitl_mock import Fleet, FleetConfig, SigningConfig
 from .link_peer import wait_until
 from .swarm_proc import fast_vertical
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(120)]
 
 KEY = bytes(range(32))
 

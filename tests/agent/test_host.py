@@ -25,6 +25,8 @@ from experiments.swarmfiles import write_swarm_files
 from gcs.local import free_port_base
 from tests.agent.swarm_proc import small_swarm
 
+pytestmark = pytest.mark.live
+
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "demo.toml"
 
 

@@ -5,9 +5,13 @@ from __future__ import annotations
 import os
 import socket
 
+import pytest
+
 from agent.transports import UdpInTransport
 from agent.urls import parse_url
 from gcs.local import free_port_base
+
+pytestmark = pytest.mark.live
 
 
 def test_a_udp_link_reads_with_a_descriptor_above_1023() -> None:

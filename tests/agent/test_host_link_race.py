@@ -7,11 +7,14 @@ without the lock, called it "an autopilot tpmp does not fly".
 
 from __future__ import annotations
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.mavlink_link import MavlinkLink
 from agent.preflight import connect_status
 from gcs.local import free_port_base
+
+pytestmark = pytest.mark.live
 
 
 class Watched(set[int]):

@@ -31,7 +31,7 @@ from planner import Topology
 from tests.agent.harness import swarm_config
 from tests.security.helpers import Inbox, make_keys
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(90)]
 
 CHAIN = Topology([0, 1, 2], [(0, 1), (1, 2)])
 POSITIONS = {0: (0.0, 0.0), 1: (50.0, 0.0), 2: (100.0, 0.0)}

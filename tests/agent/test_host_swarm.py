@@ -19,7 +19,7 @@ from planner import Topology
 
 from .swarm_proc import Swarm, small_swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(500)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(500)]
 
 
 def hosted(sw: Swarm, per_process: int) -> Swarm:

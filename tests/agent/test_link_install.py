@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.live
+
 DEMO = Path(__file__).parents[2] / "config" / "demo.toml"
 
 BLOCK = "import sys; [sys.modules.__setitem__(m, None) for m in ('cvxpy', 'matplotlib', 'tqdm')]; "

@@ -15,7 +15,7 @@ from gcs.local import free_port_base
 
 from .link_peer import Peer, wait_until
 
-pytestmark = pytest.mark.timeout(30)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(30)]
 
 INT32, REAL32 = mav.MAV_PARAM_TYPE_INT32, mav.MAV_PARAM_TYPE_REAL32
 

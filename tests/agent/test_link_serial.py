@@ -18,7 +18,7 @@ from gcs.local import free_port_base
 
 from .link_peer import Peer
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
 
 
 def test_serial_link_over_a_pty_connects_and_commands() -> None:

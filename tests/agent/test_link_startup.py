@@ -22,7 +22,7 @@ from gcs.local import free_port_base
 
 from .link_peer import Peer, wait_until
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
 
 
 def config(*overrides: str) -> SwarmConfig:

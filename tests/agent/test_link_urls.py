@@ -14,6 +14,8 @@ from agent.config import load, parse
 from agent.errors import ConfigError
 from agent.urls import Serial, Tcp, UdpIn, UdpOut, parse_url
 
+pytestmark = pytest.mark.live
+
 DEMO = Path(__file__).parents[2] / "config" / "demo.toml"
 
 

@@ -21,6 +21,8 @@ from experiments.swarmfiles import write_swarm_files
 from gcs.local import free_port_base
 from tests.agent.swarm_proc import small_swarm
 
+pytestmark = pytest.mark.live
+
 
 @pytest.fixture
 def root_logger() -> Iterator[logging.Logger]:

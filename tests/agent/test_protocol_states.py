@@ -16,6 +16,8 @@ from planner import Topology
 
 from .harness import swarm_config
 
+pytestmark = pytest.mark.live
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

@@ -27,7 +27,7 @@ from tests.conditions import wait_until
 
 from .harness import swarm_config
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
 
 TEMPLATE = State(uav=0, t=100.0, phase="moving", x=0.0, y=0.0, epoch=3, version=1, armed=True)
 

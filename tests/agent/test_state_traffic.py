@@ -26,7 +26,7 @@ from tests.conditions import wait_until
 from .harness import swarm_config
 from .test_config import demo
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(120)]
 
 WINDOW_S = 4.0
 

@@ -12,7 +12,7 @@ from agent.messages import HelpRequest, State, encode
 
 from .swarm_proc import Swarm, small_swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(400)]
 
 
 def garbage(sw: Swarm, victim: int) -> None:

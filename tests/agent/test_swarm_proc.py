@@ -15,6 +15,8 @@ from sitl_mock.params import ParamTable
 
 from .swarm_proc import OBSERVER_REDIAL, Swarm, fast_vertical, observer_info, small_swarm
 
+pytestmark = pytest.mark.live
+
 
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_a_test_swarm_climbs_at_8_m_s_and_the_mock_accepts_the_limits(

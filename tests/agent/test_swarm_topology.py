@@ -23,7 +23,7 @@ from planner import Topology
 
 from .swarm_proc import Swarm, small_swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(900)]
 
 
 def inner(topo: Topology, avoid: set[int]) -> int:

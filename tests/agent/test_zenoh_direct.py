@@ -23,7 +23,7 @@ from tests.conditions import wait_until
 
 from .harness import swarm_config
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
 
 
 def _closure_threads() -> int:

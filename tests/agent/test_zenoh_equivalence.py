@@ -16,7 +16,7 @@ from tests.planner.swarms import random_swarm
 from .harness import swarm_config
 from .test_protocol_equivalence import check_round
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(120)]
 
 
 def heard(sw: ZenohSwarm, r: int) -> bool:

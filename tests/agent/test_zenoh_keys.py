@@ -21,7 +21,7 @@ from tests.security.helpers import CHAIN, POSITIONS, Inbox, raw_session
 
 from .harness import swarm_config
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
 
 
 def test_items_carry_the_sender_and_contradictions_are_refused() -> None:

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.live
+
 GOOD = {
     "r_s": 50.0,
     "r_c": 70.0,

@@ -10,6 +10,8 @@ import pytest
 
 from experiments import coverage, recovery
 
+pytestmark = pytest.mark.live
+
 
 def parse(module: object, argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser()

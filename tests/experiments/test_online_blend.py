@@ -16,6 +16,8 @@ from hypothesis import strategies as st
 from experiments.online import simulate
 from experiments.scenario import Scenario, generate
 
+pytestmark = pytest.mark.live
+
 MARGIN = 5.0
 
 

@@ -19,6 +19,8 @@ from experiments.scenario import Scenario, ScenarioError, generate
 
 from .test_online_blend import check_profiled
 
+pytestmark = pytest.mark.live
+
 
 def check_clear(sc: Scenario, traj: dict) -> None:
     """Every segment of every UAV's trajectory keeps out of every circle (dense check)."""

@@ -17,7 +17,7 @@ from tests.agent.swarm_proc import climb_fast
 from tests.conditions import wait_until
 from tests.planner.swarms import random_swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(420)]
 
 
 def tpmp(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import pytest
 import zenoh
 from rich.console import Console
 
@@ -20,6 +21,8 @@ from gcs.plot import plot
 from gcs.record import Recorder
 from gcs.session import Session, SwarmInfo
 from gcs.view import SwarmView, snapshot
+
+pytestmark = pytest.mark.live
 
 AREA = ((-500.0, -500.0), (500.0, -500.0), (500.0, 500.0), (-500.0, 500.0))
 

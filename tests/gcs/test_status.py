@@ -19,6 +19,8 @@ from gcs.session import Session
 from gcs.view import SwarmView, snapshot
 from tests.agent.swarm_proc import climb_fast, small_swarm
 
+pytestmark = pytest.mark.live
+
 
 def tpmp(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
     return subprocess.run(

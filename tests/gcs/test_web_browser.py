@@ -40,7 +40,7 @@ from gcs.local import LocalSwarm, free_port_base
 from gcs.session import Session
 from tests.agent.swarm_proc import climb_fast, small_swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(420)]
 
 CHROMIUM, DRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 

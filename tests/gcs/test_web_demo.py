@@ -16,7 +16,7 @@ pytest.importorskip("aiohttp", reason="the web extra (aiohttp) is not installed"
 
 from gcs.local import free_port_base
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(400)]
 
 
 def test_demo_serves_the_live_map_while_it_runs(tmp_path: Path) -> None:

@@ -42,6 +42,8 @@ from gcs.web.live import LiveMap
 from gcs.web.mapinfo import MapInfo, basemap_tiles
 from gcs.web.server import MAX_BODY_BYTES, ServerThread, WebServer
 
+pytestmark = pytest.mark.live
+
 AREA = ((-200.0, -200.0), (200.0, -200.0), (200.0, 200.0), (-200.0, 200.0))
 
 

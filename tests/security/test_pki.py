@@ -14,6 +14,8 @@ from cryptography.x509.oid import ExtensionOID, NameOID
 from agent.errors import ConfigError
 from agent.pki import add_gcs, add_uav, endpoint_host, init_keys, read_roster
 
+pytestmark = pytest.mark.live
+
 REPO = Path(__file__).parents[2]
 
 

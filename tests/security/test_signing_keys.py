@@ -25,6 +25,8 @@ from tests.agent.swarm_proc import small_swarm
 
 from .stranger import Stranger
 
+pytestmark = pytest.mark.live
+
 KEY_A = bytes(range(32))
 KEY_B = bytes(range(32, 64))
 DEMO = Path(__file__).parents[2] / "config" / "demo.toml"

@@ -22,7 +22,7 @@ from tests.agent.swarm_proc import Swarm, small_swarm
 
 from .helpers import raw_session
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(300)]
 
 
 def _phases(sw: Swarm, since: float) -> dict[int, str]:

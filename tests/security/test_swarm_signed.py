@@ -30,7 +30,7 @@ from tests.agent.swarm_proc import Swarm, small_swarm
 
 from .stranger import Stranger
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.timeout(240)]
 
 ATTEMPTS = 3
 """Force-disarms per kind of forgery."""

@@ -36,7 +36,7 @@ from gcs.session import GcsError, Session, SwarmInfo
 
 from .helpers import Inbox, make_keys, raw_session, secure_config
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
 
 SWARM = "sec"
 

@@ -9,6 +9,8 @@ import pytest
 
 from sitl_mock import cli
 
+pytestmark = pytest.mark.live
+
 
 def _parse(*argv: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()

@@ -15,6 +15,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl_mock.endpoint import SIGNING_EPOCH_S, Endpoint, SigningConfig, split_frames
 from sitl_mock.links import split_stream
 
+pytestmark = pytest.mark.live
+
 KEY = bytes(range(32))
 
 

@@ -17,6 +17,8 @@ from sitl_mock.geo import geo_from_ned
 
 from .helpers import Client, free_port_base, wait_until
 
+pytestmark = pytest.mark.live
+
 ACCEPTED = 0
 REPO = Path(__file__).resolve().parents[2]
 

@@ -19,6 +19,8 @@ from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E4
 from mavsdk.plugins.offboard import Offboard, PositionNedYaw, VelocityNedYaw  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
 
+pytestmark = pytest.mark.live
+
 
 @pytest.fixture
 def sdk() -> Iterator[Any]:

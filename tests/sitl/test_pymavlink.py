@@ -13,6 +13,8 @@ from sitl_mock.geo import geo_from_ned
 
 from .helpers import Client, free_port_base, wait_until
 
+pytestmark = pytest.mark.live
+
 ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3
 KEY = bytes.fromhex("0f" * 32)
 

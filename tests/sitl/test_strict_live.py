@@ -24,6 +24,8 @@ from sitl_mock.config import load_toml
 
 from .helpers import Client, free_port_base, wait_until
 
+pytestmark = pytest.mark.live
+
 ACCEPTED = 0
 KEY = bytes(range(32))
 
