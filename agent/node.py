@@ -8,6 +8,12 @@ Nothing here decides anything — every timer and threshold that does lives in
 :mod:`agent.protocol` — and nothing from outside ends the loop: every input is
 handled under a guard that logs the error, publishes an event and drops the
 input, so the agent keeps flying.
+
+The protocol's expensive planning (:class:`~agent.protocol.Compute`: the
+coordinator's motion into a new plan) runs on one worker thread, so that the
+loop goes on ticking, watching the edges and publishing the state meanwhile;
+its result comes back through the inbox and into the protocol with the clock
+read when the loop takes it.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, Literal
 
 from agent.config import SwarmConfig, signing_key
@@ -27,6 +34,7 @@ from agent.mavlink_link import MavlinkLink, open_link
 from agent.messages import Bounds, Event, SubmitReply
 from agent.protocol import (
     Action,
+    Compute,
     Depart,
     Fly,
     Hold,
@@ -99,6 +107,9 @@ class Node:
         self.uav = cfg.uav(me)
         self._stop = threading.Event()
         self._bounds = Bounds.from_config(cfg)
+        self._planner = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"plan-{me}")
+        """The one worker that runs the protocol's planning jobs, off the loop."""
+        self._inbox: queue.Queue[tuple[Any, ...]] | None = None
 
     def stop(self) -> None:
         """Ask the loop to finish."""
@@ -128,6 +139,7 @@ class Node:
         try:
             return self._loop(bus, link, flight)
         finally:
+            self._planner.shutdown(wait=False, cancel_futures=True)
             flight.close()
             link.close()
             bus.close()
@@ -145,6 +157,7 @@ class Node:
             v_max=cfg.v_max,
         )
         self._push = StatePush(bus.publish)  # a state per position report while moving
+        self._inbox = bus.inbox  # planning results come back through it
         link.add_listener(lambda msg, _t: self._on_report(msg, flight, link))
         threading.Thread(target=flight.connect, name="connect", daemon=True).start()
         period = 1.0 / cfg.timing.setpoint_hz
@@ -241,6 +254,11 @@ class Node:
                 return actions
 
             return self._guard(now, "submission", submit)
+        if kind == "computed":  # a planning job's result, at the clock read as it is taken
+            done: Future[object] = item[2]
+            err = done.exception()
+            result = err if err is not None else done.result()
+            return self._guard(now, "planning", proto.computed, item[1], result, now)
         if kind == "bad":
             return self._guard(now, "bus", _raise, RemoteProtocolError(str(item[1])))
         return []
@@ -410,7 +428,16 @@ class Node:
             return a.code
         elif isinstance(a, Log):
             getattr(log, a.level, log.info)(a.text)
+        elif isinstance(a, Compute):
+            self._compute(a)
         return None
+
+    def _compute(self, a: Compute) -> None:
+        """Run a planning job on the worker; its result goes to the inbox, to the loop."""
+        inbox = self._inbox
+        assert inbox is not None, "the loop runs"
+        token = a.token
+        self._planner.submit(a.job).add_done_callback(lambda f: inbox.put(("computed", token, f)))
 
 
 def _raise(e: Exception) -> list[Action]:

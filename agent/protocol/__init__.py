@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from agent.protocol.actions import (
     Action,
+    Compute,
     Depart,
     Fly,
     Hold,
@@ -32,6 +33,7 @@ from agent.protocol.view import Snapshot
 
 __all__ = [
     "Action",
+    "Compute",
     "Depart",
     "Fly",
     "Hold",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,6 +16,7 @@ from planner.ulmc import Braked, Profile
 
 __all__ = [
     "Action",
+    "Compute",
     "Depart",
     "Fly",
     "Hold",
@@ -256,7 +258,24 @@ class Log:
     text: str
 
 
-Action = Publish | Send | Fly | Hold | Land | Launch | Release | Depart | Stop | Log
+@dataclass(frozen=True, slots=True)
+class Compute:
+    """Run ``job`` off the protocol's call, then hand its result back with a fresh clock.
+
+    The protocol's expensive planning (the coordinator's motion into a new
+    plan: blend, braking, obstacle checks, route) is a pure callable over
+    immutable inputs. An adapter runs it where it does not stall its loop
+    (the node: on one worker thread) and feeds the result back as
+    ``proto.computed(token, job(), now)`` with ``now`` read when it is done;
+    a harness runs it inline. Whatever ``job`` raises is fed back as the
+    result (the exception itself), never lost.
+    """
+
+    token: int
+    job: Callable[[], object]
+
+
+Action = Publish | Send | Fly | Hold | Land | Launch | Release | Depart | Stop | Log | Compute
 """What the protocol asks its adapters to do."""
 
 COMMANDS_VEHICLE = (Fly, Hold, Land, Launch, Depart)

@@ -19,6 +19,7 @@ No motion is decided whose legs or blend enter an obstacle (:mod:`.motions`).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from agent.errors import RemoteProtocolError
 from agent.messages import (
@@ -27,20 +28,27 @@ from agent.messages import (
     TargetStatus,
     Tp3Done,
 )
-from agent.protocol.actions import Action, Hold, Publish
-from agent.protocol.decisions import Outcome, build, legs_problem
-from agent.protocol.motions import RouteLegs, first_leg, next_leg, switch
+from agent.protocol.actions import Action, Compute, Hold, Log, Publish
+from agent.protocol.decisions import Outcome, build
+from agent.protocol.motions import Move, MoveJob, RouteLegs, first_leg, next_leg, switch
 from agent.protocol.states import HoldCause, Input, Membership, Motion, RoundPhase
 from agent.protocol.targets import Targets
-from agent.protocol.view import Round, Target, pack, xy
-from planner import PlannerError, Point, anchors, coverage, elect_root
+from agent.protocol.view import Pending, Round, Target, pack, xy
+from planner import Point, anchors, coverage, elect_root
 from planner.blend import Blend
 
-__all__ = ["MAX_ATTEMPTS", "Coordinator"]
+__all__ = ["MAX_ATTEMPTS", "PLAN_HEADROOM", "PLAN_TRIES", "Coordinator"]
 
 
 MAX_ATTEMPTS = 5
 """A target whose rounds failed by themselves this often (not by a hold) is given up."""
+
+PLAN_TRIES = 3
+"""Jobs a round asks for its motion before it brakes into the plan instead (planned inline)."""
+
+PLAN_HEADROOM = 1.5
+"""A departure leaves this many times the latest planning time ahead (:attr:`Coordinator.plan_s`):
+room for the next job to run as long, and some."""
 
 
 class Coordinator(Targets):
@@ -48,6 +56,13 @@ class Coordinator(Targets):
 
     route: RouteLegs | None = None
     """The route being flown, leg by leg (None: none)."""
+
+    plan_s: float = 0.0
+    """How long planning a motion took lately (s, this agent's clock): from the call that
+    asked to the one that got the result, the latest, or half the one before if longer."""
+
+    plan_token: int = 0
+    """The latest planning job's token (:class:`~.actions.Compute`)."""
 
     # -- holds --------------------------------------------------------------------------
 
@@ -187,10 +202,12 @@ class Coordinator(Targets):
         return [Publish(start)]
 
     def coord_tp3(self, m: Tp3Done, now: float) -> list[Action]:
-        """The root's TP3 result: the ULMC bids and the decision, or the round fails."""
+        """The root's TP3 result: the ULMC bids and the motion to plan, or the round fails."""
         rd = self.round
         if rd is None or rd.start.r != m.r or rd.phase is not RoundPhase.TP3 or m.root != rd.root:
             return []
+        if rd.planning is not None:
+            return []  # the root repeats its result until the decision: planned already
         if not m.ok:
             if rd.start.kind == "midway":
                 return self._decide_deferred(now, f"TP3 failed: {m.reason}")
@@ -203,14 +220,17 @@ class Coordinator(Targets):
             return self.abort(now, f"UAV(s) {unready} not in formation, or not heard")
         return self._decide(dests, now)
 
-    def _ulmc_bids(self, dests: dict[int, Point], now: float) -> tuple[float, float, set[int]]:
+    def _ulmc_bids(
+        self, dests: dict[int, Point], now: float, lead_s: float
+    ) -> tuple[float, float, set[int]]:
         """Every UAV's ULMC bid (Alg. 3), maximised: ``(t_go, t_move, covered plan targets)``.
 
         What each UAV would bid: the move time from the farther end of its
         running leg (the distance to its destination is convex along the leg,
         so the ends bound wherever it departs from), the earliest departure
-        ``departure_lead_s`` from now (the decision's time to reach everyone),
-        and the running plan's targets within ``r_s`` of its destination.
+        ``lead_s`` from now (the decision's time to reach everyone, and the
+        time to plan it), and the running plan's targets within ``r_s`` of
+        its destination.
         A UAV whose clock runs ahead of ours would have bid a departure that
         much later: its latest state (stamped by its clock, heard by ours)
         says by how much, up to the ``2 · clock_limit_s`` two clocks in
@@ -228,49 +248,106 @@ class Coordinator(Targets):
             for tid, x, y in rd.start.plan_targets
             if any(math.dist((x, y), d) <= self.cfg.r_s for d in dests.values())
         }
-        return now + ahead + self.cfg.timing.departure_lead_s, far / self.cfg.v_max, covered
+        return now + ahead + lead_s, far / self.cfg.v_max, covered
 
-    def _decide(self, dests: dict[int, Point], now: float) -> list[Action]:
-        """Close the round on TP3's destinations: the common profile (Alg. 3), or Alg. 4's wait."""
+    def _decide(self, dests: dict[int, Point], now: float, tries: int = 0) -> list[Action]:
+        """Close the round on TP3's destinations, once the motion into them is planned.
+
+        The motion (a blend, braking first, or a route: :class:`.motions.
+        MoveJob`) is planned off this call (:class:`~.actions.Compute`) and
+        comes back to :meth:`coord_computed` with the clock of its end; its
+        departure leaves the time it took to plan the latest motion
+        (:attr:`plan_s`, with :data:`PLAN_HEADROOM`) on top of
+        ``departure_lead_s``.
+        """
         rd = self.round
         assert rd is not None
         s = rd.start
-        t_go, t_move, covered = self._ulmc_bids(dests, now)
+        lead = self.cfg.timing.departure_lead_s + PLAN_HEADROOM * self.plan_s
+        t_go, t_move, covered = self._ulmc_bids(dests, now, lead)
         if s.kind == "midway":
             lost = [tid for tid, _, _ in s.plan_targets if tid not in covered]
             if lost:
                 return self._decide_deferred(now, f"target {lost[0]} would no longer be covered")
+        self.plan_token += 1
+        rd.planning = Pending(self.plan_token, dict(dests), now, tries + 1, self.committed.r)
+        job = MoveJob(
+            self.cfg,
+            self.topo,
+            replace(self.committed),
+            dict(dests),
+            t_go,
+            t_move,
+            blend=self.cfg.blend,
+            route=s.kind != "midway",
+        )
+        return [Compute(self.plan_token, job)]
+
+    def coord_computed(self, token: int, result: object, now: float) -> list[Action]:
+        """A planned motion back, at a fresh ``now``: decide it if still relevant and timely.
+
+        Ignored (logged) unless it answers the open round's latest job. The
+        round is abandoned if the swarm changed meanwhile (another plan
+        committed, a UAV out of formation, no longer coordinator). A motion
+        whose departure is no longer as far ahead as a bid made now would be
+        (its participants would find their starts behind them) is planned
+        again with the lead grown by the time it took, up to
+        :data:`PLAN_TRIES` jobs; then the swarm brakes into the plan instead
+        (cheap, planned here), never flies a late blend.
+        """
+        rd = self.round
+        job = rd.planning if rd is not None else None
+        if rd is None or job is None or job.token != token:
+            return [Log("warning", f"planning result {token} ignored: no round asks for it")]
+        rd.planning = None
+        self.plan_s = max(now - job.asked, 0.5 * self.plan_s)
+        if not isinstance(result, Move):
+            what = f"{type(result).__name__}: {result}"
+            return [Log("error", f"planning failed: {what}"), *self.abort(now, "planning failed")]
+        if not self.is_coordinator:
+            self.round = None
+            return [Log("warning", f"round {rd.start.r} dropped: no longer the coordinator")]
+        if self.committed.r != job.after or self.st.motion not in (Motion.READY, Motion.MOVING):
+            return self.abort(now, "the swarm changed while its motion was planned", counts=False)
+        unready = self.unready(now)
+        if unready:
+            return self.abort(now, f"UAV(s) {unready} not in formation, or not heard")
+        t_go, _, _ = self._ulmc_bids(job.dests, now, self.cfg.timing.departure_lead_s)
+        if result.t_go >= t_go - 1e-9:
+            return self._apply_move(result, now)
+        late = f"round {rd.start.r}: planning took {now - job.asked:.2f} s"
+        if job.tries < PLAN_TRIES:
+            return [Log("info", f"{late}; planned again"), *self._decide(job.dests, now, job.tries)]
+        brake = MoveJob(
+            self.cfg,
+            self.topo,
+            replace(self.committed),
+            dict(job.dests),
+            t_go,
+            result.t_move,
+            blend=False,
+            route=False,
+        )
+        return [Log("warning", f"{late}; braking instead"), *self._apply_move(brake(), now)]
+
+    def _apply_move(self, move: Move, now: float) -> list[Action]:
+        """Close the round on a planned motion: the common profile (Alg. 3), or Alg. 4's wait."""
+        rd = self.round
+        assert rd is not None
+        s = rd.start
         c = self.committed
-        t_brake = 0.0
-        blend: Blend | None = None
-        why = ""
-        if c.running(t_go) and c.before is not None and t_go < c.t_dep:
-            # Still braking into a plan that has not departed: this one replaces it, from the
-            # same stop (the braking goes on: t_brake at that plan's departure).
-            t_brake = t_dep = c.t_dep
-            starts = dict(c.starts)
-        elif c.running(t_go) and not self.cfg.blend:
-            # Stop the running plan (together, on its common profile), then start this one.
-            t_brake = max(t_go, c.t_dep)
-            stop = c.braked(t_brake)
-            t_dep = stop.profile.t_end
-            starts = {u: stop.position(u, t_dep) for u in self.topo.ids}
-            why = "blending is off (swarm.blend)"
-        elif c.running(t_go):
-            # Blend the running motion into this plan (planner.blend.transition, as `tpmp plan`
-            # does); brake to rest first only where no blend keeps the limits.
-            try:
-                starts, t_dep, t_move, t_brake, blend, why = self._switch(dests, t_go)
-            except PlannerError as e:  # (TP3 named every member: not expected)
-                return self._decide_deferred(now, f"no transition into the new plan: {e}")
-        else:
-            t_dep = t_go
-            starts = {u: c.position(u, t_dep) for u in self.topo.ids}
-        blocked = legs_problem(self.cfg, starts, dests)
-        if blocked is not None:
-            if s.kind == "midway" or c.running(t_go):
-                return self._decide_deferred(now, f"{blocked}; it waits for the swarm to stop")
-            return self._decide_route(starts, dests, t_dep, now, blocked)
+        if move.failed and move.blocked is None:
+            return self._decide_deferred(now, f"no transition into the new plan: {move.failed}")
+        if move.blocked is not None:
+            if s.kind == "midway" or move.running:
+                why = f"{move.blocked}; it waits for the swarm to stop"
+                return self._decide_deferred(now, why)
+            if move.failed:
+                why = f"no clear path around the obstacles: {move.failed}"
+                return self._decide_given_up(now, why)
+            if not move.legs:
+                return self.abort(now, "no time left to plan a route around the obstacles")
+            return self._decide_route(move.starts, move.legs, move.t_dep, now, move.blocked)
         plan_targets = dict(xy(s.plan_targets)) if s.kind == "midway" else {}
         plan_targets[s.target_id] = (s.tx, s.ty)
         d = build(
@@ -278,29 +355,31 @@ class Coordinator(Targets):
             s.r,
             "committed",
             s.target_id,
-            move=(starts, dests, t_dep, t_move),
-            t_brake=t_brake,
+            move=(move.starts, move.dests, move.t_dep, move.t_move),
+            t_brake=move.t_brake,
             plan_targets=plan_targets,
             waiting=[w for w in c.waiting if w[0] != s.target_id],
-            blend=blend,
+            blend=move.blend,
         )
         out = self.close(d, now)
-        if why and any(isinstance(a, Publish) and a.msg is d for a in out):
+        if move.why and any(isinstance(a, Publish) and a.msg is d for a in out):
             self.braked_transitions += 1
-            text = f"round {s.r}: the swarm brakes to rest first: {why}"
+            text = f"round {s.r}: the swarm brakes to rest first: {move.why}"
             out += self.event(now, "braked_transition", text, "warning")
         return out
 
     def _decide_route(
-        self, starts: dict[int, Point], dests: dict[int, Point], t_dep: float, now: float, why: str
+        self,
+        starts: dict[int, Point],
+        legs: tuple[dict[int, Point], ...],
+        t_dep: float,
+        now: float,
+        why: str,
     ) -> list[Action]:
-        """From rest, TP3's straight legs are not clear: fly a route's first leg, or give up."""
+        """From rest, TP3's straight legs are not clear: fly the route's first leg."""
         rd = self.round
         assert rd is not None
-        try:
-            d, rt = first_leg(self, rd.start, starts, dests, t_dep, why)
-        except PlannerError as e:
-            return self._decide_given_up(now, f"no clear path around the obstacles: {e}")
+        d, rt = first_leg(self, rd.start, starts, legs, t_dep, why)
         out = self.close(d, now)
         if not any(isinstance(a, Publish) and a.msg is d for a in out):
             return out
@@ -403,7 +482,11 @@ class Coordinator(Targets):
             unready = self.unready(now)
             if unready:  # as a missing bid did: the round cannot end well
                 return self.abort(now, f"UAV(s) {unready} not in formation, or not heard")
-            if rd.phase is RoundPhase.TP3 and now - rd.phase_since > tm.tp3_timeout_s:
+            if rd.planning is not None:
+                if now - rd.planning.asked > tm.tp3_timeout_s:
+                    why = f"planning its motion did not finish within {tm.tp3_timeout_s:g} s"
+                    return self.abort(now, why)
+            elif rd.phase is RoundPhase.TP3 and now - rd.phase_since > tm.tp3_timeout_s:
                 return self.abort(now, f"TP3 did not finish within {tm.tp3_timeout_s:g} s")
             if rd.repeat is not None and now - self._last_retransmit >= tm.retransmit_s:
                 out.append(Publish(rd.repeat))

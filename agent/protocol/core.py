@@ -68,6 +68,15 @@ class SwarmProtocol(Inputs):
             actions += self.coordinate(now)
         return reply, self._loopback(actions, now)
 
+    def computed(self, token: int, result: object, now: float) -> list[Action]:
+        """A :class:`~agent.protocol.actions.Compute` job's result, with ``now`` read after it.
+
+        ``result`` is what the job returned, or what it raised. A result no
+        open round asks for (a stale or unknown token: the round ended, or the
+        motion was planned again) is logged and ignored.
+        """
+        return self._loopback(self.coord_computed(token, result, now), now)
+
     # -- time ------------------------------------------------------------------------------
 
     def tick(self, now: float) -> list[Action]:

@@ -12,22 +12,42 @@ before has ended (:func:`next_leg`); the last carries the target
 (``committed``). Every leg is a plain ULMC course from rest, which every
 agent checks as any decision, so Theorem 4 holds leg by leg. A plan that
 would need a route while the swarm moves waits for it to stop.
+
+All of this is planned by :class:`MoveJob`, a pure job over frozen inputs
+that the coordinator hands its adapter (:class:`~.actions.Compute`) rather
+than running it inside the call that decides, so that the departure it
+decides is checked against a fresh clock (:meth:`.coordinator.Coordinator.
+coord_computed`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Protocol
 
+from agent.config import SwarmConfig
 from agent.messages import MAX_STAGES, Decision, RoundStart
-from agent.protocol.decisions import blend_problem, build, grown, stages
+from agent.protocol.decisions import blend_problem, build, grown, legs_problem, stages
 from agent.protocol.topology import TopologyChanges
-from planner import PlannerError, Point
+from agent.protocol.view import Committed
+from planner import PlannerError, Point, Topology
 from planner.blend import Blend, Course, transition
 from planner.obstacles import route
 from planner.ulmc import Braked
 
-__all__ = ["BLEND_CLEARANCE_M", "ROUTE_CLEARANCE_M", "RouteLegs", "first_leg", "next_leg", "switch"]
+__all__ = [
+    "BLEND_CLEARANCE_M",
+    "ROUTE_CLEARANCE_M",
+    "Move",
+    "MoveJob",
+    "Planning",
+    "RouteLegs",
+    "first_leg",
+    "next_leg",
+    "route_legs",
+    "switch",
+]
 
 ROUTE_CLEARANCE_M = 2.0
 """A route is planned around circles grown by this much where one exists (room for the
@@ -38,6 +58,19 @@ BLEND_CLEARANCE_M = 0.05
 check asks (which rebuilds the blend from the wire), so that rounding never splits them."""
 
 
+class Planning(Protocol):
+    """What planning a motion reads: the configuration, Ẽ and the committed plan."""
+
+    @property
+    def cfg(self) -> SwarmConfig: ...
+
+    @property
+    def topo(self) -> Topology: ...
+
+    @property
+    def committed(self) -> Committed: ...
+
+
 def _t_move(c: Course) -> float:
     """The move time at ``v_max`` of a course's longest leg (what a decision carries)."""
     p = c.profile
@@ -46,7 +79,7 @@ def _t_move(c: Course) -> float:
 
 
 def switch(
-    view: TopologyChanges, dests: dict[int, Point], t_go: float
+    view: Planning, dests: dict[int, Point], t_go: float
 ) -> tuple[dict[int, Point], float, float, float, Blend | None, str]:
     """How the running plan becomes the one to ``dests`` from ``t_go``.
 
@@ -103,15 +136,10 @@ class RouteLegs:
     """How many legs the whole route has."""
 
 
-def first_leg(
-    view: TopologyChanges,
-    start: RoundStart,
-    starts: dict[int, Point],
-    dests: dict[int, Point],
-    t_dep: float,
-    why: str,
-) -> tuple[Decision, RouteLegs]:
-    """Round ``start``'s decision flying a route's first leg from rest, and the legs after it.
+def route_legs(
+    view: Planning, starts: dict[int, Point], dests: dict[int, Point]
+) -> tuple[dict[int, Point], ...]:
+    """The legs of a clear route from ``starts`` (at rest) to ``dests``, first to last.
 
     Raises
     ------
@@ -132,7 +160,18 @@ def first_leg(
         configs = route(
             view.topo, starts, dests, obstacles=cfg.obstacles, fence=cfg.area, r_link=cfg.r_c
         )
-    legs = tuple(configs[1:])
+    return tuple(configs[1:])
+
+
+def first_leg(
+    view: TopologyChanges,
+    start: RoundStart,
+    starts: dict[int, Point],
+    legs: tuple[dict[int, Point], ...],
+    t_dep: float,
+    why: str,
+) -> tuple[Decision, RouteLegs]:
+    """Round ``start``'s decision flying the first of a route's ``legs`` from rest, and the rest."""
     first = legs[0]
     t_move = max(math.dist(starts[u], first[u]) for u in first) / view.cfg.v_max
     tid = start.target_id
@@ -175,3 +214,92 @@ def next_leg(
         reason=f"routing around the obstacles: leg {rt.n - len(rest)} of {rt.n}",
     )
     return d, (replace(rt, r=d.r, legs=rest) if rest else None)
+
+
+@dataclass(frozen=True, slots=True)
+class Move:
+    """How the swarm gets into a round's plan: what :class:`MoveJob` planned.
+
+    ``starts``, ``t_dep``, ``t_move``, ``t_brake`` and ``blend`` are the
+    decision's motion (:func:`switch`) to TP3's ``dests``; ``why`` says why it brakes to rest
+    first ("" when it blends or starts from rest). ``blocked`` says why the
+    straight legs are not clear; from rest, ``legs`` is then the route around
+    the obstacles, or ``failed`` why there is none. ``failed`` also says why
+    no transition was found. ``t_go`` is the departure bid it was planned for.
+    """
+
+    t_go: float
+    running: bool
+    dests: dict[int, Point]
+    starts: dict[int, Point]
+    t_dep: float
+    t_move: float
+    t_brake: float = 0.0
+    blend: Blend | None = None
+    why: str = ""
+    blocked: str | None = None
+    legs: tuple[dict[int, Point], ...] = ()
+    failed: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class MoveJob:
+    """The motion into the plan to ``dests`` from ``t_go``: a pure job over frozen inputs.
+
+    ``committed`` is a copy of the running plan taken when the job was made
+    (the protocol replaces its plan, never changes the one a job holds).
+    ``blend`` False brakes instead of blending (the configuration's
+    ``[swarm] blend``, or the coordinator's fallback when planning runs too
+    long); ``route`` False plans no route around the obstacles (the
+    fallback's: a route is unbounded work).
+    """
+
+    cfg: SwarmConfig
+    topo: Topology
+    committed: Committed
+    dests: dict[int, Point]
+    t_go: float
+    t_move: float
+    blend: bool
+    route: bool = True
+
+    def __call__(self) -> Move:
+        """Plan the motion (Alg. 3's common profile, a blend or braking first; a route)."""
+        c, dests, t_go, t_move = self.committed, self.dests, self.t_go, self.t_move
+        ids = self.topo.ids
+        running = c.running(t_go)
+        t_brake = 0.0
+        blend: Blend | None = None
+        why = ""
+        if running and c.before is not None and t_go < c.t_dep:
+            # Still braking into a plan that has not departed: this one replaces it, from the
+            # same stop (the braking goes on: t_brake at that plan's departure).
+            t_brake = t_dep = c.t_dep
+            starts = dict(c.starts)
+        elif running and not self.blend:
+            # Stop the running plan (together, on its common profile), then start this one.
+            t_brake = max(t_go, c.t_dep)
+            stop = c.braked(t_brake)
+            t_dep = stop.profile.t_end
+            starts = {u: stop.position(u, t_dep) for u in ids}
+            why = "blending is off (swarm.blend)" if not self.cfg.blend else "planning ran late"
+        elif running:
+            # Blend the running motion into this plan (planner.blend.transition, as `tpmp plan`
+            # does); brake to rest first only where no blend keeps the limits.
+            try:
+                starts, t_dep, t_move, t_brake, blend, why = switch(self, dests, t_go)
+            except PlannerError as e:  # (TP3 named every member: not expected)
+                return Move(t_go, running, dests, {}, t_go, t_move, failed=str(e))
+        else:
+            t_dep = t_go
+            starts = {u: c.position(u, t_dep) for u in ids}
+        move = Move(t_go, running, dests, starts, t_dep, t_move, t_brake, blend, why)
+        blocked = legs_problem(self.cfg, starts, dests)
+        if blocked is None:
+            return move
+        if running or not self.route:
+            return replace(move, blocked=blocked)
+        try:
+            return replace(move, blocked=blocked, legs=route_legs(self, starts, dests))
+        except PlannerError as e:
+            return replace(move, blocked=blocked, failed=str(e))

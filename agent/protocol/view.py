@@ -139,6 +139,24 @@ class Round:
     phase_since: float = 0.0
     root: int | None = None
     repeat: Message | None = None
+    planning: Pending | None = None
+    """The motion being planned off the call (:class:`~.actions.Compute`), once TP3 is done."""
+
+
+@dataclass(frozen=True, slots=True)
+class Pending:
+    """A motion the coordinator asked its adapter to plan: the job's token and what it used.
+
+    ``asked`` is the clock of the call that asked (the elapsed time to the
+    result is measured from it), ``tries`` how many jobs this round has asked
+    so far, ``after`` the committed plan's round it planned from.
+    """
+
+    token: int
+    dests: dict[int, Point]
+    asked: float
+    tries: int
+    after: int
 
 
 @dataclass(slots=True)

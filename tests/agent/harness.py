@@ -13,6 +13,7 @@ from agent.config import SwarmConfig, parse
 from agent.errors import RemoteProtocolError
 from agent.messages import Decision, Event, Message, decode, encode
 from agent.protocol import (
+    Compute,
     Depart,
     Fly,
     Hold,
@@ -74,6 +75,14 @@ def swarm_config(
     return parse(data)
 
 
+def _run(job: Callable[[], object]) -> object:
+    """A planning job's result, or what it raised (as the node feeds it back)."""
+    try:
+        return job()
+    except Exception as e:
+        return e
+
+
 class Harness:
     """Deliver every agent's messages to the others, in a seeded random order.
 
@@ -85,6 +94,11 @@ class Harness:
     Reserve UAVs of the configuration are not started: :meth:`start_joiner`.
     Every message is delivered with its sender's id (as the Zenoh key will
     say); :meth:`inject` puts a message from anyone, a stranger included.
+    A planning job (:class:`~agent.protocol.Compute`) runs inline and its
+    result goes back at once; with ``plan_s`` it goes back that much later
+    (planning "takes" that long while everyone goes on), with that later
+    clock, or with the clock of the call that asked (``stale_plans``: the
+    way decisions were timed before issue 15's fix, sent late).
     """
 
     def __init__(
@@ -97,6 +111,8 @@ class Harness:
         dt: float = 0.01,
         check: Callable[[Harness], None] | None = None,
         fly: bool = False,
+        plan_s: float = 0.0,
+        stale_plans: bool = False,
     ) -> None:
         self.cfg = cfg
         self.rng = np.random.default_rng(seed)
@@ -105,6 +121,12 @@ class Harness:
         self.dt = dt
         self.now = 1000.0
         self.fly = fly
+        self.plan_s = plan_s
+        self.stale_plans = stale_plans
+        self.plans: list[tuple[float, int, int, object, float]] = []
+        """Planning results not yet back: (due, UAV, token, result, asked at)."""
+        self.computed: list[tuple[int, int, float, float]] = []
+        """Every result fed back: (UAV, token, asked at, fed at)."""
         self.protos = {
             u.id: SwarmProtocol(cfg, u.id, now=self.now) for u in cfg.uavs if not u.reserve
         }
@@ -159,6 +181,18 @@ class Harness:
                 self.legs[src] = self.legs[src].braked(self.now)
             elif isinstance(a, Release):
                 self.released[src] = a
+            elif isinstance(a, Compute):
+                result = _run(a.job)
+                if self.plan_s > 0:
+                    self.plans.append((self.now + self.plan_s, src, a.token, result, self.now))
+                else:
+                    self._feed(src, a.token, result, self.now)
+
+    def _feed(self, src: int, token: int, result: object, asked: float) -> None:
+        """A planning result back into its agent, with the clock it is fed at (or asked at)."""
+        self.computed.append((src, token, asked, self.now))
+        now = asked if self.stale_plans else self.now
+        self.handle(src, self.protos[src].computed(token, result, now))
 
     def _enqueue(self, dst: int, msg: Message, sender: int | str | None) -> None:
         if dst in self.silent or self.drop_if(dst, msg) or self.rng.random() < self.drop:
@@ -216,6 +250,10 @@ class Harness:
         self.rng.shuffle(due)
         for _, _, dst, payload, sender in due:
             self.handle(dst, self.deliver(dst, decode(payload), sender))
+        ready = [p for p in self.plans if p[0] <= self.now]
+        self.plans = [p for p in self.plans if p[0] > self.now]
+        for _, src, token, result, asked in ready:
+            self._feed(src, token, result, asked)
         if self.fly:
             for u, p in self.protos.items():
                 (x, y), (vx, vy) = self.legs[u].setpoint(self.now)

@@ -3,7 +3,8 @@
 Each agent is a :class:`~agent.protocol.SwarmProtocol` behind its own
 :class:`~agent.zenoh_bus.ZenohBus` (its own session, its own TCP endpoint on
 loopback, multicast off) and its own thread; the airframe is ideal — it is
-exactly where its committed leg says. Used by the Zenoh equivalence tests
+exactly where its committed leg says. Planning jobs run inline, their
+results fed back with the clock read after them. Used by the Zenoh equivalence tests
 (:class:`ZenohSwarm`, all in one process) and by the agent benchmark for
 swarms too large to fly on the mock on two cores, one process per agent::
 
@@ -26,7 +27,7 @@ from typing import Any
 from agent.config import SwarmConfig
 from agent.errors import RemoteProtocolError
 from agent.messages import Decision, Message, TargetSubmit
-from agent.protocol import Phase, Publish, Send, SwarmProtocol
+from agent.protocol import Compute, Phase, Publish, Send, SwarmProtocol
 from agent.zenoh_bus import ZenohBus
 from gcs.session import GcsError, Session, SwarmInfo
 from tests.conditions import wait_until
@@ -101,6 +102,12 @@ class _Agent(threading.Thread):
                     self.swarm.record(self.me, a.msg)
             elif isinstance(a, Send):
                 self.bus.send(a.uav, a.msg)
+            elif isinstance(a, Compute):  # inline here, its result fed back at the clock after it
+                try:
+                    result: object = a.job()
+                except Exception as e:
+                    result = e
+                self._execute(self.proto.computed(a.token, result, time.time()))
         if self.proto.committed.r not in self.committed_at:
             self.committed_at[self.proto.committed.r] = time.time()
 
