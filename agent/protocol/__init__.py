@@ -4,7 +4,8 @@ Modules: :mod:`.states` (the state enums and the one transition table),
 :mod:`.actions` (what the protocol asks its adapters to do), :mod:`.view`
 (the shared view of the swarm and its snapshot), :mod:`.decisions` (the
 decision builder and the check before flying), :mod:`.topology` (§5),
-:mod:`.coordinator`, :mod:`.participant`, :mod:`.inbox` (messages and
+:mod:`.coordinator` (and how its rounds end, :mod:`.rounds`; the motions it
+plans, :mod:`.motions`), :mod:`.participant`, :mod:`.inbox` (messages and
 commands), :mod:`.inputs` (the flight layer's reports) and :mod:`.core`
 (the timers, and the class itself).
 """

@@ -41,6 +41,7 @@ __all__ = [
     "ROUTE_CLEARANCE_M",
     "Move",
     "MoveJob",
+    "Pending",
     "Planning",
     "RouteLegs",
     "first_leg",
@@ -240,6 +241,22 @@ class Move:
     blocked: str | None = None
     legs: tuple[dict[int, Point], ...] = ()
     failed: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Pending:
+    """A motion the coordinator asked its adapter to plan: the job's token and what it used.
+
+    ``asked`` is the clock of the call that asked (the elapsed time to the
+    result is measured from it), ``tries`` how many jobs this round has asked
+    so far, ``after`` the committed plan's round it planned from.
+    """
+
+    token: int
+    dests: dict[int, Point]
+    asked: float
+    tries: int
+    after: int
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,7 +14,7 @@ import collections
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from agent.config import SwarmConfig
 from agent.messages import (
@@ -34,6 +34,9 @@ from planner import Point, Topology
 from planner.blend import Blend, Course
 from planner.blend import Motion as Flown
 from planner.ulmc import Braked, Profile
+
+if TYPE_CHECKING:
+    from agent.protocol.motions import Pending
 
 __all__ = ["SLACK_M", "Level", "Snapshot", "SwarmView"]
 
@@ -141,22 +144,6 @@ class Round:
     repeat: Message | None = None
     planning: Pending | None = None
     """The motion being planned off the call (:class:`~.actions.Compute`), once TP3 is done."""
-
-
-@dataclass(frozen=True, slots=True)
-class Pending:
-    """A motion the coordinator asked its adapter to plan: the job's token and what it used.
-
-    ``asked`` is the clock of the call that asked (the elapsed time to the
-    result is measured from it), ``tries`` how many jobs this round has asked
-    so far, ``after`` the committed plan's round it planned from.
-    """
-
-    token: int
-    dests: dict[int, Point]
-    asked: float
-    tries: int
-    after: int
 
 
 @dataclass(slots=True)
