@@ -172,7 +172,7 @@ class Rounds(Targets):
         unready = self.unready(now)
         if unready:
             return self.abort(now, f"UAV(s) {unready} not in formation, or not heard")
-        t_go, _, _ = self._ulmc_bids(job.dests, now, self.cfg.timing.departure_lead_s)
+        t_go, t_move, _ = self._ulmc_bids(job.dests, now, self.cfg.timing.departure_lead_s)
         if result.t_go >= t_go - 1e-9:
             return self._apply_move(result, now)
         late = f"round {rd.start.r}: planning took {now - job.asked:.2f} s"
@@ -184,7 +184,7 @@ class Rounds(Targets):
             replace(self.committed),
             dict(job.dests),
             t_go,
-            result.t_move,
+            t_move,
             blend=False,
             route=False,
         )
