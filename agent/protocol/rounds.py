@@ -95,6 +95,8 @@ class Rounds(Targets):
         much later: its latest state (stamped by its clock, heard by ours)
         says by how much, up to the ``2 · clock_limit_s`` two clocks in
         bounds can differ by (a clock further off refuses decisions anyway).
+        No UAV departs before the running plan does (unless that plan first
+        brakes to rest: the new one then replaces it from the same stop).
         """
         c, rd = self.committed, self.round
         assert rd is not None
@@ -108,7 +110,12 @@ class Rounds(Targets):
             for tid, x, y in rd.start.plan_targets
             if any(math.dist((x, y), d) <= self.cfg.r_s for d in dests.values())
         }
-        return now + ahead + lead_s, far / self.cfg.v_max, covered
+        t_go = now + ahead + lead_s
+        if c.before is None:
+            # never before the running plan departs (the motion a blend starts from): with a
+            # lead that shrinks as planning speeds up, a bid may fall before the last one
+            t_go = max(t_go, c.t_dep)
+        return t_go, far / self.cfg.v_max, covered
 
     def _decide(self, dests: dict[int, Point], now: float, tries: int = 0) -> list[Action]:
         """Close the round on TP3's destinations, once the motion into them is planned.

@@ -173,3 +173,33 @@ def test_a_repeated_tp3_result_asks_for_no_second_job() -> None:
     assert coord.round is not None and coord.round.planning is not None
     assert coord.round.planning.token == token
     assert not [a for a in coord.tick(h.now) if isinstance(a, Compute)]
+
+
+def feed_after(h: Harness, wait_s: float) -> None:
+    """Feed the next planning result back ``wait_s`` after it was asked for (the swarm flies on)."""
+    while not h.plans:
+        h.step()
+    (_, src, token, result, asked) = h.plans.pop()
+    while h.now < asked + wait_s:
+        h.step()
+    h._feed(src, token, result, asked)
+
+
+def test_a_shorter_lead_after_a_slow_plan_never_departs_before_the_running_blend() -> None:
+    h = line()
+    cruise(h)
+    h.plan_s = 1e9
+    h.submit(560.0, -50.0)
+    feed_after(h, 2.0)  # late: planned again, with a lead of 0.5 + 1.5 * 2 s
+    feed_after(h, 0.1)
+    a = h.decisions[-1]
+    assert a.outcome == "committed" and a.blend_s > 0 and a.t_dep > h.now + 3.0
+    h.plan_s = 0.0  # planning is quick again: the next lead is shorter than what a has left
+    h.submit(540.0, 60.0)
+    b, _ = next_decision(h)
+    assert b.outcome == "committed", b.reason
+    assert b.t_dep >= a.t_dep, "the next motion departs no earlier than the one it blends from"
+    h.run_until(lambda: all(p.committed.r == b.r for p in h.protos.values()), timeout_s=2)
+    for _ in range(200):
+        h.step()
+    assert not bad_plans(h) and not any(h.holds.values())
