@@ -256,9 +256,12 @@ class Node:
             return self._guard(now, "submission", submit)
         if kind == "computed":  # a planning job's result, at the clock read as it is taken
             done: Future[object] = item[2]
-            err = done.exception()
-            result = err if err is not None else done.result()
-            return self._guard(now, "planning", proto.computed, item[1], result, now)
+
+            def computed() -> list[Action]:
+                err = done.exception()  # (a cancelled job raises here: logged, not fatal)
+                return proto.computed(item[1], err if err is not None else done.result(), now)
+
+            return self._guard(now, "planning", computed)
         if kind == "bad":
             return self._guard(now, "bus", _raise, RemoteProtocolError(str(item[1])))
         return []

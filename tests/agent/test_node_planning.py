@@ -186,3 +186,17 @@ def test_a_job_that_raises_comes_back_as_its_exception() -> None:
 
     n._handle(Proto(), (kind, token, done), 1.0)  # type: ignore[arg-type]
     assert len(got) == 1 and isinstance(got[0], ValueError) and str(got[0]) == "no plan"
+
+
+def test_a_cancelled_job_is_an_event_not_a_crash() -> None:
+    from concurrent.futures import Future
+
+    from agent.messages import Event
+    from agent.protocol import Publish
+
+    cfg = swarm_config(Topology(range(2), [(0, 1)]), {0: (0.0, 0.0), 1: (40.0, 0.0)})
+    n = Node(cfg, 0)
+    done: Future[object] = Future()
+    done.cancel()
+    out = n._handle(SwarmProtocol(cfg, 0, now=0.0), ("computed", 5, done), 1.0)
+    assert len(out) == 1 and isinstance(out[0], Publish) and isinstance(out[0].msg, Event)
