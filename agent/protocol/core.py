@@ -14,7 +14,8 @@ the decision, a decision carries the whole resulting state, and every UAV
 checks it before flying it (:func:`.decisions.problem`).
 
 The parts live in their own modules over one shared view
-(:class:`.view.SwarmView`): :mod:`.topology` (§5), :mod:`.coordinator`,
+(:class:`.view.SwarmView`): :mod:`.topology` (§5), :mod:`.coordinator` (its
+rounds' ends in :mod:`.rounds`),
 :mod:`.participant`, :mod:`.inbox` (messages and commands) and
 :mod:`.inputs` (the flight layer's reports). The agent's state is the two
 enums of :mod:`.states`, changed only through its transition table.
@@ -67,6 +68,15 @@ class SwarmProtocol(Inputs):
         if reply.accepted and reply.reason != "duplicate":
             actions += self.coordinate(now)
         return reply, self._loopback(actions, now)
+
+    def computed(self, token: int, result: object, now: float) -> list[Action]:
+        """A :class:`~agent.protocol.actions.Compute` job's result, with ``now`` read after it.
+
+        ``result`` is what the job returned, or what it raised. A result no
+        open round asks for (a stale or unknown token: the round ended, or the
+        motion was planned again) is logged and ignored.
+        """
+        return self._loopback(self.coord_computed(token, result, now), now)
 
     # -- time ------------------------------------------------------------------------------
 

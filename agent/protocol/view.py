@@ -14,7 +14,7 @@ import collections
 import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from agent.config import SwarmConfig
 from agent.messages import (
@@ -34,6 +34,9 @@ from planner import Point, Topology
 from planner.blend import Blend, Course
 from planner.blend import Motion as Flown
 from planner.ulmc import Braked, Profile
+
+if TYPE_CHECKING:
+    from agent.protocol.motions import Pending
 
 __all__ = ["SLACK_M", "Level", "Snapshot", "SwarmView"]
 
@@ -139,6 +142,8 @@ class Round:
     phase_since: float = 0.0
     root: int | None = None
     repeat: Message | None = None
+    planning: Pending | None = None
+    """The motion being planned off the call (:class:`~.actions.Compute`), once TP3 is done."""
 
 
 @dataclass(slots=True)
