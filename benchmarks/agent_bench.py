@@ -2,6 +2,7 @@
 
     python -m benchmarks.agent_bench [--full 5 10] [--ideal 5 10 25 50] [--targets 5] [--secure]
     python -m benchmarks.agent_bench --full --ideal --traffic 25 50 100 [--window 10]
+    python -m benchmarks.agent_bench --full --ideal 25 50 --per-process 0
 
 Two set-ups, both real processes on loopback:
 
@@ -11,7 +12,10 @@ Two set-ups, both real processes on loopback:
   (``python -m tests.agent.zenoh_swarm``): the same protocol and Zenoh bus, no
   autopilot. On two cores, the full stack stops keeping its autopilots' 20 Hz
   streams (and PX4's offboard-loss failsafe trips) somewhere above 10 agents,
-  so the larger swarms are measured this way.
+  so the larger swarms are measured this way. ``--per-process N`` hosts N
+  of them per process (0: the demo's rule, :func:`gcs.local.agents_per_process`),
+  each with its own Zenoh session and thread, as :mod:`agent.host` hosts
+  full agents.
 
 Targets are submitted one at a time from a ground-station session; latency is
 from the submission to the arrival of the round's decision at the ground
@@ -21,7 +25,10 @@ naming the root the coordinator elected: KMA), TP3 (→ the root's result) and
 ULMC (→ decision: the coordinator computes the bids); median and p95 over
 the targets. (Before issue 16, KMA and ULMC were each a round trip to every
 agent, and ``root`` marked KMA's end.) CPU share (of one core) and
-resident memory of every agent process are read from /proc over the window.
+resident memory of every agent process are read from /proc over the window,
+summed and divided by K. In ``ideal``, every agent also reports its bus's
+refusals (a message whose key and content disagree, say): printed, as
+they should be none.
 ``--traffic`` counts instead of timing: K protocol agents at rest, each
 writing its bus's counts (:meth:`agent.zenoh_bus.ZenohBus.traffic`), and the
 kernel's byte counts of each agent's TCP sockets (``ss``), per agent per
@@ -52,7 +59,7 @@ from agent.messages import Decision, RoundStart, State, TargetSubmit, Tp3Done
 from agent.pki import init_keys
 from experiments.scenario import generate
 from experiments.swarmfiles import write_swarm_files
-from gcs.local import LocalSwarm, free_port_base
+from gcs.local import LocalSwarm, agents_per_process, free_port_base
 from gcs.session import Session, SwarmInfo
 from planner.ulmc import Profile
 
@@ -75,7 +82,12 @@ class _IdealSwarm:
     """K protocol agents with ideal airframes, one process each."""
 
     def __init__(
-        self, k: int, seed: int, workdir: Path, keys: Path | None = None, counts: bool = False
+        self,
+        k: int,
+        seed: int,
+        workdir: Path,
+        keys: Path | None = None,
+        per_process: int = 1,
     ) -> None:
         import socket
 
@@ -91,13 +103,14 @@ class _IdealSwarm:
         )
         self.info = SwarmInfo.load(self.files.swarm)
         self.agents: list[subprocess.Popen[bytes]] = []
-        self.counts = workdir / "traffic" if counts else None
-        if self.counts is not None:
-            shutil.rmtree(self.counts, ignore_errors=True)
-            self.counts.mkdir(parents=True)
+        self.per_process = per_process or agents_per_process(k)
+        self.counts = workdir / "traffic"
+        shutil.rmtree(self.counts, ignore_errors=True)
+        self.counts.mkdir(parents=True)
 
     def __enter__(self) -> _IdealSwarm:
-        for u in self.info.uavs:
+        ids, n = list(self.info.uavs), self.per_process
+        for group in (ids[i : i + n] for i in range(0, len(ids), n)):
             self.agents.append(
                 subprocess.Popen(
                     [
@@ -106,13 +119,9 @@ class _IdealSwarm:
                         "tests.agent.zenoh_swarm",
                         "--config",
                         str(self.files.swarm),
-                        "--id",
-                        str(u),
-                        *(
-                            ["--traffic", str(self.counts / f"{u}.json")]
-                            if self.counts is not None
-                            else []
-                        ),
+                        *[a for u in group for a in ("--id", str(u))],
+                        "--traffic",
+                        str(self.counts / "{id}.json"),
                     ],
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL,
@@ -120,6 +129,16 @@ class _IdealSwarm:
                 )
             )
         return self
+
+    def refused(self) -> tuple[int, list[str]]:
+        """How many messages the agents' buses refused so far, and the last few reasons."""
+        n, last = 0, []
+        for u in self.info.uavs:
+            data = _read(self.counts / f"{u}.json")
+            if data is not None:
+                n += int(data.get("n_refused", 0))
+                last += [f"UAV {u}: {r}" for r in data.get("refused", [])[-3:]]
+        return n, last
 
     def __exit__(self, *exc: object) -> None:
         for p in self.agents:
@@ -140,7 +159,9 @@ def _keys(work: Path, name: str, k: int) -> Path:
     return keys
 
 
-def bench(k: int, n_targets: int, seed: int, mode: str, secure: bool = False) -> dict[str, Any]:
+def bench(
+    k: int, n_targets: int, seed: int, mode: str, secure: bool = False, per_process: int = 1
+) -> dict[str, Any]:
     """Measure one swarm size in one set-up (``secure``: mutual TLS and access control)."""
     rng = np.random.default_rng(seed)
     label = f"{mode}+tls" if secure else mode
@@ -150,7 +171,7 @@ def bench(k: int, n_targets: int, seed: int, mode: str, secure: bool = False) ->
     swarm: Any = (
         LocalSwarm(generate(k, 0, seed), work, name=name, v_max=12.0, a_max=2.0, keys=keys)
         if mode == "full"
-        else _IdealSwarm(k, seed, work, keys)
+        else _IdealSwarm(k, seed, work, keys, per_process)
     )
     with swarm, Session(swarm.info, connect_timeout_s=60) as s:
         ready: set[int] = set()
@@ -198,6 +219,7 @@ def bench(k: int, n_targets: int, seed: int, mode: str, secure: bool = False) ->
         span = time.time() - t0
         cpu = [(_cpu_s(p) - c) / span for p, c in zip(pids, cpu0, strict=True)]
         rss = [_rss_mb(p) for p in pids]
+        refused, reasons = swarm.refused() if mode == "ideal" else (0, [])
     st = np.nanmedian(np.array(stages), axis=0)
     return {
         "mode": label,
@@ -208,8 +230,11 @@ def bench(k: int, n_targets: int, seed: int, mode: str, secure: bool = False) ->
         "open_ms": float(st[0]),
         "tp3_ms": float(st[1]),
         "ulmc_ms": float(st[2]),
-        "cpu_per_agent": float(np.mean(cpu)),
-        "rss_mb_per_agent": float(np.mean(rss)),
+        "cpu_per_agent": float(np.sum(cpu)) / k,
+        "rss_mb_per_agent": float(np.sum(rss)) / k,
+        "processes": len(pids),
+        "refused": refused,
+        "refused_last": reasons,
     }
 
 
@@ -268,7 +293,7 @@ def _rate(
     return (total(b[1]) - total(a[1])) / (b[0] - a[0])
 
 
-def traffic(k: int, seed: int, window_s: float) -> dict[str, Any]:
+def traffic(k: int, seed: int, window_s: float, per_process: int = 1) -> dict[str, Any]:
     """State traffic per agent per second, K protocol agents at rest (counted, not timed).
 
     Counted at each agent's bus (samples and payload bytes its subscribers
@@ -277,8 +302,7 @@ def traffic(k: int, seed: int, window_s: float) -> dict[str, Any]:
     every other (or after ``60 + 4 K`` s, with ``up`` saying how many had).
     """
     work = Path(tempfile.gettempdir()) / f"tpmp-agent-bench-traffic-{k}"
-    with _IdealSwarm(k, seed, work, counts=True) as swarm:
-        assert swarm.counts is not None
+    with _IdealSwarm(k, seed, work, per_process=per_process) as swarm:
         files = [swarm.counts / f"{u}.json" for u in swarm.info.uavs]
         deadline = time.time() + 60 + 4 * k
         while not all(_heard_all(f, k) for f in files) and time.time() < deadline:
@@ -289,6 +313,7 @@ def traffic(k: int, seed: int, window_s: float) -> dict[str, Any]:
         time.sleep(window_s)
         c1, tcp1 = [_counts(f) for f in files], _tcp_bytes()
         pids = [p.pid for p in swarm.agents]
+        refused, _ = swarm.refused()
     rows = []
     st = ("state", "summary")
     for a, b in zip(c0, c1, strict=True):
@@ -311,8 +336,14 @@ def traffic(k: int, seed: int, window_s: float) -> dict[str, Any]:
         if p in tcp0 and p in tcp1
     ]
     m = np.mean(np.array(rows), axis=0) if rows else np.full(8, np.nan)
-    t = np.mean(np.array(tcp), axis=0) if tcp else np.full(2, np.nan)
-    return {"K": k, "agents": up, "rates": [float(v) for v in m], "tcp": list(map(float, t))}
+    t = np.sum(np.array(tcp), axis=0) / k if tcp else np.full(2, np.nan)  # per agent
+    return {
+        "K": k,
+        "agents": up,
+        "rates": [float(v) for v in m],
+        "tcp": list(map(float, t)),
+        "refused": refused,
+    }
 
 
 def main() -> None:
@@ -327,23 +358,29 @@ def main() -> None:
     ap.add_argument("--window", type=float, default=10.0, help="traffic counting window, s")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument(
+        "--per-process",
+        type=int,
+        default=1,
+        help="ideal agents hosted per process (0: the demo's rule)",
+    )
+    ap.add_argument(
         "--secure", action="store_true", help="each row also with mutual TLS + access control"
     )
     args = ap.parse_args()
     if args.traffic:
-        _traffic_table(args.traffic, args.seed, args.window)
+        _traffic_table(args.traffic, args.seed, args.window, args.per_process)
     if not args.full and not args.ideal:
         return
     print(f"target -> every agent committed ({args.targets} targets per row)", flush=True)
     print(
         f"{'set-up':>9} {'K':>4} {'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'open ms':>8} "
         f"{'TP3 ms':>7} "
-        f"{'ULMC ms':>8} {'CPU/agent':>10} {'RSS MB/agent':>13}"
+        f"{'ULMC ms':>8} {'CPU/agent':>10} {'RSS MB/agent':>13} {'procs':>6} {'refused':>8}"
     )
     runs = [("full", k) for k in args.full] + [("ideal", k) for k in args.ideal]
     for mode, k, secure in [(m, k, s) for m, k in runs for s in (False, True)[: 1 + args.secure]]:
         try:
-            r = bench(k, args.targets, args.seed, mode, secure)
+            r = bench(k, args.targets, args.seed, mode, secure, args.per_process)
         except RuntimeError as e:  # a size this machine cannot carry: say so, go on
             print(f"{mode:>9} {k:>4} failed: {str(e).splitlines()[0]}", flush=True)
             continue
@@ -351,28 +388,33 @@ def main() -> None:
             f"{r['mode']:>9} {r['K']:>4} {r['latency_median_ms']:>10.1f} "
             f"{r['latency_p95_ms']:>8.1f} {r['latency_max_ms']:>8.1f} {r['open_ms']:>8.1f} "
             f"{r['tp3_ms']:>7.1f} {r['ulmc_ms']:>8.1f} "
-            f"{100 * r['cpu_per_agent']:>9.1f}% {r['rss_mb_per_agent']:>13.0f}",
+            f"{100 * r['cpu_per_agent']:>9.1f}% {r['rss_mb_per_agent']:>13.0f} "
+            f"{r['processes']:>6} {r['refused']:>8}",
             flush=True,
         )
+        for line in r["refused_last"][:5]:
+            print(f"    refused: {line}", flush=True)
 
 
-def _traffic_table(ks: list[int], seed: int, window_s: float) -> None:
+def _traffic_table(ks: list[int], seed: int, window_s: float, per_process: int) -> None:
     """Print messages and bytes per agent per second at each K."""
     print(f"traffic per agent per second, protocol agents at rest ({window_s:g} s window)")
     print(
         f"{'K':>4} {'up':>4} {'state in':>9} {'B in':>8} {'state out':>9} {'B out':>7} "
         f"{'all in':>7} {'B in':>8} {'all out':>7} {'B out':>7} {'TCP in B':>9} {'TCP out B':>9}"
+        f" {'refused':>8}"
     )
     for k in ks:
         try:
-            r = traffic(k, seed, window_s)
+            r = traffic(k, seed, window_s, per_process)
         except RuntimeError as e:
             print(f"{k:>4} failed: {str(e).splitlines()[0]}", flush=True)
             continue
         v, t = r["rates"], r["tcp"]
         print(
             f"{k:>4} {r['agents']:>4} {v[0]:>9.1f} {v[1]:>8.0f} {v[2]:>9.1f} {v[3]:>7.0f} "
-            f"{v[4]:>7.1f} {v[5]:>8.0f} {v[6]:>7.1f} {v[7]:>7.0f} {t[0]:>9.0f} {t[1]:>9.0f}",
+            f"{v[4]:>7.1f} {v[5]:>8.0f} {v[6]:>7.1f} {v[7]:>7.0f} {t[0]:>9.0f} {t[1]:>9.0f}"
+            f" {r['refused']:>8}",
             flush=True,
         )
 

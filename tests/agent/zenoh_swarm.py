@@ -6,9 +6,11 @@ loopback, multicast off) and its own thread; the airframe is ideal — it is
 exactly where its committed leg says. Planning jobs run inline, their
 results fed back with the clock read after them. Used by the Zenoh equivalence tests
 (:class:`ZenohSwarm`, all in one process) and by the agent benchmark for
-swarms too large to fly on the mock on two cores, one process per agent::
+swarms too large to fly on the mock on two cores, one process per agent or
+several (each still with its own session and thread, as :mod:`agent.host` hosts
+full agents)::
 
-    python -m tests.agent.zenoh_swarm --config swarm.toml --id 3
+    python -m tests.agent.zenoh_swarm --config swarm.toml --id 3 [--id 4 ...]
 
 It lives with the tests because the tests use it; the benchmark, which sits
 above both the product and its test harness, starts it from here.
@@ -47,6 +49,8 @@ class _Agent(threading.Thread):
         self.proto.set_phase(Phase.READY, time.time())
         self.halt = threading.Event()
         self.committed_at: dict[int, float] = {}
+        self.refused: list[str] = []
+        """The bus's refusals (``("bad", reason)``), in order: a healthy swarm has none."""
 
     def run(self) -> None:
         # The agent's own loop shape (agent.node): messages on arrival, periodic work at 20 Hz.
@@ -90,6 +94,8 @@ class _Agent(threading.Thread):
                 reply, actions = self.proto.submit(item[1], now)
                 item[2](reply)
                 return actions
+            if item[0] == "bad":
+                self.refused.append(item[1])
         except RemoteProtocolError:
             return []
         return []
@@ -197,35 +203,54 @@ class ZenohSwarm:
 
 
 def main() -> None:
-    """Run one protocol agent with an ideal airframe until SIGTERM."""
+    """Run protocol agents with ideal airframes (one per ``--id``) until SIGTERM."""
     import argparse
     import signal
 
     from agent.config import load
 
-    ap = argparse.ArgumentParser(description="one protocol agent with an ideal airframe")
+    ap = argparse.ArgumentParser(description="protocol agents with ideal airframes")
     ap.add_argument("--config", required=True)
-    ap.add_argument("--id", type=int, required=True)
+    ap.add_argument("--id", type=int, action="append", required=True, help="repeat to host more")
     ap.add_argument(
-        "--traffic", help="write the bus's traffic counts to this JSON file each second"
+        "--traffic",
+        help="write each agent's traffic counts to this JSON file each second ({id}: its id)",
     )
     args = ap.parse_args()
-    agent = _Agent(load(args.config), args.id, None)
-    signal.signal(signal.SIGTERM, lambda *_: agent.halt.set())
-    agent.start()
-    while agent.is_alive():
-        agent.join(timeout=1.0)
+    cfg = load(args.config)
+    agents = [_Agent(cfg, u, None) for u in args.id]
+    if args.traffic and len(agents) > 1 and "{id}" not in args.traffic:
+        ap.error("--traffic needs {id} in the path when hosting several agents")
+
+    def halt(*_: object) -> None:
+        for a in agents:
+            a.halt.set()
+
+    signal.signal(signal.SIGTERM, halt)
+    for a in agents:
+        a.start()
+    while any(a.is_alive() for a in agents):
+        time.sleep(1.0)
         if args.traffic:
-            _write_traffic(Path(args.traffic), agent)
-    agent.bus.close()
+            for a in agents:
+                _write_traffic(Path(args.traffic.replace("{id}", str(a.me))), a)
+    for a in agents:
+        a.bus.close()
 
 
 def _write_traffic(path: Path, agent: _Agent) -> None:
-    """The traffic counts, clock and peers heard of an agent, for the benchmark (atomically)."""
+    """The traffic counts, clock, peers heard and refusals of an agent, for the benchmark."""
     tmp = path.with_suffix(".tmp")
     heard = len(agent.proto.states)
-    tmp.write_text(json.dumps({"t": time.time(), "heard": heard, "traffic": agent.bus.traffic()}))
-    os.replace(tmp, path)
+    data = {
+        "t": time.time(),
+        "heard": heard,
+        "traffic": agent.bus.traffic(),
+        "refused": agent.refused[-50:],
+        "n_refused": len(agent.refused),
+    }
+    tmp.write_text(json.dumps(data))
+    os.replace(tmp, path)  # atomically: the benchmark reads it meanwhile
 
 
 if __name__ == "__main__":
