@@ -111,23 +111,24 @@ class _IdealSwarm:
     def __enter__(self) -> _IdealSwarm:
         ids, n = list(self.info.uavs), self.per_process
         for group in (ids[i : i + n] for i in range(0, len(ids), n)):
-            self.agents.append(
-                subprocess.Popen(
-                    [
-                        sys.executable,
-                        "-m",
-                        "tests.agent.zenoh_swarm",
-                        "--config",
-                        str(self.files.swarm),
-                        *[a for u in group for a in ("--id", str(u))],
-                        "--traffic",
-                        str(self.counts / "{id}.json"),
-                    ],
-                    stdout=subprocess.DEVNULL,
-                    stderr=subprocess.DEVNULL,
-                    start_new_session=True,
+            with (self.counts.parent / f"agents-{group[0]}.log").open("wb") as err:
+                self.agents.append(
+                    subprocess.Popen(
+                        [
+                            sys.executable,
+                            "-m",
+                            "tests.agent.zenoh_swarm",
+                            "--config",
+                            str(self.files.swarm),
+                            *[a for u in group for a in ("--id", str(u))],
+                            "--traffic",
+                            str(self.counts / "{id}.json"),
+                        ],
+                        stdout=subprocess.DEVNULL,
+                        stderr=err,  # Zenoh's errors, a traceback: agents-<first id>.log
+                        start_new_session=True,
+                    )
                 )
-            )
         return self
 
     def refused(self) -> tuple[int, list[str]]:

@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 from agent.config import SwarmConfig
 from agent.errors import RemoteProtocolError
 from agent.messages import Decision, Message, TargetSubmit
@@ -217,6 +219,7 @@ def main() -> None:
         help="write each agent's traffic counts to this JSON file each second ({id}: its id)",
     )
     args = ap.parse_args()
+    zenoh.init_log_from_env_or("error")  # Zenoh's own errors on stderr (RUST_LOG: more)
     cfg = load(args.config)
     agents = [_Agent(cfg, u, None) for u in args.id]
     if args.traffic and len(agents) > 1 and "{id}" not in args.traffic:
