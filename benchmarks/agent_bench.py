@@ -88,6 +88,7 @@ class _IdealSwarm:
         workdir: Path,
         keys: Path | None = None,
         per_process: int = 1,
+        extra: tuple[str, ...] = (),
     ) -> None:
         import socket
 
@@ -104,6 +105,8 @@ class _IdealSwarm:
         self.info = SwarmInfo.load(self.files.swarm)
         self.agents: list[subprocess.Popen[bytes]] = []
         self.per_process = per_process or agents_per_process(k)
+        self.extra = extra
+        """More arguments for every ``tests.agent.zenoh_swarm`` process."""
         self.counts = workdir / "traffic"
         shutil.rmtree(self.counts, ignore_errors=True)
         self.counts.mkdir(parents=True)
@@ -123,9 +126,10 @@ class _IdealSwarm:
                             *[a for u in group for a in ("--id", str(u))],
                             "--traffic",
                             str(self.counts / "{id}.json"),
+                            *self.extra,
                         ],
-                        stdout=subprocess.DEVNULL,
-                        stderr=err,  # Zenoh's errors, a traceback: agents-<first id>.log
+                        stdout=err,  # Zenoh logs here: agents-<first id>.log
+                        stderr=err,  # and a traceback
                         start_new_session=True,
                     )
                 )

@@ -40,8 +40,11 @@ __all__ = ["ZenohSwarm"]
 
 
 class _Agent(threading.Thread):
-    def __init__(self, cfg: SwarmConfig, me: int, swarm: ZenohSwarm | None) -> None:
+    def __init__(
+        self, cfg: SwarmConfig, me: int, swarm: ZenohSwarm | None, *, follow: bool = True
+    ) -> None:
         super().__init__(daemon=True, name=f"agent-{me}")
+        self.follow = follow
         self.cfg = cfg
         self.me = me
         self.swarm = swarm
@@ -76,7 +79,8 @@ class _Agent(threading.Thread):
                 self.proto.telemetry(*leg.setpoint(now)[0], now)
             self._execute(self.proto.tick(now))
             self.bus.serve_submissions(self.proto.is_coordinator)
-            self.bus.follow(self.proto.full_rate_peers(now))
+            if self.follow:
+                self.bus.follow(self.proto.full_rate_peers(now))
             if now >= next_state:
                 next_state = now + self.cfg.timing.state_period_s
                 summary = now >= next_summary
@@ -218,10 +222,15 @@ def main() -> None:
         "--traffic",
         help="write each agent's traffic counts to this JSON file each second ({id}: its id)",
     )
+    ap.add_argument(
+        "--follow-all",
+        action="store_true",
+        help="hear every peer's state at the full rate (no ZenohBus.follow: the 'before')",
+    )
     args = ap.parse_args()
     zenoh.init_log_from_env_or("error")  # Zenoh's own errors on stderr (RUST_LOG: more)
     cfg = load(args.config)
-    agents = [_Agent(cfg, u, None) for u in args.id]
+    agents = [_Agent(cfg, u, None, follow=not args.follow_all) for u in args.id]
     if args.traffic and len(agents) > 1 and "{id}" not in args.traffic:
         ap.error("--traffic needs {id} in the path when hosting several agents")
 
