@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -53,7 +53,9 @@ from planner.ulmc import Braked, Profile
 
 __all__ = [
     "A_HEADROOM",
+    "HALT_CAP",
     "MAX_BLEND_S",
+    "MAX_HALT_FACTOR",
     "V_HEADROOM",
     "Blend",
     "Course",
@@ -66,6 +68,7 @@ __all__ = [
     "course",
     "extremes",
     "halt",
+    "halt_time",
     "motion_from_dict",
     "motion_to_dict",
     "sample",
@@ -232,8 +235,13 @@ class Blend:
     new: Course
     t0: float
     duration_s: float
+    halt_s: float | None = field(default=None, compare=False)
+    """The stop time of a hold on this blend, common to every UAV (:func:`halt_time` of the
+    whole swarm's motion); None: computed from this motion when first needed."""
 
     def __post_init__(self) -> None:
+        if self.halt_s is not None and not (math.isfinite(self.halt_s) and self.halt_s > 0):
+            raise InfeasibleError(f"blend halt time must be positive and finite, got {self.halt_s}")
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
             raise InfeasibleError(
                 f"blend duration must be positive and finite, got {self.duration_s}"
@@ -277,9 +285,14 @@ class Blend:
         return _setpoint(self, uav, t)
 
     def only(self, uavs: Iterable[int]) -> Blend:
-        """The same blend restricted to ``uavs``."""
+        """The same blend restricted to ``uavs``, halting on the whole swarm's common clock.
+
+        The restriction keeps :attr:`halt_s` of the whole motion (computed here if not
+        yet), so a UAV that holds its own part stops on the same clock as every other.
+        """
         keep = list(uavs)
-        return Blend(self.old.only(keep), self.new.only(keep), self.t0, self.duration_s)
+        halt_s = self.halt_s if self.halt_s is not None else halt_time(self)
+        return Blend(self.old.only(keep), self.new.only(keep), self.t0, self.duration_s, halt_s)
 
 
 Motion = Course | Blend
@@ -288,22 +301,25 @@ Motion = Course | Blend
 
 @dataclass(frozen=True, slots=True)
 class Halt:
-    """``motion`` braked to rest along its own path: every UAV slows down on the same clock.
+    """``motion`` halted along its own path: every UAV slows down on the same clock.
 
-    From ``t_brake`` the motion's clock runs at a rate falling linearly from
-    1 to 0 over ``stop_s`` seconds, so each UAV flies ``q(tau(t))`` with
-    ``tau' = 1 - (t - t_brake) / stop_s``: the configuration at every instant
-    is one ``motion`` passes through (every Ẽ edge keeps its bound), and
-    velocity stays continuous. With ``stop_s = v / a`` of the plans' profile a
-    UAV's speed along the path falls by at most ``a`` (its speed is at most
-    ``v``); the path's own turns add its acceleration times ``tau'^2``.
+    From ``t_brake`` the motion's clock runs at the rate
+    ``rho(u) = 1 - 3u² + 2u³``, ``u = (t - t_brake) / stop_s``, falling smoothly
+    from 1 to 0 over ``stop_s`` seconds: each UAV flies ``q(tau(t))`` with
+    ``tau' = rho``, ``tau = t_brake + stop_s (u - u³ + u⁴/2)``, and stops at
+    ``q(t_brake + stop_s / 2)``. The configuration at every instant is one
+    ``motion`` passes through, so every Ẽ edge keeps its bound when every UAV
+    halts from the same ``t_brake`` with the same ``stop_s``. Position,
+    velocity and acceleration are continuous at both ends (``rho' = 0`` there).
+    The halt's acceleration is ``rho² q'' + rho' q'``; :func:`halt_time` picks
+    ``stop_s`` so that it stays within the blend's limit for any ``t_brake``.
 
     Examples
     --------
     >>> c = course({0: (0.0, 0.0)}, {0: (200.0, 0.0)}, t_dep=0.0, v_max=10.0, a_max=2.0)
-    >>> h = halt(c, 10.0)
-    >>> h.stop_s, h.t_end, h.setpoint(0, 10.0), h.setpoint(0, 20.0)
-    (5.0, 15.0, ((75.0, 0.0), (10.0, 0.0)), ((100.0, 0.0), (0.0, 0.0)))
+    >>> h = Halt(c, 10.0, 10.0)
+    >>> h.t_end, h.setpoint(0, 10.0), h.setpoint(0, 20.0)
+    (20.0, ((75.0, 0.0), (10.0, 0.0)), ((125.0, 0.0), (0.0, 0.0)))
     """
 
     motion: Motion
@@ -322,24 +338,31 @@ class Halt:
     @property
     def t_end(self) -> float:
         """When every UAV is at rest: ``stop_s`` after ``t_brake``, or when the motion ends."""
-        left = self.motion.t_end - self.t_brake  # motion time still to fly at t_brake
+        left = (self.motion.t_end - self.t_brake) / self.stop_s  # motion time left, in stop_s
         if left <= 0:
             return self.t_brake
-        if left >= self.stop_s / 2:
+        if left >= 0.5:
             return self.t_brake + self.stop_s
-        return self.t_brake + self.stop_s * (1 - math.sqrt(1 - 2 * left / self.stop_s))
+        lo, hi = 0.0, 1.0  # the clock's advance u - u³ + u⁴/2 rises with u (its rate is >= 0)
+        for _ in range(60):
+            mid = (lo + hi) / 2
+            if mid - mid**3 + mid**4 / 2 < left:
+                lo = mid
+            else:
+                hi = mid
+        return self.t_brake + self.stop_s * hi
 
     def clock(self, t: float) -> tuple[float, float, float]:
         """The motion's time at ``t``, its rate and the rate's derivative."""
-        dt = t - self.t_brake
-        if dt <= 0:
+        u = (t - self.t_brake) / self.stop_s
+        if u <= 0:
             return (t, 1.0, 0.0)
-        if dt >= self.stop_s:
+        if u >= 1:
             return (self.t_brake + self.stop_s / 2, 0.0, 0.0)
         return (
-            self.t_brake + dt - dt * dt / (2 * self.stop_s),
-            1 - dt / self.stop_s,
-            -1 / self.stop_s,
+            self.t_brake + self.stop_s * (u - u**3 + u**4 / 2),
+            1 - 3 * u * u + 2 * u**3,
+            -6 * u * (1 - u) / self.stop_s,
         )
 
     def positions(self, t: float) -> dict[int, Point]:
@@ -398,23 +421,95 @@ def brake(motion: Course, t: float) -> Course:
 
 
 def halt(motion: Motion, t: float) -> Halt:
-    """``motion`` braked to rest along its path from ``t`` on, in ``v / a`` of its newest course.
+    """``motion`` halted along its path from ``t`` on, on the common clock of :func:`halt_time`.
 
-    Every UAV that halts the same motion at about the same time stops in the
-    same configuration, one the motion passes through (:class:`Halt`).
+    Every UAV that halts the same motion from the same time stops in the same
+    configuration, one the motion passes through (:class:`Halt`). A blend
+    restricted to some UAVs (:meth:`Blend.only`) carries the whole swarm's
+    stop time, so each UAV halting its own part halts on the same clock.
 
     Examples
     --------
     >>> old = course({0: (0.0, 0.0)}, {0: (200.0, 0.0)}, t_dep=0.0, v_max=10.0, a_max=2.0)
     >>> b = blend_into(old, {0: (150.0, 30.0)}, 10.0, v_max=10.0, a_max=2.0)
     >>> h = halt(b, 11.0)
-    >>> h.stop_s, h.setpoint(0, 11.0) == b.setpoint(0, 11.0), h.setpoint(0, 16.0)[1]
-    (5.0, True, (0.0, 0.0))
+    >>> h.stop_s >= 5.0, h.setpoint(0, 11.0) == b.setpoint(0, 11.0), h.setpoint(0, h.t_end)[1]
+    (True, True, (0.0, 0.0))
+    """
+    stop_s = motion.halt_s if isinstance(motion, Blend) and motion.halt_s is not None else None
+    return Halt(motion, t, stop_s if stop_s is not None else halt_time(motion))
+
+
+_HALT_U = np.linspace(0.0, 1.0, 65)[1:-1]
+"""Points of the halt's clock (``u`` in :class:`Halt`) at which :func:`halt_time` checks it."""
+
+_HALT_STEP_S = 0.05
+"""Longest step between the motion's samples in :func:`halt_time`."""
+
+_HALT_MAX_SAMPLES = 600
+"""Most samples of the motion :func:`halt_time` takes (a longer motion gets longer steps)."""
+
+MAX_HALT_FACTOR = 8.0
+"""Longest halt :func:`halt_time` gives, in ``v / a`` of the newest course (then at its limit)."""
+
+HALT_CAP = 3.0
+"""Longest halt a blend of :func:`blend_into` may need, in ``v / a``: a window whose halt would
+take longer (its acceleration too near the limit for a hold to slow it) is not taken. A
+straight course braking at ``a_max`` into its destination already needs 2.28 ``v / a``."""
+
+
+def halt_time(motion: Motion, *, a_limit: float | None = None) -> float:
+    """The stop time of a hold on ``motion`` that keeps the acceleration limit from any instant.
+
+    A halt from ``t_b`` flies ``q(tau)`` with acceleration
+    ``rho² q''(tau) - (k(u) / S) q'(tau)``, ``rho = 1 - 3u² + 2u³``,
+    ``k = 6u(1 - u)`` (:class:`Halt`). Every hold instant reaches each motion
+    time ``tau`` at every ``u``, so the halt keeps ``|acc| <= a`` from every
+    instant if it does for every pair ``(tau, u)``. For one pair that is a
+    quadratic in ``x = 1 / S``, ``k²|q'|² x² - 2 rho² k (q''·q') x + rho⁴|q''|² - a² <= 0``,
+    whose larger root bounds ``x``; the stop time is the largest ``1 / x`` over the
+    motion's samples (every ``_HALT_STEP_S`` and both sides of every breakpoint),
+    every UAV and 63 values of ``u``, with the 2 % of the limit blend windows keep
+    for what sampling misses. Never shorter than ``v / a`` of the newest course,
+    never longer than :data:`MAX_HALT_FACTOR` times that (a motion that breaks the
+    limit itself gets the longest). The same motion gives the same time on
+    every agent: the swarm's common stop time.
+
+    ``a_limit`` defaults to ``A_HEADROOM * a_max`` (the blend's limit).
+
+    Examples
+    --------
+    >>> c = course({0: (0.0, 0.0)}, {0: (300.0, 0.0)}, t_dep=0.0, v_max=10.0, a_max=2.0)
+    >>> round(halt_time(c), 1)  # a hold as the leg brakes at 2 m/s² must add only 0.45 more
+    11.4
+    >>> halt_time(course({0: (0.0, 0.0)}, {0: (0.0, 0.0)}, t_dep=0.0, v_max=10.0, a_max=2.0))
+    5.0
     """
     newest = motion if isinstance(motion, Course) else motion.new
     p = newest.profile
     base = p.base if isinstance(p, Braked) else p
-    return Halt(motion, t, base.v / base.a)
+    floor = base.v / base.a
+    a = (A_HEADROOM * base.a if a_limit is None else a_limit) * (1 - _SLACK)
+    t_from = motion.t0 if isinstance(motion, Blend) else base.t_dep
+    t_to = motion.t_end
+    if not motion.ids or not t_to > t_from:
+        return floor
+    n = min(_HALT_MAX_SAMPLES, math.ceil((t_to - t_from) / _HALT_STEP_S) + 1)
+    _, _, V, A = sample(motion, _window_times(motion, t_from, t_to, n))
+    VV = np.sum(V * V, axis=-1).reshape(-1, 1)
+    AV = np.sum(A * V, axis=-1).reshape(-1, 1)
+    AA = np.sum(A * A, axis=-1).reshape(-1, 1)
+    u = _HALT_U.reshape(1, -1)
+    r, k = (1 - 3 * u * u + 2 * u**3) ** 2, 6 * u * (1 - u)
+    quad = k * k * VV  # the coefficients of x², -2x and 1, per sample and u
+    lin = r * k * AV
+    const = r * r * AA - a * a
+    moving = quad > 1e-12
+    if np.any(moving & (const >= 0)):
+        return MAX_HALT_FACTOR * floor  # the motion itself is at (or past) the limit
+    root = (lin + np.sqrt(np.maximum(lin * lin - quad * const, 0.0))) / np.where(moving, quad, 1.0)
+    need = float(np.max(np.where(moving, 1.0 / np.maximum(root, 1e-300), 0.0), initial=0.0))
+    return min(MAX_HALT_FACTOR * floor, max(floor, need))
 
 
 def settle(motion: Motion, t: float) -> Motion:
@@ -642,8 +737,12 @@ def blend_into(
                 break  # cannot arrive earlier than the best blend found
             b = Blend(running, new, t0, window)
             if _within(b, v_lim, a_lim, _SAMPLES) and _within(b, v_lim, a_lim, 5 * _SAMPLES):
-                best = b  # (the denser check confirms the window that passed the coarse one)
-                break
+                # (the denser check confirms the window that passed the coarse one) and a
+                # hold from any instant must stop within HALT_CAP v / a at the same limit
+                halt_s = halt_time(b, a_limit=a_lim)
+                if halt_s <= HALT_CAP * v_max / a_max:
+                    best = Blend(running, new, t0, window, halt_s)
+                    break
     return best
 
 

@@ -127,8 +127,8 @@ class Leg:
         """
         m = self.motion
         if isinstance(m, Halt):
-            left_s = m.t_end - t
-            return (left_s / m.stop_s * self._cruise(), math.inf) if left_s > 0 else None
+            rate = m.clock(t)[1]  # the halt's clock: the share of the cruise still flown
+            return (rate * self._cruise(), math.inf) if m.t_end > t and rate > 0 else None
         if isinstance(m, Blend) and t < m.t_end:
             return self._cruise(), math.inf
         leg = self.before if self.before is not None and t < self.profile.t_dep else self

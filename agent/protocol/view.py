@@ -13,7 +13,7 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from agent.config import SwarmConfig
@@ -31,7 +31,7 @@ from agent.protocol.actions import Action, Leg, Log, Publish
 from agent.protocol.states import AgentState, Membership, Motion, Phase, RoundPhase
 from agent.tpub import TpubRunner
 from planner import Point, Topology
-from planner.blend import Blend, Course
+from planner.blend import Blend, Course, halt_time
 from planner.blend import Motion as Flown
 from planner.ulmc import Braked, Profile
 
@@ -76,6 +76,11 @@ class Committed:
     blend: Blend | None = None
     """The swarm's blended motion into this plan's course (flown instead of the straight
     legs), when the plan took over from a running one without stopping."""
+
+    def __post_init__(self) -> None:
+        if self.blend is not None and self.blend.halt_s is None:
+            # the whole swarm's common stop time of a hold, once (each leg carries it)
+            self.blend = replace(self.blend, halt_s=halt_time(self.blend))
 
     @property
     def motion(self) -> Flown:

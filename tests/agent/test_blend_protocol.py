@@ -20,7 +20,7 @@ from agent.messages import Bounds, Decision, Stage, decode, encode
 from agent.protocol import Leg, SwarmProtocol
 from agent.protocol.decisions import blend_of, problem
 from planner import Topology
-from planner.blend import A_HEADROOM, Blend, Course, Halt, brake
+from planner.blend import A_HEADROOM, HALT_CAP, Blend, Course, Halt, brake
 
 from .harness import Harness, swarm_config
 
@@ -114,7 +114,7 @@ def test_a_hold_inside_the_window_halts_everyone_along_the_blended_path() -> Non
     assert all(isinstance(leg.motion, Halt) for leg in legs.values())
     t_end = max(leg.t_end for leg in legs.values())
     t_b = min(leg.motion.t_brake for leg in legs.values() if isinstance(leg.motion, Halt))
-    assert t_end - t_b <= V_MAX / A_MAX + 0.1
+    assert t_end - t_b <= HALT_CAP * V_MAX / A_MAX + 0.1  # (a halt keeps the blend's limit)
     dt = 0.01
     t = t_b - 0.5
     prev = {u: leg.setpoint(t) for u, leg in legs.items()}
