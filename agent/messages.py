@@ -129,12 +129,18 @@ class State(_Msg, tag="state", frozen=True):
     coordinator: bool = False
     clock_offset_s: float | None = None
     """The autopilot's GPS time minus this computer's clock (None: not measured yet)."""
+    halt_t: float | None = None
+    """When this UAV's hold began halting its blended motion (``planner.blend.Halt.t_brake``,
+    this computer's clock); None while it flies no halt. The neighbours' safety monitors
+    predict its halt from it (issue 15)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         _finite(self, t=self.t, battery=self.battery, x=self.x, y=self.y, alt=self.alt)
         if self.clock_offset_s is not None:
             _finite(self, clock_offset_s=self.clock_offset_s)
+        if self.halt_t is not None:
+            _finite(self, halt_t=self.halt_t)
         _finite(self, vx=self.vx, vy=self.vy)
         _finite(self, dest_x=self.dest_x, dest_y=self.dest_y)
 

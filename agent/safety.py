@@ -45,7 +45,10 @@ autopilot's limit, whatever the plan does), gets from its plan (at the time
 shift, up to twice the tracking lag, that fits best) by its halt, plus what
 taking out its velocity mismatch then adds. By the triangle inequality,
 ``|q_i - q_j| <= |p_i - p_j| + dev_i + dev_j``. A neighbour already halting
-is matched to its plan halted at the time that fits. An end further than
+says since when (``State.halt_t``), and the node passes that halt as its plan:
+the halt it flies, never one guessed from its report (a halt guessed from a
+slow report could have begun before the motion did, and end elsewhere; one
+guessed a little late ends a few metres on). An end further than
 ``plan_trust_m`` from every fit is judged by the straight-line model too, and
 the longer prediction counts. A report is stamped when its position came
 from the autopilot (:meth:`agent.flight.Flight.fix`), so its age is its
@@ -89,16 +92,9 @@ _SHIFTS = 9
 """Time shifts tried, from 0 to twice the tracking lag, when matching a report to its plan
 (1/16 s apart at the default lag: on the mock a report sits 0.02–0.26 s behind its plan)."""
 
-_HALTED_BACK_S = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
-"""How long before its report a neighbour that no longer fits its plan may have halted it."""
-
 _VEHICLE_ACCEL = 1.5
 """The most a vehicle accelerates, in ``a_max`` (PX4's ``MPC_ACC_HOR`` 3 m/s² at the default
 2 m/s²): what it may do off its plan between its report and its halt, whatever the plan does."""
-
-_FITS_M = 0.5
-"""A neighbour whose plan predicts it this well (metres over its delay) is not matched to
-earlier halts of it."""
 
 Array = npt.NDArray[np.float64]
 _Tracks = dict[tuple[float, int], tuple[Array, Array]]
@@ -414,11 +410,11 @@ class SafetyMonitor:
         delays = (own_age_s + lag, max(0.0, now - t_rep) + self.latency_s + lag)
         key = (id(own_plan), now, own_age_s, *own, *own_v)
         if self._own is None or self._own[0] != key:  # (the same for every neighbour)
-            fit = self._fit(own_plan, own, own_v, now - own_age_s, delays[0], halted=False)
+            fit = self._fit(own_plan, own, own_v, now - own_age_s, delays[0])
             own_halt = (fit[0].braked(now + lag), *fit[1:])
             self._own = (key, own_plan, own_halt, {})
         mine, tracks = self._own[2], self._own[3]
-        theirs = self._fit(peer_plan, peer, peer_v, t_rep, delays[1], halted=True)
+        theirs = self._fit(peer_plan, peer, peer_v, t_rep, delays[1])
         self._off_plan = not max(mine[3], theirs[3]) <= self.plan_trust_m
         halts = (mine[0], theirs[0].braked(t_rep + delays[1]))
         shifts = (mine[1], theirs[1])
@@ -444,32 +440,18 @@ class SafetyMonitor:
         )
         return longest + between + mine[2] + theirs[2]
 
-    def _fit(
-        self, plan: Planned, p: Point, v: Velocity, t: float, delay: float, *, halted: bool
-    ) -> _Fit:
-        """The plan (or, if ``halted``, the plan halted earlier) and time shift that fit a report.
+    def _fit(self, plan: Planned, p: Point, v: Velocity, t: float, delay: float) -> _Fit:
+        """The time shift that fits a report to its plan (the motion it flies, halt included).
 
-        Returns ``(reference, shift, deviation by the end of the delay, distance
+        Returns ``(plan, shift, deviation by the end of the delay, distance
         off the plan, velocity mismatch)``. The deviation is :meth:`deviation`'s, at the shift
         (of :data:`_SHIFTS`, from 0 to twice the tracking lag) that makes it least.
         """
         assert self.a_max is not None
         taus = np.linspace(0.0, 2 * self.lag_s, _SHIFTS)
-
-        def score(ref: Planned) -> tuple[float, float, float, float]:
-            dev, off, slip = self.deviation(ref, p, v, t, delay, taus)
-            k = int(np.argmin(dev))
-            return float(dev[k]), float(off[k]), float(slip[k]), float(taus[k])
-
-        best = (plan, *score(plan))
-        if halted and best[2] + best[3] * delay > _FITS_M:
-            for back in _HALTED_BACK_S:
-                ref = plan.braked(t - back)
-                got = score(ref)
-                if got[0] < best[1]:
-                    best = (ref, *got)
-        ref, dev, off, slip, tau = best
-        return ref, tau, dev, off, slip
+        dev, off, slip = self.deviation(plan, p, v, t, delay, taus)
+        k = int(np.argmin(dev))
+        return plan, float(taus[k]), float(dev[k]), float(off[k]), float(slip[k])
 
     def deviation(
         self, ref: Planned, p: Point, v: Velocity, t: float, delay: float, taus: Array

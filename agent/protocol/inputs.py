@@ -22,6 +22,7 @@ from agent.protocol.inbox import Inbox
 from agent.protocol.states import Input, Membership, Motion, Phase
 from agent.protocol.topology import LEAVE_REASONS
 from planner import coverage
+from planner.blend import Halt
 
 __all__ = ["Inputs"]
 
@@ -263,6 +264,13 @@ class Inputs(Inbox):
             alt=alt,
             vx=vx,
             vy=vy,
+            halt_t=self.halt_t,
         )
         self._own_states.append(now)
         return msg
+
+    @property
+    def halt_t(self) -> float | None:
+        """When this UAV's leg began halting a blended motion (a hold), else None."""
+        m = self.leg.motion
+        return m.t_brake if isinstance(m, Halt) else None
