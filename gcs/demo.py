@@ -77,6 +77,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--kill-at", type=float, default=20.0, help="seconds after the first target (with --kill)"
     )
     p.add_argument(
+        "--blend",
+        action="store_true",
+        help="fold targets in mid-flight by blending the plans ([swarm] blend = true, issue 15)",
+    )
+    p.add_argument(
         "--web", action="store_true", help="serve the live map (tpmp gcs web) while the demo runs"
     )
     p.add_argument("--web-port", type=int, default=8080, help="the map's port (with --web)")
@@ -140,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
                 area_half_m=args.size,
                 per_process=per_process,
                 solo=(args.kill,) if args.kill is not None else (),
+                blend=args.blend,
             ) as swarm,
             Session(swarm.info, connect_timeout_s=30.0) as session,
             _web_map(args, swarm, session, console) as on_message,

@@ -138,14 +138,17 @@ def test_demo_five_uavs_five_targets(tmp_path: Path) -> None:
     assert left.stdout.strip() == ""
 
 
-def test_demo_with_an_agent_killed_mid_run(tmp_path: Path) -> None:
+@pytest.mark.parametrize("blend", [False, True], ids=["braking", "blending"])
+def test_demo_with_an_agent_killed_mid_run(tmp_path: Path, blend: bool) -> None:
+    """Blending: the kill lands in a blend's window (issue 15), and everyone halts along it."""
     out = tmp_path / "demo"
     r = tpmp(
         "demo", "--uavs", "6", "--targets", "6", "--seed", "3", "--out", str(out),
-        "--kill", "2", "--kill-at", "8", timeout=400,
+        "--kill", "2", "--kill-at", "8", *(["--blend"] if blend else []), timeout=400,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["covered"] == 6 and summary["violations"] == 0, summary
     assert summary["killed_uav"] == 2 and 0 < summary["recovered_after_s"] < 60
+    assert not blend or summary["blended_transitions"] > 0
     assert "UAV 2 killed; the topology recovered" in r.stdout
