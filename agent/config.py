@@ -248,8 +248,9 @@ class SwarmConfig:
     planned halts, on neighbours' states pushed at each position report while moving
     (:mod:`agent.state_push`: 0.16 s old at p99 with 10 agents on 2 loaded cores, 0.34 s
     before), and the default demo flies clean with it; still off by default: a late blended
-    decision is refused by its start check (the benchmark's seed 2) and a UAV killed during
-    a blend halts an edge at 68 m (``docs/results.md``)."""
+    decision is refused by its start check (the benchmark's seed 2; ``docs/results.md``).
+    A UAV killed during a blend no longer alarms (68 m predicted halted edges: neighbours'
+    halts were guessed, not reported; ``docs/interpretations.md``, "A hold inside a blend")."""
 
     @property
     def topology(self) -> Topology:
