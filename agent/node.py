@@ -66,9 +66,9 @@ def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int]) -> dict[int, L
     Only blended motions are passed (either end's leg blending, or halting a
     blend); on straight legs the straight-line model with the profile's lead
     is exact enough. A neighbour the motion does not name is judged by its
-    velocity alone. A neighbour whose latest state says it halts its blend
-    (``State.halt_t``) is given that halt, the one it flies (the monitor still
-    measures its report against it).
+    velocity alone. A neighbour whose latest state says it halts this plan's
+    blend (``State.halt_t``, same ``epoch``) is given that halt, the one it
+    flies (the monitor still measures its report against it).
     """
     c = proto.committed
     out: dict[int, Leg] = {}
@@ -79,8 +79,8 @@ def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int]) -> dict[int, L
             except (KeyError, InfeasibleError):  # (a replaced plan that did not name it)
                 continue
             st = proto.states.get(n)
-            if st is not None and st.halt_t is not None and leg.blending:
-                leg = leg.braked(st.halt_t)
+            if st is not None and st.halt_t is not None and st.epoch == c.r and leg.blending:
+                leg = leg.braked(st.halt_t)  # (a halt of this plan, not of one before it)
             if leg.blending or proto.leg.blending:
                 out[n] = leg
     return out
