@@ -221,3 +221,63 @@ def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
     assert alarms == [], f"a sound blend alarmed: {alarms[:3]}"
     assert longest[0] <= cfg.r_c - cfg.margin_m + 1e-6
     assert covered == len(ids)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_a_uav_killed_in_a_blend_halts_everyone_without_an_alarm(tmp_path: Path) -> None:
+    """The killed-agent demo (6 UAVs, seed 3, UAV 2 killed 8 s in, inside a blend's window)
+    on ideal airframes: everyone halts along the blend and no monitor alarms (6 alarms
+    before ``State.halt_t``: each monitor guessed its halting neighbours' halts)."""
+    sc = generate(6, 6, 3, size_m=500.0, mean_interval_s=3.0)
+    files = write_swarm_files(sc, tmp_path, v_max=12.0, a_max=2.0, area_half_m=500.0)
+    cfg = dataclasses.replace(load(files.swarm), blend=True)
+    h = Harness(cfg, seed=1, dt=PERIOD_S, fly=True)
+    monitors = {
+        u: SafetyMonitor(
+            r_c=cfg.r_c, guard_m=cfg.guard_m, a_max=cfg.a_max, period_s=PERIOD_S,
+            latency_s=LATENCY_S, v_max=cfg.v_max,
+        )
+        for u in h.protos
+    }  # fmt: skip
+    alarms: list[tuple[float, int, int, str]] = []
+    longest = [0.0]
+
+    def watch(hh: Harness) -> None:
+        now = hh.now
+        t_rep = math.floor((now - LATENCY_S) / STATE_PERIOD_S) * STATE_PERIOD_S
+        for u, p in hh.protos.items():
+            if u in hh.silent:
+                continue
+            own, own_v = hh.legs[u].setpoint(now)
+            nbrs = list(p.guarded_neighbors(now))
+            reports = {}
+            for n in nbrs:  # positions as in the demo test; halts from the states (halt_t)
+                q, v = hh.legs[n].setpoint(t_rep)
+                reports[n] = (q, t_rep, v)
+                longest[0] = max(longest[0], math.dist(own, hh.legs[n].setpoint(now)[0]))
+            lead, left = p.leg.lead(now) or (None, None)
+            got = monitors[u].check(
+                own, reports, now, nbrs, own_velocity=own_v, profile_speed_m_s=lead,
+                profile_left_m=left, own_plan=p.leg, plans=watched_plans(p, nbrs),
+            )  # fmt: skip
+            alarms.extend((now, u, n, monitors[u].why.get(n, "")) for n, _ in got)
+
+    h.check = watch
+    t_start = h.now
+    ids: list[int] = []
+    in_blend = False
+    for spec in sorted(sc.targets, key=lambda t: (t.t, t.id)):
+        while h.now < t_start + spec.t:
+            if not h.silent and h.now >= t_start + 8.0:
+                c = h.protos[0].committed
+                in_blend = c.blend is not None and c.blend.t0 <= h.now < c.blend_end
+                h.kill(2)
+            h.step()
+        assert h.submit(spec.x, spec.y, spec.id).accepted
+        ids.append(spec.id)
+    h.run_until(lambda: all(i in h.protos[h.coordinator].final for i in ids), timeout_s=300.0)
+    assert in_blend, "the kill lands inside a blend's window"
+    assert alarms == [], f"alarms: {alarms[:3]}"
+    assert longest[0] <= cfg.r_c - cfg.margin_m + 1e-6
+    assert all(h.protos[h.coordinator].final[i] == "covered" for i in ids)
