@@ -172,8 +172,9 @@ def test_plan_cli_transitions(tmp_path: Path) -> None:
 
 
 def test_a_fold_deferred_by_a_blend_is_tried_again() -> None:
-    # a target arrives while a blend is running and cannot be blended into it
-    sc = generate(10, 20, 5, size_m=500.0, mean_interval_s=2.0, v_max=12.0)
+    # a target arrives while a blend is running and cannot be blended into it (seed 3: with
+    # the halt cap of issue 15, seed 5's blends no longer defer a fold)
+    sc = generate(10, 20, 3, size_m=500.0, mean_interval_s=2.0, v_max=12.0)
     res = simulate(sc, transition_mode="blend", margin=MARGIN)
     assert res.metrics["deferred_folds"] >= 1
     assert res.metrics["covered"] == 20
