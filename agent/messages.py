@@ -129,6 +129,10 @@ class State(_Msg, tag="state", frozen=True):
     coordinator: bool = False
     clock_offset_s: float | None = None
     """The autopilot's GPS time minus this computer's clock (None: not measured yet)."""
+    halt_t: float | None = None
+    """When this UAV's hold began halting its blended motion (``planner.blend.Halt.t_brake``,
+    this computer's clock); None while it flies no halt. The neighbours' safety monitors
+    predict its halt from it (issue 15)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -138,13 +142,14 @@ class State(_Msg, tag="state", frozen=True):
                 f(self.t) and f(self.battery) and f(self.x) and f(self.y) and f(self.alt)
                 and f(self.vx) and f(self.vy) and f(self.dest_x) and f(self.dest_y)
                 and (self.clock_offset_s is None or f(self.clock_offset_s))
+                and (self.halt_t is None or f(self.halt_t))
             )  # fmt: skip
         except TypeError:
             ok = False
         if ok:
             return
         _finite(self, t=self.t, battery=self.battery, x=self.x, y=self.y, alt=self.alt)
-        _finite(self, clock_offset_s=self.clock_offset_s)
+        _finite(self, clock_offset_s=self.clock_offset_s, halt_t=self.halt_t)
         _finite(self, vx=self.vx, vy=self.vy)
         _finite(self, dest_x=self.dest_x, dest_y=self.dest_y)
 
