@@ -1,11 +1,9 @@
 """The swarm as one agent sees it: the shared state every protocol part reads, and its snapshot.
 
-:class:`SwarmView` holds the data (the committed plan, the targets, the
-members heard, the topology in force) and the read-only questions on it
-(who coordinates, which edges are watched, where a point may lie). The
-parts of the protocol — :mod:`.topology`, :mod:`.coordinator`,
-:mod:`.participant` — build on it, and :meth:`SwarmView.snapshot` freezes it
-for tests and the ground station.
+:class:`SwarmView` holds the data (the committed plan, the targets, the members heard, the
+topology in force) and the read-only questions on it (who coordinates, which edges are watched,
+where a point may lie). The protocol's parts build on it; :meth:`SwarmView.snapshot` freezes
+it for tests and the ground station.
 """
 
 from __future__ import annotations
@@ -312,11 +310,8 @@ class SwarmView:
         return next(self._live_members(), -1)
 
     def _live_members(self) -> Iterator[int]:
-        """Members of Ẽ whose token we hear, not gone, lowest id first; us only as a member
-        (a joiner's Ẽ is still the configured one: it must not take itself for the coordinator).
-
-        A generator: the coordinator is its first item, asked for on every input and tick.
-        """
+        """Members of Ẽ whose token we hear, not gone, lowest id first (a generator: the
+        coordinator is its first); us only as a member (a joiner must not coordinate)."""
         alive, gone, me, member = self.alive, self.gone, self.me, self.member
         return (u for u in self.topo.ids if u in alive and u not in gone and (member or u != me))
 
@@ -328,8 +323,7 @@ class SwarmView:
         the swarm's topology versions. A member that announced its leave is
         out for sure and counts on neither side.
         """
-        lost = len([u for u in self.lost if u in self.topo])
-        return sum(1 for _ in self._live_members()) > lost
+        return sum(1 for _ in self._live_members()) > sum(1 for u in self.lost if u in self.topo)
 
     @property
     def is_coordinator(self) -> bool:
