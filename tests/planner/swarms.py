@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from planner import MotionPlan, Point, Topology
+from planner import MotionPlan, PlannerError, Point, Topology, plan_target
 
 
 def random_swarm(
@@ -27,6 +27,25 @@ def random_swarm(
         phi = rng.uniform(0, 2 * math.pi)
         pos[v] = (pos[p][0] + rho * math.cos(phi), pos[p][1] + rho * math.sin(phi))
     return Topology.from_parents(parents), pos
+
+
+def chained_plans(
+    k: int, seed: int, *, r_c: float, r_s: float, margin: float, n: int = 3
+) -> tuple[Topology, dict[int, Point], list[dict[int, Point]]] | None:
+    """A random swarm and TP3's destinations for ``n`` random targets in turn, each planned
+    from the last; None when TP3 gives one up (a blend property test's running plans)."""
+    topo, pos = random_swarm(k, seed, r_c=r_c, spread=0.9)
+    rng = np.random.default_rng(seed)
+    taus = [tuple(rng.uniform(-250, 250, 2)) for _ in range(n)]
+    dests, at = [], pos
+    try:
+        for tau in taus:
+            res = plan_target(topo, at, tau, {}, r_c=r_c, r_s=r_s, margin=margin)
+            at = dict(res.result.destinations)
+            dests.append(at)
+    except PlannerError:
+        return None
+    return topo, pos, dests
 
 
 def assert_plan_keeps_topology(topo: Topology, plan: MotionPlan, r_c: float) -> None:

@@ -27,7 +27,7 @@ from planner.blend import (
 from planner.errors import InfeasibleError
 from planner.ulmc import Profile
 
-from .swarms import random_swarm
+from .swarms import chained_plans, random_swarm
 
 R_C, R_S, MARGIN, V, A = 70.0, 50.0, 5.0, 12.0, 2.0
 A_LIM = A_HEADROOM * A
@@ -84,15 +84,10 @@ def plan(topo: Topology, pos: dict, tau: tuple[float, float]) -> dict:
 def test_blends_keep_the_topology_and_the_limits(
     k: int, seed: int, frac: float, nested: float
 ) -> None:
-    topo, pos = random_swarm(k, seed, r_c=R_C, spread=0.9)
-    rng = np.random.default_rng(seed)
-    taus = [tuple(rng.uniform(-250, 250, 2)) for _ in range(3)]
-    try:
-        d1 = plan(topo, pos, taus[0])
-        d2 = plan(topo, d1, taus[1])
-        d3 = plan(topo, d2, taus[2])
-    except PlannerError:
+    chain = chained_plans(k, seed, r_c=R_C, r_s=R_S, margin=MARGIN)
+    if chain is None:
         return  # TP3 gave up: nothing to fly
+    topo, pos, (d1, d2, d3) = chain
     old = course(pos, d1, t_dep=0.0, v_max=V, a_max=A)
     t0 = frac * old.t_end
     b = blend_into(old, d2, t0, v_max=V, a_max=A)

@@ -16,7 +16,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner import PlannerError, Topology, plan_target
+from planner import Topology
 from planner.blend import (
     A_HEADROOM,
     HALT_CAP,
@@ -30,17 +30,10 @@ from planner.blend import (
     sample,
 )
 
-from .swarms import random_swarm
+from .swarms import chained_plans
 
 R_C, R_S, MARGIN, V, A = 70.0, 50.0, 5.0, 12.0, 2.0
 A_LIM = A_HEADROOM * A
-
-
-def plan(topo: Topology, pos: dict, tau: tuple[float, float]) -> dict:
-    """TP3's destinations with the planning margin."""
-    return dict(
-        plan_target(topo, pos, tau, {}, r_c=R_C, r_s=R_S, margin=MARGIN).result.destinations
-    )
 
 
 def halts_of(b: Blend, t_b: float) -> dict[int, Halt]:
@@ -89,15 +82,10 @@ def check_halts(b: Blend, topo: Topology, t_b: float) -> None:
 def test_a_hold_at_any_instant_of_a_blend_halts_within_the_topology_and_the_limits(
     k: int, seed: int, frac: float, hold: float, nested: float
 ) -> None:
-    topo, pos = random_swarm(k, seed, r_c=R_C, spread=0.9)
-    rng = np.random.default_rng(seed)
-    taus = [tuple(rng.uniform(-250, 250, 2)) for _ in range(3)]
-    try:
-        d1 = plan(topo, pos, taus[0])
-        d2 = plan(topo, d1, taus[1])
-        d3 = plan(topo, d2, taus[2])
-    except PlannerError:
+    chain = chained_plans(k, seed, r_c=R_C, r_s=R_S, margin=MARGIN)
+    if chain is None:
         return  # TP3 gave up: nothing to fly
+    topo, pos, (d1, d2, d3) = chain
     old = course(pos, d1, t_dep=0.0, v_max=V, a_max=A)
     b = blend_into(old, d2, frac * old.t_end, v_max=V, a_max=A)
     if not isinstance(b, Blend):
