@@ -65,18 +65,19 @@ _WATCHED = (Motion.READY, Motion.MOVING, Motion.HOLD)
 """Motions in which the safety monitor watches the edges."""
 
 
-def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int]) -> dict[int, Leg]:
-    """Each watched neighbour's leg of the committed motion, where either end blends.
+def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int], now: float) -> dict[int, Leg]:
+    """Each watched neighbour's leg of the committed motion, where either end blends at ``now``.
 
     Every agent holds the whole swarm's committed motion (a decision carries
     it, the running blend included), so the safety monitor can bound an edge
     by both ends' planned halts (:meth:`agent.safety.SafetyMonitor.on_plan`).
-    Only blended motions are passed (either end's leg blending, or halting a
-    blend); on straight legs the straight-line model with the profile's lead
-    is exact enough. A neighbour the motion does not name is judged by its
-    velocity alone. A neighbour whose latest state says it halts this plan's
-    blend (``State.halt_t``, same ``epoch``) is given that halt, the one it
-    flies (the monitor still measures its report against it).
+    Only blended motions are passed (either end's leg blending or halting a
+    blend now, the plan flown until the committed one departs included); on
+    straight legs the straight-line model with the profile's lead is exact
+    enough. A neighbour the motion does not name is judged by its velocity
+    alone. A neighbour whose latest state says it halts this plan's blend
+    (``State.halt_t``, same ``epoch``) is given that halt, the one it flies
+    (the monitor still measures its report against it).
     """
     c = proto.committed
     out: dict[int, Leg] = {}
@@ -87,9 +88,10 @@ def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int]) -> dict[int, L
             except (KeyError, InfeasibleError):  # (a replaced plan that did not name it)
                 continue
             st = proto.states.get(n)
-            if st is not None and st.halt_t is not None and st.epoch == c.r and leg.blending:
-                leg = leg.braked(st.halt_t)  # (a halt of this plan, not of one before it)
-            if leg.blending or proto.leg.blending:
+            halt_t = st.halt_t if st is not None and st.epoch == c.r else None
+            if halt_t is not None and leg.blending_at(now):
+                leg = leg.braked(halt_t)  # (a halt of this plan, not of one before it)
+            if leg.blending_at(now) or proto.leg.blending_at(now):
                 out[n] = leg
     return out
 
@@ -330,7 +332,7 @@ class Node:
             profile_speed_m_s=lead,
             profile_left_m=left,
             own_plan=proto.leg,
-            plans=watched_plans(proto, neighbors),
+            plans=watched_plans(proto, neighbors, now),
             own_t=own_t,
         ):
             log.warning("UAV %d: edge to %d alarms: %s", self.me, peer, safety.why.get(peer, ""))

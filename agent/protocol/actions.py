@@ -75,6 +75,13 @@ class Leg:
         """True if the setpoints come from a blend or a halt, not from the straight leg."""
         return self.motion is not None
 
+    def blending_at(self, t: float) -> bool:
+        """True if the setpoint at ``t`` comes from a blend or a halt (this leg's, or that of
+        the plan flown until it departs)."""
+        if self.before is not None and t < self.profile.t_dep:
+            return self.before.blending_at(t)
+        return self.motion is not None
+
     def setpoint(self, t: float) -> tuple[Point, Point]:
         """Position and velocity (m, m/s, ENU) the UAV should have at time ``t``."""
         if self.motion is not None:
@@ -133,8 +140,9 @@ class Leg:
             return (rate * self._cruise(), math.inf) if m.t_end > t and rate > 0 else None
         if isinstance(m, Blend) and t < m.t_end:
             return self._cruise(), math.inf
-        leg = self.before if self.before is not None and t < self.profile.t_dep else self
-        prof = leg.profile
+        if self.before is not None and t < self.profile.t_dep:
+            return self.before.lead(t)  # (the plan flown until this one departs)
+        prof = self.profile
         base = prof.base if isinstance(prof, Braked) else prof
         s_now, rate = prof.progress(t)
         if not rate > 0:
@@ -167,7 +175,7 @@ class Leg:
                 return Leg(self.start, self.dest, self.profile, None, halt(m, t))
             return Leg(self.start, self.dest, self.profile).braked(t)  # at rest already
         if self.before is not None and t < self.profile.t_dep:
-            return self.before  # already braking into a leg that has not started
+            return self.before.braked(t)  # the plan flown until this one departs stops
         if isinstance(self.profile, Braked):
             return (
                 self

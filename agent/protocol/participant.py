@@ -14,6 +14,7 @@ round trip").
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from agent.errors import RemoteProtocolError
 from agent.messages import (
@@ -152,6 +153,16 @@ class Participant(Coordinator):
             before = c.before  # still braking to the stop the replaced plan departed from
         elif m.t_brake > 0 and set(c.starts) >= members and set(c.dests) >= members:
             before = c.braked(m.t_brake)  # the running plan stops, then this one starts
+        elif (
+            blend is None
+            and c.running(now)
+            and not c.running(m.t_dep)
+            and set(c.starts) >= members
+            and set(c.dests) >= members
+        ):
+            # the running plan comes to rest where this one starts, before it departs: it
+            # is flown out (its setpoints, not a jump to its end); what it flew before is over
+            before = c if c.before is None or now < c.t_dep else replace(c, before=None)
         else:
             before = None
         for tid, x, y in [*m.plan_targets, *m.waiting]:

@@ -9,6 +9,7 @@ are refused; braking stays where no blend fits, and is counted.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 
@@ -231,3 +232,44 @@ def test_braking_stays_where_no_blend_fits_and_is_counted() -> None:
     ahead = {u: (p[0] + 20.0, p[1] + 20.0) for u, p in c.dests.items()}
     *_, blend, why = coord._switch(ahead, h.now)
     assert isinstance(blend, Blend) and not why
+
+
+@pytest.mark.parametrize("blend", [True, False], ids=["blending", "braking"])
+def test_a_plan_departing_after_the_running_one_ends_lets_it_fly_out(blend: bool) -> None:
+    """A decision made in the running plan's last seconds that departs after its end (from
+    rest, as the coordinator plans it) must not cut the running plan short: every UAV flies
+    it out to rest (on the demo a UAV 3.45 m short of its end, at 4.3 m/s, was set to its
+    end at rest in one step, and its neighbours' monitors alarmed on the edge)."""
+    topo = Topology(range(5), [(i, i + 1) for i in range(4)])
+    pos = {i: (60.0 * i, 0.0) for i in range(5)}
+    cfg = swarm_config(topo, pos, margin=MARGIN_M, v_max=V_MAX, a_max=A_MAX, blend=blend)
+    lead = 3.0  # a departure this far ahead: the next plan departs after the running one ends
+    timing = dataclasses.replace(cfg.timing, departure_lead_s=lead)
+    h = Harness(dataclasses.replace(cfg, timing=timing), seed=1)
+    h.submit(300.0, 40.0)
+    h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
+    end = h.protos[0].leg.t_end
+    while h.now < end - 2.0:
+        h.step()
+    flying = {u: p.leg for u, p in h.protos.items()}
+    assert any(math.hypot(*leg.setpoint(h.now)[1]) > 1.0 for leg in flying.values())
+    h.submit(260.0, -40.0)
+    h.run_until(lambda: h.decisions[-1].r > 1 and h.decisions[-1].outcome == "committed", 10)
+    d = h.decisions[-1]
+    h.run_until(lambda: all(p.committed.r == d.r for p in h.protos.values()), 2)
+    assert h.now < end < d.t_dep and d.t_brake == 0.0 and d.blend_s == 0.0, "decided in flight"
+    for u, p in h.protos.items():
+        for k in range(int((d.t_dep - h.now) / 0.05)):
+            t = h.now + 0.05 * k
+            assert p.leg.setpoint(t)[0] == pytest.approx(flying[u].setpoint(t)[0], abs=1e-9)
+        assert p.leg.setpoint(d.t_dep)[0] == pytest.approx(xy_of(d.starts)[u], abs=1e-6)
+        assert p.leg.lead(h.now) == flying[u].lead(h.now), "the monitor's bound: the plan flown"
+        # a hold before the departure stops the plan being flown where it is, not at its end
+        assert p.leg.braked(h.now).setpoint(h.now)[0] == pytest.approx(
+            flying[u].braked(h.now).setpoint(h.now)[0], abs=1e-9
+        )
+
+
+def xy_of(points: list[tuple[int, float, float]]) -> dict[int, tuple[float, float]]:
+    """A decision's ``[id, x, y]`` list as a mapping."""
+    return {int(u): (x, y) for u, x, y in points}

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.config import load
+from agent.config import SwarmConfig, load
 from agent.messages import Decision
 from agent.node import watched_plans
 from agent.protocol import Leg
@@ -147,54 +147,71 @@ def test_an_unsound_blend_alarms_before_the_edge_is_long() -> None:
     assert first < t_long, f"alarmed at {first:.2f} s, after the edge passed the guard"
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(600)
-def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
-    """The demo's scenario through the protocol on ideal airframes, every edge watched."""
-    sc = generate(10, 20, 1, size_m=500.0, mean_interval_s=3.0)
-    files = write_swarm_files(sc, tmp_path, v_max=12.0, a_max=2.0, area_half_m=500.0)
-    cfg = dataclasses.replace(load(files.swarm), blend=True)
-    h = Harness(cfg, seed=1, dt=PERIOD_S, fly=True)
-    monitors = {
-        u: SafetyMonitor(
-            r_c=cfg.r_c,
-            guard_m=cfg.guard_m,
-            a_max=cfg.a_max,
-            period_s=PERIOD_S,
-            latency_s=LATENCY_S,
-            v_max=cfg.v_max,
-        )
-        for u in h.protos
-    }
-    alarms: list[tuple[float, int, int, float]] = []
-    longest = [0.0]
+class Watch:
+    """Every agent's safety monitor as the node calls it, while the harness flies.
 
-    def watch(hh: Harness) -> None:
+    Positions as in the demo test (each state heard one latency after its
+    0.2 s tick); halts from the states (``State.halt_t``). Records the alarms
+    (time, by, on, length, why), the longest edge between setpoints, and the
+    fastest a setpoint moved between two steps (a decision that makes a
+    UAV's setpoint jump shows as a speed far over ``v_max``).
+    """
+
+    def __init__(self, h: Harness, cfg: SwarmConfig) -> None:
+        self.monitors = {
+            u: SafetyMonitor(
+                r_c=cfg.r_c, guard_m=cfg.guard_m, a_max=cfg.a_max, period_s=PERIOD_S,
+                latency_s=LATENCY_S, v_max=cfg.v_max,
+            )
+            for u in h.protos
+        }  # fmt: skip
+        self.alarms: list[tuple[float, int, int, float, str]] = []
+        self.longest = 0.0
+        self.fastest = (0.0, -1, 0.0)
+        """(speed, UAV, time): the fastest step of any setpoint."""
+        self._last: dict[int, tuple[float, Point]] = {}
+
+    def __call__(self, hh: Harness) -> None:
         now = hh.now
         t_rep = math.floor((now - LATENCY_S) / STATE_PERIOD_S) * STATE_PERIOD_S
         for u, p in hh.protos.items():
+            if u in hh.silent:
+                continue
             own, own_v = hh.legs[u].setpoint(now)
+            last = self._last.get(u)
+            if last is not None and now > last[0]:
+                speed = math.dist(own, last[1]) / (now - last[0])
+                self.fastest = max(self.fastest, (speed, u, now))
+            self._last[u] = (now, own)
             nbrs = list(p.guarded_neighbors(now))
             reports = {}
             for n in nbrs:
                 q, v = hh.legs[n].setpoint(t_rep)
                 reports[n] = (q, t_rep, v)
-                longest[0] = max(longest[0], math.dist(own, hh.legs[n].setpoint(now)[0]))
+                self.longest = max(self.longest, math.dist(own, hh.legs[n].setpoint(now)[0]))
             lead, left = p.leg.lead(now) or (None, None)
-            got = monitors[u].check(
-                own,
-                reports,
-                now,
-                nbrs,
-                own_velocity=own_v,
-                profile_speed_m_s=lead,
-                profile_left_m=left,
-                own_plan=p.leg,
-                plans=watched_plans(p, nbrs),
-            )
-            alarms.extend((now, u, n, length) for n, length in got)
+            m = self.monitors[u]
+            got = m.check(
+                own, reports, now, nbrs, own_velocity=own_v, profile_speed_m_s=lead,
+                profile_left_m=left, own_plan=p.leg, plans=watched_plans(p, nbrs, now),
+            )  # fmt: skip
+            self.alarms.extend((now, u, n, length, m.why.get(n, "")) for n, length in got)
 
-    h.check = watch
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("blend", [True, False], ids=["blending", "braking"])
+def test_the_demos_plans_raise_no_alarm_and_never_jump(tmp_path: Path, blend: bool) -> None:
+    """The demo's scenario through the protocol on ideal airframes, every edge watched, and
+    no setpoint faster than ``v_max``: a plan that departs after the running one ends is
+    decided while it still flies, which flies on (it jumped to its end: 4.3 m/s to rest
+    in one step, and the monitors then judged the edge off the plan, a 69.8 m alarm)."""
+    sc = generate(10, 20, 1, size_m=500.0, mean_interval_s=3.0)
+    files = write_swarm_files(sc, tmp_path, v_max=12.0, a_max=2.0, area_half_m=500.0)
+    cfg = dataclasses.replace(load(files.swarm), blend=blend)
+    h = Harness(cfg, seed=1, dt=PERIOD_S, fly=True)
+    w = Watch(h, cfg)
+    h.check = w
     t_start = h.now
     ids: list[int] = []
     for spec in sorted(sc.targets, key=lambda t: (t.t, t.id)):
@@ -215,11 +232,13 @@ def test_the_demos_blends_raise_no_alarm(tmp_path: Path) -> None:
     print(
         f"demo scenario on ideal airframes: {covered}/{len(ids)} covered in "
         f"{h.now - t_start:.1f} s, {len(blended)} blended and {braked} braked transitions, "
-        f"longest edge {longest[0]:.2f} m, alarms {len(alarms)}"
+        f"longest edge {w.longest:.2f} m, alarms {len(w.alarms)}, fastest setpoint "
+        f"{w.fastest[0]:.2f} m/s (UAV {w.fastest[1]} at {w.fastest[2] - t_start:.2f} s)"
     )
-    assert blended, "the demo's scenario folds targets in mid-flight"
-    assert alarms == [], f"a sound blend alarmed: {alarms[:3]}"
-    assert longest[0] <= cfg.r_c - cfg.margin_m + 1e-6
+    assert bool(blended) == blend, "the demo's scenario folds targets in mid-flight"
+    assert w.alarms == [], f"a sound plan alarmed: {w.alarms[:3]}"
+    assert w.longest <= cfg.r_c - cfg.margin_m + 1e-6
+    assert w.fastest[0] <= cfg.v_max * 1.001, f"a setpoint jumped: {w.fastest}"
     assert covered == len(ids)
 
 
@@ -233,37 +252,8 @@ def test_a_uav_killed_in_a_blend_halts_everyone_without_an_alarm(tmp_path: Path)
     files = write_swarm_files(sc, tmp_path, v_max=12.0, a_max=2.0, area_half_m=500.0)
     cfg = dataclasses.replace(load(files.swarm), blend=True)
     h = Harness(cfg, seed=1, dt=PERIOD_S, fly=True)
-    monitors = {
-        u: SafetyMonitor(
-            r_c=cfg.r_c, guard_m=cfg.guard_m, a_max=cfg.a_max, period_s=PERIOD_S,
-            latency_s=LATENCY_S, v_max=cfg.v_max,
-        )
-        for u in h.protos
-    }  # fmt: skip
-    alarms: list[tuple[float, int, int, str]] = []
-    longest = [0.0]
-
-    def watch(hh: Harness) -> None:
-        now = hh.now
-        t_rep = math.floor((now - LATENCY_S) / STATE_PERIOD_S) * STATE_PERIOD_S
-        for u, p in hh.protos.items():
-            if u in hh.silent:
-                continue
-            own, own_v = hh.legs[u].setpoint(now)
-            nbrs = list(p.guarded_neighbors(now))
-            reports = {}
-            for n in nbrs:  # positions as in the demo test; halts from the states (halt_t)
-                q, v = hh.legs[n].setpoint(t_rep)
-                reports[n] = (q, t_rep, v)
-                longest[0] = max(longest[0], math.dist(own, hh.legs[n].setpoint(now)[0]))
-            lead, left = p.leg.lead(now) or (None, None)
-            got = monitors[u].check(
-                own, reports, now, nbrs, own_velocity=own_v, profile_speed_m_s=lead,
-                profile_left_m=left, own_plan=p.leg, plans=watched_plans(p, nbrs),
-            )  # fmt: skip
-            alarms.extend((now, u, n, monitors[u].why.get(n, "")) for n, _ in got)
-
-    h.check = watch
+    w = Watch(h, cfg)
+    h.check = w
     t_start = h.now
     ids: list[int] = []
     in_blend = False
@@ -278,6 +268,7 @@ def test_a_uav_killed_in_a_blend_halts_everyone_without_an_alarm(tmp_path: Path)
         ids.append(spec.id)
     h.run_until(lambda: all(i in h.protos[h.coordinator].final for i in ids), timeout_s=300.0)
     assert in_blend, "the kill lands inside a blend's window"
-    assert alarms == [], f"alarms: {alarms[:3]}"
-    assert longest[0] <= cfg.r_c - cfg.margin_m + 1e-6
+    assert w.alarms == [], f"alarms: {w.alarms[:3]}"
+    assert w.longest <= cfg.r_c - cfg.margin_m + 1e-6
+    assert w.fastest[0] <= cfg.v_max * 1.001, f"a setpoint jumped: {w.fastest}"
     assert all(h.protos[h.coordinator].final[i] == "covered" for i in ids)
