@@ -21,16 +21,13 @@ from agent.protocol.actions import Action, Compute, Log, Publish
 from agent.protocol.decisions import Outcome, build
 from agent.protocol.motions import Move, MoveJob, Pending, RouteLegs, first_leg, switch
 from agent.protocol.states import Motion
-from agent.protocol.targets import Targets
+from agent.protocol.targets import MAX_ATTEMPTS, Targets
 from agent.protocol.view import xy
 from planner import Point
 from planner.blend import Blend
 
 __all__ = ["MAX_ATTEMPTS", "PLAN_HEADROOM", "PLAN_TRIES", "Rounds"]
 
-
-MAX_ATTEMPTS = 5
-"""A target whose rounds failed by themselves this often (not by a hold) is given up."""
 
 PLAN_TRIES = 3
 """Jobs a round asks for its motion before it brakes into the plan instead (planned inline)."""

@@ -15,19 +15,23 @@ import math
 
 from agent.errors import RemoteProtocolError
 from agent.geo import to_local
-from agent.messages import SubmitReply, TargetStatus, TargetSubmit
+from agent.messages import Decision, SubmitReply, TargetStatus, TargetSubmit
 from agent.protocol.actions import Action, Log, Publish
 from agent.protocol.topology import TopologyChanges
 from agent.protocol.view import Target
 from planner import Point
 
-__all__ = ["FINAL", "MAX_OPEN", "MAX_PER_SOURCE", "Targets"]
+__all__ = ["FINAL", "MAX_ATTEMPTS", "MAX_OPEN", "MAX_PER_SOURCE", "Targets"]
 
 MAX_OPEN = 256
 """At most this many accepted targets may wait for coverage at once; more are refused."""
 
 MAX_PER_SOURCE = 64
 """At most this many of them may come from one source (a ground station's name)."""
+
+MAX_ATTEMPTS = 5
+"""A target whose rounds failed by themselves this often (not by a hold) is given up: an
+abandoned plan (:meth:`agent.protocol.rounds.Rounds.abort`) or a decision withheld."""
 
 FINAL = ("covered", "given_up", "refused")
 """Target statuses that end a target's life."""
@@ -117,6 +121,26 @@ class Targets(TopologyChanges):
         self.targets[tid] = Target(tid, msg.x, msg.y, seq)
         self.pending.append(tid)
         return []
+
+    def close(self, d: Decision, now: float) -> list[Action]:
+        """Close the open round with ``d``; if our own check withholds it, its target is
+        planned again (it had left the queue for the round), or given up once its rounds
+        failed :data:`MAX_ATTEMPTS` times."""
+        out = super().close(d, now)
+        t = self.targets.get(d.target_id)
+        if any(isinstance(a, Publish) and a.msg is d for a in out) or t is None:
+            return out
+        if t.id in self.final or any(w[0] == t.id for w in self.committed.waiting):
+            return out  # ended already, or still waiting in the plan in force: retried from there
+        t.attempts += 1
+        if t.attempts < MAX_ATTEMPTS:
+            if t.id not in self.pending:
+                self.pending.insert(0, t.id)  # first again once the coordinator decides again
+            return out
+        self.final[t.id] = "given_up"
+        why = f"decision withheld {t.attempts} times, last for {d.reason or d.outcome}"
+        st = TargetStatus(target_id=t.id, status="given_up", t=now, x=t.x, y=t.y, reason=why)
+        return [*out, Publish(st), *self.event(now, "given_up", f"target {t.id}: {why}", "warning")]
 
     def give_up_all(self, now: float, reason: str) -> list[Action]:
         """The swarm ends: every accepted target without a final status gets one."""
