@@ -242,15 +242,12 @@ class SwarmConfig:
     """The autopilot link's behaviour (section ``[mavlink]``)."""
     autostart: bool = False
     """Launch as soon as the autopilot is connected, without waiting for ``takeoff``."""
-    blend: bool = False
+    blend: bool = True
     """Fold a midway target in by blending the running motion into the new plan (issue 15)
-    instead of braking to rest first. The safety monitor bounds blended edges by their
-    planned halts, on neighbours' states pushed at each position report while moving
-    (:mod:`agent.state_push`: 0.16 s old at p99 with 10 agents on 2 loaded cores, 0.34 s
-    before), and the default demo flies clean with it; still off by default: a late blended
-    decision is refused by its start check (the benchmark's seed 2; ``docs/results.md``).
-    A UAV killed during a blend no longer alarms (68 m predicted halted edges: neighbours'
-    halts were guessed, not reported; ``docs/interpretations.md``, "A hold inside a blend")."""
+    instead of braking the swarm to rest first (the paper's transition: ``false``). Braking
+    stays where no blend keeps the limits, and is counted. The safety monitor bounds
+    blended edges by both ends' planned halts (``docs/interpretations.md``, "Re-planning
+    without stopping", "A hold inside a blend")."""
 
     @property
     def topology(self) -> Topology:

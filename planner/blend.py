@@ -142,6 +142,15 @@ def smoothstep(x: float) -> tuple[float, float, float]:
     )
 
 
+def _smoothsteps(x: Array) -> tuple[Array, Array, Array]:
+    """:func:`smoothstep` at each of ``x``."""
+    x2 = x * x
+    inside, past = (x > 0) & (x < 1), x >= 1
+    w = np.where(inside, x2 * x * (10 - 15 * x + 6 * x2), np.where(past, 1.0, 0.0))
+    d1 = np.where(inside, 30 * x2 * (1 - 2 * x + x2), 0.0)
+    return w, d1, np.where(inside, 60 * x * (1 - 3 * x + 2 * x2), 0.0)
+
+
 def _check_points(points: Mapping[int, Point], what: str) -> None:
     for u, p in points.items():
         if len(p) != 2 or not all(math.isfinite(c) for c in p):
@@ -292,7 +301,16 @@ class Blend:
         """
         keep = list(uavs)
         halt_s = self.halt_s if self.halt_s is not None else halt_time(self)
-        return Blend(self.old.only(keep), self.new.only(keep), self.t0, self.duration_s, halt_s)
+        old, new = _restrict(self.old, keep), self.new.only(keep)
+        return Blend(old, new, self.t0, self.duration_s, halt_s)
+
+
+def _restrict(m: Course | Blend, keep: list[int]) -> Course | Blend:
+    """``m`` restricted to ``keep``, the blends it nests with their halt times as they are
+    (only the outermost one's is ever flown: a hold halts the motion, not its parts)."""
+    if isinstance(m, Course):
+        return m.only(keep)
+    return Blend(_restrict(m.old, keep), m.new.only(keep), m.t0, m.duration_s, m.halt_s)
 
 
 Motion = Course | Blend
@@ -364,6 +382,16 @@ class Halt:
             1 - 3 * u * u + 2 * u**3,
             -6 * u * (1 - u) / self.stop_s,
         )
+
+    def clocks(self, t: Array) -> tuple[Array, Array, Array]:
+        """:meth:`clock` at each of the times ``t``."""
+        u = (t - self.t_brake) / self.stop_s
+        inside, past = (u > 0) & (u < 1), u >= 1
+        end = self.t_brake + self.stop_s / 2
+        tau = np.where(inside, self.t_brake + self.stop_s * (u - u**3 + u**4 / 2), t)
+        rate = np.where(inside, 1 - 3 * u * u + 2 * u**3, np.where(past, 0.0, 1.0))
+        drate = np.where(inside, -6 * u * (1 - u) / self.stop_s, 0.0)
+        return np.where(past, end, tau), rate, drate
 
     def positions(self, t: float) -> dict[int, Point]:
         """Every UAV's position at time ``t``."""
@@ -592,29 +620,26 @@ def sample(motion: Motion | Halt, ts: npt.ArrayLike) -> tuple[tuple[int, ...], A
     return ids, P, V, A
 
 
-def _column(values: list[float]) -> Array:
+def _column(values: Array) -> Array:
     """Per-time scalars shaped to broadcast over ``(uav, time, xy)``."""
-    return np.array(values, dtype=float).reshape(1, -1, 1)
+    return np.asarray(values, dtype=float).reshape(1, -1, 1)
 
 
 def _eval(motion: Motion | Halt, ids: tuple[int, ...], t: Array) -> tuple[Array, Array, Array]:
     if isinstance(motion, Halt):
-        clocks = [motion.clock(float(x)) for x in t]
-        tau = np.array([c[0] for c in clocks], dtype=float)
-        rate, drate = (_column([c[k] for c in clocks]) for k in (1, 2))
+        tau, rate, drate = motion.clocks(t)
+        rate, drate = _column(rate), _column(drate)
         P, V, A = _eval(motion.motion, ids, tau)
         return P, rate * V, rate * rate * A + drate * V
     if isinstance(motion, Course):
         S = np.array([motion.start[u] for u in ids], dtype=float).reshape(len(ids), 1, 2)
         L = np.array([motion.dest[u] for u in ids], dtype=float).reshape(len(ids), 1, 2) - S
-        prof = motion.profile
-        prog = [(*prof.progress(float(x)), prof.acceleration(float(x))) for x in t]
-        s, rate, acc = (_column([p[k] for p in prog]) for k in range(3))
+        s, rate, acc = (_column(c) for c in motion.profile.evaluate(t))
         return S + s * L, rate * L, acc * L
     Po, Vo, Ao = _eval(motion.old, ids, t)
     Pn, Vn, An = _eval(motion.new, ids, t)
-    ws = [motion.weight(float(x)) for x in t]
-    w, w1, w2 = (_column([p[k] for p in ws]) for k in range(3))
+    w, d1, d2 = _smoothsteps((t - motion.t0) / motion.duration_s)
+    w, w1, w2 = _column(w), _column(d1 / motion.duration_s), _column(d2 / motion.duration_s**2)
     D = Pn - Po
     return (
         Po + w * D,

@@ -22,6 +22,9 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from planner.errors import InfeasibleError
 from planner.geometry import Point
 
@@ -124,6 +127,9 @@ def ulmc(
     t_move = max((b.t_move for b in bids), default=0.0)
     departure = max((b.t_dep for b in bids), default=default_dep)
     return MotionPlan(departure, t_move, dict(start), dict(dest))
+
+
+Array = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -233,6 +239,35 @@ class Profile:
             return 0.0
         return -self.a / self.length
 
+    def evaluate(self, t: npt.ArrayLike) -> tuple[Array, Array, Array]:
+        """``(s, ds/dt, d²s/dt²)`` at each of the times ``t``: :meth:`progress` and
+        :meth:`acceleration` at many times at once (a halt is sampled densely, every tick).
+
+        Examples
+        --------
+        >>> s, rate, acc = Profile(10.0, 100.0, 10.0, 2.0).evaluate([9.0, 12.5, 24.0, 30.0])
+        >>> s.tolist(), rate.tolist(), acc.tolist()
+        ([0.0, 0.0625, 0.99, 1.0], [0.0, 0.05, 0.02, 0.0], [0.0, 0.02, -0.02, 0.0])
+        """
+        t = np.asarray(t, dtype=float)
+        if self.length <= 0:
+            return np.ones_like(t), np.zeros_like(t), np.zeros_like(t)
+        vp, a, d, v0, dur = self._peak, self.a, self.length, self.v0, self.duration
+        tau = t - self.t_dep
+        t_ramp = (vp - v0) / a
+        rest = dur - tau
+        ramp = tau < t_ramp
+        cruise = ~ramp & (tau <= dur - vp / a)
+        cruised = 0.5 * (vp + v0) * t_ramp + vp * (tau - t_ramp)
+        braking = d - 0.5 * a * rest * rest
+        x = np.where(ramp, v0 * tau + 0.5 * a * tau * tau, np.where(cruise, cruised, braking))
+        v = np.where(ramp, v0 + a * tau, np.where(cruise, vp, a * rest))
+        acc = np.where(ramp, a / d, np.where(cruise, 0.0, -a / d))
+        done, still = t >= self.t_end, tau <= 0
+        idle = done | still
+        s = np.where(done, 1.0, np.where(still, 0.0, np.minimum(1.0, x / d)))
+        return s, np.where(idle, 0.0, v / d), np.where(idle, 0.0, acc)
+
 
 @dataclass(frozen=True, slots=True)
 class Braked:
@@ -306,3 +341,27 @@ class Braked:
         if rate <= 0 or t >= self.t_end:
             return 0.0
         return -self.base.a / self.base.length
+
+    def evaluate(self, t: npt.ArrayLike) -> tuple[Array, Array, Array]:
+        """``(s, ds/dt, d²s/dt²)`` at each of the times ``t`` (:meth:`Profile.evaluate`).
+
+        Examples
+        --------
+        >>> b = Braked(Profile(0.0, 100.0, 10.0, 2.0), 7.5)
+        >>> s, rate, acc = b.evaluate([1.0, 8.0, 13.0])
+        >>> s.tolist() == [b.progress(t)[0] for t in (1.0, 8.0, 13.0)], acc.tolist()
+        (True, [0.02, -0.02, 0.0])
+        """
+        t = np.asarray(t, dtype=float)
+        s, rate, acc = self.base.evaluate(t)
+        s0, r0 = self._start
+        a_s = self.base.a / self.base.length if self.base.length > 0 else 0.0
+        dt = t - self.t_brake
+        stopped = (t >= self.t_end) | (r0 <= 0)
+        sb = np.where(stopped, self.s_stop, np.minimum(1.0, s0 + r0 * dt - 0.5 * a_s * dt * dt))
+        after = t > self.t_brake
+        return (
+            np.where(after, sb, s),
+            np.where(after, np.where(stopped, 0.0, r0 - a_s * dt), rate),
+            np.where(after, np.where(stopped, 0.0, -a_s), acc),
+        )

@@ -15,16 +15,7 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Literal
 
 from agent.config import SwarmConfig
-from agent.messages import (
-    XY,
-    Decision,
-    Event,
-    Leaving,
-    Message,
-    RoundStart,
-    Routes,
-    State,
-)
+from agent.messages import XY, Decision, Event, Leaving, Message, RoundStart, Routes, State
 from agent.protocol.actions import Action, Leg, Log, Publish
 from agent.protocol.states import AgentState, Membership, Motion, Phase, RoundPhase
 from agent.tpub import TpubRunner
@@ -77,6 +68,8 @@ class Committed:
     blend: Blend | None = None
     """The swarm's blended motion into this plan's course (flown instead of the straight
     legs), when the plan took over from a running one without stopping."""
+    _legs: dict[int, Leg] = field(default_factory=dict, init=False, repr=False, compare=False)
+    """Each UAV's leg, built once (the plan's motion never changes; a blend's is costly)."""
 
     def __post_init__(self) -> None:
         if self.blend is not None and self.blend.halt_s is None:
@@ -114,9 +107,13 @@ class Committed:
 
     def leg(self, uav: int) -> Leg:
         """The leg ``uav`` flies."""
-        before = self.before.leg(uav) if self.before is not None else None
-        mine = self.blend.only([uav]) if self.blend is not None else None
-        return Leg(self.starts[uav], self.dests[uav], self.profile, before, mine)
+        leg = self._legs.get(uav)
+        if leg is None:
+            before = self.before.leg(uav) if self.before is not None else None
+            mine = self.blend.only([uav]) if self.blend is not None else None
+            leg = Leg(self.starts[uav], self.dests[uav], self.profile, before, mine)
+            self._legs[uav] = leg
+        return leg
 
     def running(self, t: float) -> bool:
         """True while the plan's common profile (or its blend) has not ended."""
