@@ -163,7 +163,7 @@ class Node:
             period_s=1.0 / cfg.timing.setpoint_hz,
             v_max=cfg.v_max,
         )
-        self._push = StatePush(bus.publish)  # a state per position report while moving
+        self._push = StatePush(bus.publish)  # a state per position report while flying
         self._inbox = bus.inbox  # planning results come back through it
         link.add_listener(lambda msg, _t: self._on_report(msg, flight, link))
         threading.Thread(target=flight.connect, name="connect", daemon=True).start()
@@ -198,7 +198,7 @@ class Node:
             if code is not None:
                 return code
             self._guard(now, "bus", self._serve, bus, proto, now)
-            if self._push.armed is not None and not self._pushing(proto):
+            if self._push.armed is not None and not self._pushing(proto, now):
                 next_state = now  # its states stop or change: the loop's state now
             if now >= next_state:
                 next_state = now + cfg.timing.state_period_s
@@ -343,13 +343,24 @@ class Node:
         bus.serve_submissions(proto.is_coordinator)
         bus.follow(proto.full_rate_peers(now))  # subscriptions follow the topology in force
 
-    def _pushing(self, proto: SwarmProtocol) -> bool:
-        """Whether the armed template still describes the protocol (the UAV flies a leg of the
-        same plan and topology); else the loop publishes and re-arms now."""
+    @staticmethod
+    def _fresh_states(proto: SwarmProtocol, now: float) -> bool:
+        """Whether the neighbours get a state per position report: while this UAV or the
+        swarm's plan moves, and while a hold halts it (up to 14 s on a blend, over which
+        the neighbours' monitors judge edges that still change by the reports' age)."""
+        m = proto.st.motion
+        return m is Motion.MOVING or (
+            m in (Motion.READY, Motion.HOLD)
+            and (proto.committed.running(now) or now < proto.leg.t_end)
+        )
+
+    def _pushing(self, proto: SwarmProtocol, now: float) -> bool:
+        """Whether the armed template still describes the protocol (the swarm flies the same
+        plan and topology); else the loop publishes and re-arms now."""
         tpl = self._push.armed
         return (
             tpl is not None
-            and proto.st.motion is Motion.MOVING
+            and self._fresh_states(proto, now)
             and (tpl.phase, tpl.epoch, tpl.version, tpl.coordinator)
             == (proto.phase.value, proto.committed.r, proto.version, proto.is_coordinator)
         )
@@ -372,7 +383,7 @@ class Node:
         summary: bool,
     ) -> None:
         """The loop's state: the summary to everyone when due, else to the followers unless the
-        reports' pushes (:class:`~agent.state_push.StatePush`, armed here while moving) are
+        reports' pushes (:class:`~agent.state_push.StatePush`, armed here while flying) are
         fresher than a state period."""
         t = link.telemetry
         mode = link.flavour.mode_name(t.custom_mode) if link.flavour else ""
@@ -388,7 +399,7 @@ class Node:
             vy=proto.velocity[1],
             clock_offset_s=link.clock_offset_s,
         )
-        moving = proto.st.motion is Motion.MOVING
+        moving = self._fresh_states(proto, now)
         self._push.arm(state if moving else None)
         fresh = self._push.pushed_at >= state.t - self.cfg.timing.state_period_s
         if summary or not (moving and fresh):

@@ -1,4 +1,4 @@
-"""Fresh states for the neighbours: one per autopilot position report while the UAV moves.
+"""Fresh states for the neighbours: one per autopilot position report while the UAV flies.
 
 The node loop publishes its state every ``timing.state_period_s``, from the
 loop; a loop that blocks (the coordinator computing a round's plans: 0.57 s
@@ -8,7 +8,8 @@ end may have gone since its report (:meth:`agent.safety.SafetyMonitor.deviation`
 it may accelerate for the report's whole age), so on a blend the ages it
 judges decide whether a sound edge alarms. :class:`StatePush` puts, on the
 MAVLink reader thread, one state per new position report while the loop
-says the UAV flies a committed leg: the loop's latest state with that
+says the UAV flies (a committed leg, the swarm's running plan, a hold's
+halt: :meth:`agent.node.Node._fresh_states`): the loop's latest state with that
 report's position, velocity, altitude and time. It goes on the full-rate key
 only (the Ẽ-neighbours and the coordinator subscribe it,
 :meth:`agent.zenoh_bus.ZenohBus.follow`); the summary to everyone stays the
