@@ -616,6 +616,10 @@ MAX_ALT_M = 10_000.0
 MAX_CLOCK_OFFSET_S = MAX_TIME_S
 """Farthest a computer's clock may be reported from GPS time (a clock never set is years off)."""
 
+HALT_AHEAD_S = 5.0
+"""A state's ``halt_t`` may lie this far after its ``t`` (the loop's clock against the
+report's), no farther: a forged halt far ahead would stretch the monitor's sampled halt."""
+
 MAX_TEXT = 2000
 """Longest free text (reasons, event texts); ids and names are much shorter."""
 
@@ -788,6 +792,8 @@ def _state(c: _Checker, m: State) -> None:
     c.length("covered", m.covered, c.b.max_targets)
     if m.clock_offset_s is not None:
         c.number("clock_offset_s", m.clock_offset_s, -MAX_CLOCK_OFFSET_S, MAX_CLOCK_OFFSET_S, " s")
+    if m.halt_t is not None:  # a halt begun after its report was stamped is no halt it flies
+        c.number("halt_t", m.halt_t, -MAX_TIME_S, min(MAX_TIME_S, m.t + HALT_AHEAD_S), " s")
 
 
 def _submit(c: _Checker, m: TargetSubmit) -> None:

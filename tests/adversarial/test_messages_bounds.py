@@ -46,6 +46,8 @@ def good() -> list[Message]:
     return [
         State(uav=1, t=T, phase="ready", x=50.0, y=0.0, vx=8.0, covered=[1, 2]),
         State(uav=2, t=T, phase="ready", clock_offset_s=-1.7e9),  # a clock never set: 1970
+        State(uav=3, t=T, phase="hold", halt_t=T - 3600.0),  # holding on its halt for an hour
+        State(uav=3, t=T, phase="hold", halt_t=T + 0.4),  # its report a little older than it
         TargetSubmit(x=100.0, y=100.0),
         TargetSubmit(lat=47.4, lon=8.5),
         SubmitReply(accepted=True, target_id=3, seq=1),
@@ -115,6 +117,8 @@ BAD: list[tuple[Message, str]] = [
     (State(uav=1, t=T, phase="ready", covered=list(range(5000))), "State.covered: 5000 items"),
     (State(uav=1, t=T, phase="ready", epoch=-1), "State.epoch"),
     (State(uav=1, t=T, phase="ready", clock_offset_s=1e300), "State.clock_offset_s"),
+    (State(uav=1, t=T, phase="hold", halt_t=T + 3600.0), "State.halt_t"),  # a halt to come
+    (State(uav=1, t=T, phase="hold", halt_t=-1e300), "State.halt_t"),
     (TargetSubmit(x=1.0, y=2.0, target_id=-7), "TargetSubmit.target_id"),
     (TargetSubmit(x=1.0, y=2.0, source="s" * 100), "TargetSubmit.source"),
     (TargetStatus(target_id=3, status="accepted", t=T, x=650.0, y=0.0), "outside the area"),
