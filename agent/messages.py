@@ -618,7 +618,7 @@ MAX_CLOCK_OFFSET_S = MAX_TIME_S
 
 HALT_AHEAD_S = 5.0
 """A state's ``halt_t`` may lie this far after its ``t`` (the loop's clock against the
-report's), no farther: a forged halt far ahead would stretch the monitor's sampled halt."""
+report's), no farther: a halt begun after its report was stamped is no halt it flies."""
 
 MAX_TEXT = 2000
 """Longest free text (reasons, event texts); ids and names are much shorter."""

@@ -4,10 +4,8 @@ For each seed, the demo's scenario (``tpmp demo``: 10 UAVs, 20 targets, a
 500 m area, 3 s mean gap, 12 m/s, 2 m/s², planning margin 5 m) runs through
 ``tpmp plan``'s online simulator with blended transitions and through the
 flying swarm on the mock (:func:`gcs.demo.run`: real agent processes, Zenoh,
-MAVLink, the agent's default transitions: ``[swarm] blend``, off by default
-until issue 15's blends hold for every seed; the figures in
-``docs/results.md`` were taken with it on) at the same speed and
-acceleration. Printed per seed: mean coverage time (from submission to the
+MAVLink, the agent's default transitions: ``[swarm] blend = true``) at the
+same speed and acceleration. Printed per seed: mean coverage time (from submission to the
 phase-end ``covered``; and to the first ``in_view`` where the recording has
 it), average coverage, braked and blended transitions, the longest Ẽ edge
 (the plan's trajectories; the flight's ground truth) and violations, and the
@@ -56,25 +54,13 @@ def plan_row(seed: int, uavs: int, targets: int) -> dict[str, float]:
 
 def flight_row(seed: int, uavs: int, targets: int, out: Path) -> dict[str, float]:
     """The flying swarm's figures for the same scenario (``tpmp demo`` on the mock)."""
-    from gcs.demo import run
+    from gcs.demo import add_arguments, run
 
-    args = argparse.Namespace(
-        uavs=uavs,
-        targets=targets,
-        seed=seed,
-        flavour="px4",
-        scenario=None,
-        out=str(out),
-        size=500.0,
-        interval=3.0,
-        v_max=V_MAX,
-        timeout=900.0,
-        kill=None,
-        kill_at=20.0,
-        web=False,
-        web_port=8080,
-        per_process=0,  # (the demo's default: by the cores)
-    )
+    p = argparse.ArgumentParser()
+    add_arguments(p)  # the demo's own options and defaults (blending on, hosting by the cores)
+    argv = ["--uavs", str(uavs), "--targets", str(targets), "--seed", str(seed)]
+    argv += ["--out", str(out), "--size", "500", "--interval", "3", "--v-max", str(V_MAX)]
+    args = p.parse_args([*argv, "--flavour", "px4", "--timeout", "900"])
     status = run(args)
     r = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
     return {

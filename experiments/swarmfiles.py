@@ -73,7 +73,7 @@ def write_swarm_files(
     reserves: Sequence[UavSpec] = (),
     keys: Path | None = None,
     signing: Path | None = None,
-    blend: bool = False,
+    blend: bool = True,
 ) -> SwarmFiles:
     """Write ``swarm.toml`` and ``sitl.toml`` for ``scenario`` into ``out_dir``.
 
@@ -83,8 +83,8 @@ def write_swarm_files(
     the swarm is plain TCP on loopback (``insecure = true``). ``signing``: a keys
     folder holding ``uav-<id>.mavlink.key`` for every UAV (``keys`` itself will
     do): each UAV and its mock vehicle sign with that key; ``sitl.toml`` then
-    holds the keys and is written ``0600``. ``blend``: ``[swarm] blend = true`` (issue 15's
-    transitions without stopping; the agent's default is off).
+    holds the keys and is written ``0600``. ``blend``: ``[swarm] blend`` (issue 15's
+    transitions without stopping, the agent's default; False brakes to rest first).
     """
     proto = "tls" if keys is not None else "tcp"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -104,7 +104,7 @@ def write_swarm_files(
         f"margin_m = {margin_m}",
         "guard_m = 1.0",
         "autostart = true",
-        *(["blend = true"] if blend else []),
+        f"blend = {str(blend).lower()}",
         f"area = [[{-a}, {-a}], [{a}, {-a}], [{a}, {a}], [{-a}, {a}]]",
         f"edges = {[list(e) for e in scenario.edges]}",
         "",

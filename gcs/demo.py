@@ -77,9 +77,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--kill-at", type=float, default=20.0, help="seconds after the first target (with --kill)"
     )
     p.add_argument(
-        "--blend",
+        "--brake",
         action="store_true",
-        help="fold targets in mid-flight by blending the plans ([swarm] blend = true, issue 15)",
+        help="fold targets in mid-flight by braking to rest first, as the paper does "
+        "([swarm] blend = false; the default blends the plans, issue 15)",
     )
     p.add_argument(
         "--web", action="store_true", help="serve the live map (tpmp gcs web) while the demo runs"
@@ -145,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
                 area_half_m=args.size,
                 per_process=per_process,
                 solo=(args.kill,) if args.kill is not None else (),
-                blend=args.blend,
+                blend=not args.brake,
             ) as swarm,
             Session(swarm.info, connect_timeout_s=30.0) as session,
             _web_map(args, swarm, session, console) as on_message,

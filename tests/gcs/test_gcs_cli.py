@@ -144,7 +144,7 @@ def test_demo_with_an_agent_killed_mid_run(tmp_path: Path, blend: bool) -> None:
     out = tmp_path / "demo"
     r = tpmp(
         "demo", "--uavs", "6", "--targets", "6", "--seed", "3", "--out", str(out),
-        "--kill", "2", "--kill-at", "8", *(["--blend"] if blend else []), timeout=400,
+        "--kill", "2", "--kill-at", "8", *([] if blend else ["--brake"]), timeout=400,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
