@@ -89,8 +89,8 @@ def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int], now: float) ->
                 continue
             st = proto.states.get(n)
             halt_t = st.halt_t if st is not None and st.epoch == c.r else None
-            if halt_t is not None and leg.blending_at(now):
-                leg = leg.braked(halt_t)  # (a halt of this plan, not of one before it)
+            if halt_t is not None and leg.blending_at(halt_t):
+                leg = leg.braked(halt_t)  # (a halt of this plan's blend, not of one before it)
             if leg.blending_at(now) or proto.leg.blending_at(now):
                 out[n] = leg
     return out

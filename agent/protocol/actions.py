@@ -76,11 +76,11 @@ class Leg:
         return self.motion is not None
 
     def blending_at(self, t: float) -> bool:
-        """True if the setpoint at ``t`` comes from a blend or a halt (this leg's, or that of
-        the plan flown until it departs)."""
+        """True if the setpoint at ``t`` comes from a blend or a halt still under way (this
+        leg's, or that of the plan flown until it departs); at rest, it is the end's."""
         if self.before is not None and t < self.profile.t_dep:
             return self.before.blending_at(t)
-        return self.motion is not None
+        return self.motion is not None and t < self.motion.t_end
 
     def setpoint(self, t: float) -> tuple[Point, Point]:
         """Position and velocity (m, m/s, ENU) the UAV should have at time ``t``."""
