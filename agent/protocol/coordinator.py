@@ -222,8 +222,14 @@ class Coordinator(Rounds):
         self._decided_at = now
 
     def _report_covered(self, now: float) -> list[Action]:
-        """Plan targets whose covering UAV has arrived: tell the ground station."""
+        """Plan targets whose covering UAV has arrived: tell the ground station.
+
+        Also those of a plan that ended before the committed one departs (it was
+        decided in the plan's last seconds, departing from rest: the phase did end).
+        """
         c = self.committed
+        if c.before is not None and now < c.t_dep and not c.before.running(now):
+            c = c.before
         if c.running(now) or not c.plan_targets:
             return []
         out: list[Action] = []

@@ -17,7 +17,7 @@ import msgspec
 import pytest
 
 from agent.errors import RemoteProtocolError
-from agent.messages import Bounds, Decision, Stage, decode, encode
+from agent.messages import Bounds, Decision, Stage, TargetStatus, decode, encode
 from agent.protocol import Leg, SwarmProtocol
 from agent.protocol.decisions import blend_of, problem
 from planner import Topology
@@ -245,7 +245,7 @@ def test_a_plan_departing_after_the_running_one_ends_lets_it_fly_out(blend: bool
     cfg = swarm_config(topo, pos, margin=MARGIN_M, v_max=V_MAX, a_max=A_MAX, blend=blend)
     lead = 3.0  # a departure this far ahead: the next plan departs after the running one ends
     timing = dataclasses.replace(cfg.timing, departure_lead_s=lead)
-    h = Harness(dataclasses.replace(cfg, timing=timing), seed=1)
+    h = Harness(dataclasses.replace(cfg, timing=timing), seed=1, fly=True)
     h.submit(300.0, 40.0)
     h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
     end = h.protos[0].leg.t_end
@@ -268,6 +268,11 @@ def test_a_plan_departing_after_the_running_one_ends_lets_it_fly_out(blend: bool
         assert p.leg.braked(h.now).setpoint(h.now)[0] == pytest.approx(
             flying[u].braked(h.now).setpoint(h.now)[0], abs=1e-9
         )
+    # the first plan's phase ended at rest: its target is covered then, not at the next's end
+    first = h.decisions[0].target_id
+    h.run_until(lambda: h.now > d.t_dep, timeout_s=10)
+    covered = [m for m in h.published if isinstance(m, TargetStatus) and m.status == "covered"]
+    assert [m.target_id for m in covered] == [first] and end <= covered[0].t < d.t_dep
 
 
 def xy_of(points: list[tuple[int, float, float]]) -> dict[int, tuple[float, float]]:
