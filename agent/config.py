@@ -100,9 +100,9 @@ class ZenohConfig:
     """How agents and ground stations meet on Zenoh."""
 
     mode: str = "peer"
-    """``peer`` or ``client``."""
+    """``peer`` (agents dial each other: deployment) or ``client`` (every node dials a router)."""
     connect: tuple[str, ...] = ()
-    """Extra endpoints to connect to (routers); agents also connect to each other."""
+    """Routers to connect to; peers also dial each other, clients dial only these."""
     multicast_scouting: bool = False
     """Off by default: explicit endpoints converge fast and do not leak off-host."""
     lease_ms: int = 1000
@@ -659,6 +659,10 @@ def parse_zenoh(
     connect = _get(z, "connect", "zenoh", list, list(d.connect))
     if not all(isinstance(c, str) for c in connect):
         raise ConfigError("zenoh.connect: expected a list of endpoint strings")
+    if mode == "client" and not connect:
+        raise ConfigError(
+            "zenoh.connect: mode = 'client' dials only routers: list one (`tpmp router`)"
+        )
     keys_dir = _get(z, "keys", "zenoh", str, d.keys)
     if keys_dir is not None and base_dir is not None and not Path(keys_dir).is_absolute():
         keys_dir = str(base_dir / keys_dir)

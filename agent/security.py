@@ -67,14 +67,16 @@ def session_config(
 
     ``listen``: our endpoint (agents), or None (ground stations listen
     nowhere). ``connect``: the peers' endpoints; ``z.connect`` (routers) is
-    added. Raises :class:`LinkError` for missing or unreadable keys.
+    added. A client (``z.mode == "client"``) listens nowhere and dials only
+    the routers: every other node is a client too, behind them. Raises
+    :class:`LinkError` for missing or unreadable keys.
     """
     try:
         conf = zenoh.Config.from_file(z.config_file) if z.config_file else zenoh.Config()
     except zenoh.ZError as e:
         raise LinkError(f"{z.config_file}: not a usable Zenoh configuration: {e}") from e
     _put(conf, "mode", z.mode)
-    _put(conf, "connect/endpoints", [*z.connect, *connect])
+    _put(conf, "connect/endpoints", [*z.connect, *(connect if z.mode == "peer" else ())])
     if z.mode == "peer":
         _put(conf, "listen/endpoints", [listen] if listen is not None else [])
     _put(conf, "scouting/multicast/enabled", z.multicast_scouting)
