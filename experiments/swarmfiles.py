@@ -74,6 +74,7 @@ def write_swarm_files(
     keys: Path | None = None,
     signing: Path | None = None,
     blend: bool = False,
+    router: str | None = None,
 ) -> SwarmFiles:
     """Write ``swarm.toml`` and ``sitl.toml`` for ``scenario`` into ``out_dir``.
 
@@ -84,7 +85,9 @@ def write_swarm_files(
     folder holding ``uav-<id>.mavlink.key`` for every UAV (``keys`` itself will
     do): each UAV and its mock vehicle sign with that key; ``sitl.toml`` then
     holds the keys and is written ``0600``. ``blend``: ``[swarm] blend = true`` (issue 15's
-    transitions without stopping; the agent's default is off).
+    transitions without stopping; the agent's default is off). ``router``: a
+    router's endpoint (``tpmp router``): every node is a Zenoh client of it
+    (``mode = "client"``) instead of a peer of every other (simulation only).
     """
     proto = "tls" if keys is not None else "tcp"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -109,7 +112,11 @@ def write_swarm_files(
         f"edges = {[list(e) for e in scenario.edges]}",
         "",
         "[zenoh]",
-        'mode = "peer"',
+        *(
+            ['mode = "peer"']
+            if router is None
+            else ['mode = "client"', f"connect = {json.dumps([router])}"]
+        ),
         "multicast_scouting = false",
         "lease_ms = 1000",
         f'keys = "{keys}"' if keys is not None else "insecure = true",

@@ -32,7 +32,15 @@ from experiments.scenario import Scenario, UavSpec
 from experiments.swarmfiles import SwarmFiles, write_swarm_files
 from gcs.session import SwarmInfo
 
-__all__ = ["AGENTS_PER_CORE", "GroundTruth", "LocalSwarm", "agents_per_process", "free_port_base"]
+__all__ = [
+    "AGENTS_PER_CORE",
+    "ROUTER_ABOVE",
+    "GroundTruth",
+    "LocalSwarm",
+    "agents_per_process",
+    "free_port_base",
+    "wait_listening",
+]
 
 AGENTS_PER_CORE = 5
 """One process per agent up to this many agents per core; more are hosted in groups."""
@@ -52,6 +60,32 @@ def agents_per_process(k: int, cores: int | None = None) -> int:
     if k <= AGENTS_PER_CORE * cores:
         return 1
     return math.ceil(k / (PROCESSES_PER_CORE * cores))
+
+
+ROUTER_ABOVE = 25
+"""Swarms larger than this meet through a Zenoh router (``tpmp router``) in the demo.
+
+The peer mesh (K² links) works at K = 25 on two cores and loses most samples
+at K = 50; K clients of one router do not (``docs/results.md``, "K = 50
+through a router").
+"""
+
+
+def wait_listening(
+    port: int, proc: subprocess.Popen[bytes], timeout_s: float = 30.0, host: str = "127.0.0.1"
+) -> None:
+    """Wait until ``proc`` accepts TCP connections on ``port``; RuntimeError if it ends first."""
+    deadline = time.time() + timeout_s
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the process meant to listen on {port} exited ({proc.returncode})")
+        with socket.socket() as s:
+            s.settimeout(0.5)
+            if s.connect_ex((host, port)) == 0:
+                return
+        if time.time() > deadline:
+            raise RuntimeError(f"nothing listens on {host}:{port} after {timeout_s:g} s")
+        time.sleep(0.05)
 
 
 def _ephemeral_range() -> tuple[int, int]:
@@ -192,7 +226,9 @@ class LocalSwarm:
     Reserve airframes (``reserves``) get a mock vehicle but no agent until
     :meth:`start_agent` with ``join=True``. ``per_process`` agents share one
     ``tpmp agent --ids`` process, except those in ``solo`` (one to be killed,
-    say), which get their own.
+    say), which get their own. With ``router``, a ``tpmp router`` process is
+    started first and every agent and ground station is a Zenoh client of it
+    (simulation only: a deployed swarm runs peer-to-peer).
     """
 
     def __init__(
@@ -206,9 +242,12 @@ class LocalSwarm:
         reserves: tuple[UavSpec, ...] = (),
         per_process: int = 1,
         solo: tuple[int, ...] = (),
+        router: bool = False,
         **swarm: object,
     ) -> None:
         k = len(scenario.uavs) + len(reserves)
+        self.router_port = free_port_base(1, socket.SOCK_STREAM) if router else None
+        """The router's TCP port on loopback, with ``router``."""
         self.files: SwarmFiles = write_swarm_files(
             scenario,
             workdir,
@@ -218,6 +257,7 @@ class LocalSwarm:
             zenoh_base=free_port_base(k, socket.SOCK_STREAM),
             flavour=flavour,
             reserves=reserves,
+            router=None if self.router_port is None else f"tcp/127.0.0.1:{self.router_port}",
             **swarm,  # type: ignore[arg-type]
         )
         self.reserves = {u.id for u in reserves}
@@ -232,6 +272,8 @@ class LocalSwarm:
         self.procs: list[subprocess.Popen[bytes]] = []
         self.mock: subprocess.Popen[bytes] | None = None
         """The `tpmp sitl` process, once started."""
+        self.router: subprocess.Popen[bytes] | None = None
+        """The `tpmp router` process, once started (with ``router``)."""
         self.agents: dict[int, subprocess.Popen[bytes]] = {}
         """UAV id -> the process running its agent (shared by a hosted group)."""
         self.logs: list[Path] = []
@@ -253,6 +295,9 @@ class LocalSwarm:
     def __enter__(self) -> LocalSwarm:
         f = self.files
         try:
+            if self.router_port is not None:
+                self.router = self._spawn("router", "router", "--swarm", str(f.swarm))
+                wait_listening(self.router_port, self.router)
             self.mock = self._spawn(
                 "sitl",
                 "sitl",
@@ -285,14 +330,14 @@ class LocalSwarm:
         self.stop()
 
     def stop(self) -> None:
-        """Stop the agents, then the mock: SIGTERM each child's process group, SIGKILL after 5 s.
+        """Stop the agents, then the mock and the router: SIGTERM each group, SIGKILL after 5 s.
 
         The agents go first, while their autopilots still answer: each puts back the
         parameters it changed on its way out, which against a stopped mock waits out the
         parameter timeouts instead (about 3 s a swarm).
         """
-        _terminate([p for p in self.procs if p is not self.mock])
-        _terminate([self.mock] if self.mock is not None else [])
+        _terminate([p for p in self.procs if p not in (self.mock, self.router)])
+        _terminate([p for p in (self.mock, self.router) if p is not None])
         truth = getattr(self, "truth", None)
         if truth is not None:
             truth.stop()

@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("agent.cli", "run one UAV's agent (Zenoh + MAVLink)"),
     "gcs": ("gcs.cli", "ground station: targets, commands, status, web map, routes, record, plot"),
     "demo": ("gcs.demo", "a local swarm on the mock autopilot, end to end: summary and plot"),
+    "router": ("gcs.router", "a Zenoh router for a simulated swarm's clients (not for deployment)"),
     "experiment": ("experiments.experiment_cli", "paper reproduction: coverage, recovery, network"),
     "keys": ("agent.pki_cli", "a swarm's CA, certificates and MAVLink signing keys"),
 }

@@ -1,0 +1,193 @@
+"""Agents behind a ``tpmp router``: presence still works; the router's death holds the swarm.
+
+A real router process (``tpmp router --swarm F``), protocol agents with ideal
+airframes as its Zenoh clients (:mod:`tests.agent.zenoh_swarm`, the real
+protocol and bus), and a ground-station session, all on loopback. Liveliness
+tokens now reach an agent through the router, not over a link to each peer:
+an agent killed behind it must still be seen lost by its neighbours (the
+``neighbour_lost`` alarm, the hold); the router killed, every agent loses
+every other at once and must hold without deciding anything, until a
+router is back.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from agent.config import SwarmConfig, load
+from agent.messages import Alarm
+from agent.protocol import Phase
+from experiments.scenario import generate
+from experiments.swarmfiles import write_swarm_files
+from gcs.local import free_port_base, wait_listening
+from gcs.session import Session, SwarmInfo
+from tests.agent.zenoh_swarm import _Agent
+from tests.conditions import wait_until
+
+pytestmark = [pytest.mark.live, pytest.mark.timeout(180)]
+
+K = 3
+
+
+def _spawn(*args: str, log: Path) -> subprocess.Popen[bytes]:
+    with log.open("wb") as out:
+        return subprocess.Popen(
+            [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+        )
+
+
+def _kill(p: subprocess.Popen[bytes]) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(p.pid, signal.SIGKILL)
+    p.wait(timeout=10)
+
+
+@contextlib.contextmanager
+def _router(swarm: Path, port: int, log: Path) -> Iterator[subprocess.Popen[bytes]]:
+    p = _spawn("-m", "tpmp", "router", "--swarm", str(swarm), log=log)
+    try:
+        wait_listening(port, p)
+        yield p
+    finally:
+        if p.poll() is None:
+            _kill(p)
+
+
+def _swarm(tmp_path: Path) -> tuple[Path, int, SwarmConfig]:
+    """A K-UAV swarm file whose every node is a client of a router on a fresh port."""
+    port = free_port_base(1, socket.SOCK_STREAM)
+    files = write_swarm_files(
+        generate(K, 0, 2),
+        tmp_path,
+        name=f"rt{port}",
+        zenoh_base=free_port_base(K, socket.SOCK_STREAM),
+        router=f"tcp/127.0.0.1:{port}",
+    )
+    cfg = load(files.swarm)
+    assert cfg.zenoh.mode == "client"
+    return files.swarm, port, cfg
+
+
+@contextlib.contextmanager
+def _agents(cfg: SwarmConfig, ids: list[int]) -> Iterator[dict[int, _Agent]]:
+    agents = {u: _Agent(cfg, u, None) for u in ids}
+    for a in agents.values():
+        a.start()
+    try:
+        yield agents
+    finally:
+        for a in agents.values():
+            a.halt.set()
+        for a in agents.values():
+            a.join(timeout=2)
+            a.bus.close()
+
+
+def _assembled(agents: dict[int, _Agent], k: int) -> bool:
+    """Every agent hears every other's token and holds a state of each."""
+    return all(
+        len(a.proto.alive - {a.me}) == k - 1 and len(a.proto.states) == k - 1
+        for a in agents.values()
+    )
+
+
+def test_an_agent_killed_behind_the_router_is_lost_to_its_neighbours(tmp_path: Path) -> None:
+    swarm, port, cfg = _swarm(tmp_path)
+    victim = max(u.id for u in cfg.uavs)
+    neighbours = {a for e in cfg.edges for a in e if victim in e} - {victim}
+    with _router(swarm, port, tmp_path / "router.log"):
+        proc = _spawn(
+            "-m",
+            "tests.agent.zenoh_swarm",
+            "--config",
+            str(swarm),
+            "--id",
+            str(victim),
+            log=tmp_path / "victim.log",
+        )
+        try:
+            with (
+                _agents(cfg, [u.id for u in cfg.uavs if u.id != victim]) as agents,
+                Session(SwarmInfo.load(swarm), connect_timeout_s=20) as gcs,
+            ):
+                wait_until(
+                    lambda: _assembled(agents, K), 60, what="the swarm assembled through the router"
+                )
+                coord = agents[min(agents)]
+                wait_until(lambda: coord.proto.ready(time.time()), 30, what="the coordinator ready")
+                assert all(a.refused == [] for a in agents.values())
+                gcs.drain()
+                killed = time.time()
+                _kill(proc)
+                wait_until(
+                    lambda: all(victim not in agents[n].proto.alive for n in neighbours),
+                    10,
+                    what="the victim's token gone",
+                )
+                lost_after = time.time() - killed
+                alarms: list[Alarm] = []
+
+                def alarmed() -> bool:
+                    alarms.extend(m for _, _, m, _ in gcs.drain(0.1) if isinstance(m, Alarm))
+                    return {
+                        a.uav for a in alarms if a.kind == "neighbour_lost" and a.peer == victim
+                    } >= neighbours
+
+                wait_until(alarmed, 10, what="neighbour_lost alarms from the victim's neighbours")
+                assert lost_after < 2 * cfg.zenoh.lease_ms / 1000 + 1.0
+                wait_until(
+                    lambda: all(victim not in a.proto.topo for a in agents.values()),
+                    30,
+                    what="the survivors re-linked around the victim (Alg. 5)",
+                )
+        finally:
+            if proc.poll() is None:
+                _kill(proc)
+
+
+def test_the_routers_death_loses_every_neighbour_and_the_swarm_holds(tmp_path: Path) -> None:
+    swarm, port, cfg = _swarm(tmp_path)
+    ids = [u.id for u in cfg.uavs]
+    with _router(swarm, port, tmp_path / "router.log") as router, _agents(cfg, ids) as agents:
+        wait_until(lambda: _assembled(agents, K), 60, what="the swarm assembled through the router")
+        coord = agents[min(ids)]
+        wait_until(lambda: coord.proto.ready(time.time()), 30, what="the coordinator ready")
+        before = {u: (a.proto.committed.r, a.proto.version) for u, a in agents.items()}
+        _kill(router)
+        wait_until(
+            lambda: all(a.proto.alive <= {a.me} for a in agents.values()),
+            10,
+            what="every peer lost at every agent",
+        )
+        wait_until(
+            lambda: all(a.proto.phase is Phase.HOLD for a in agents.values()),
+            5,
+            what="every agent holding",
+        )
+        time.sleep(3.0)  # long enough for a coordinator to decide a recovery, were it to
+        for u, a in agents.items():
+            assert a.proto.phase is Phase.HOLD, f"UAV {u} in {a.proto.phase}"
+            assert not a.proto.quorum(), f"UAV {u} thinks it speaks for the swarm"
+            assert (a.proto.committed.r, a.proto.version) == before[u], f"UAV {u} decided alone"
+            assert set(a.proto.gone) == set(ids) - {u}
+        # A router back on the same endpoint: the clients redial it (Zenoh's connect retry),
+        # every member is heard again (a healed partition) and the fault hold ends by itself.
+        with _router(swarm, port, tmp_path / "router2.log"):
+            wait_until(lambda: _assembled(agents, K), 30, what="every agent back behind the router")
+            wait_until(
+                lambda: all(
+                    not a.proto.gone and a.proto.phase is Phase.READY for a in agents.values()
+                ),
+                30,
+                what="every member back and the hold over",
+            )
