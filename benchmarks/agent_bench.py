@@ -3,6 +3,7 @@
     python -m benchmarks.agent_bench [--full 5 10] [--ideal 5 10 25 50] [--targets 5] [--secure]
     python -m benchmarks.agent_bench --full --ideal --traffic 25 50 100 [--window 10]
     python -m benchmarks.agent_bench --full --ideal 25 50 --per-process 0
+    python -m benchmarks.agent_bench --full --ideal 25 50 --per-process 0 --router
 
 Two set-ups, both real processes on loopback:
 
@@ -15,7 +16,9 @@ Two set-ups, both real processes on loopback:
   so the larger swarms are measured this way. ``--per-process N`` hosts N
   of them per process (0: the demo's rule, :func:`gcs.local.agents_per_process`),
   each with its own Zenoh session and thread, as :mod:`agent.host` hosts
-  full agents.
+  full agents. ``--router`` makes every agent and the ground station a
+  Zenoh client of one ``tpmp router`` process (K links, not K²) instead of
+  a peer of every other.
 
 Targets are submitted one at a time from a ground-station session; latency is
 from the submission to the arrival of the round's decision at the ground
@@ -59,7 +62,7 @@ from agent.messages import Decision, RoundStart, State, TargetSubmit, Tp3Done
 from agent.pki import init_keys
 from experiments.scenario import generate
 from experiments.swarmfiles import write_swarm_files
-from gcs.local import LocalSwarm, agents_per_process, free_port_base
+from gcs.local import LocalSwarm, agents_per_process, free_port_base, wait_listening
 from gcs.session import Session, SwarmInfo
 from planner.ulmc import Profile
 
@@ -89,9 +92,12 @@ class _IdealSwarm:
         keys: Path | None = None,
         per_process: int = 1,
         extra: tuple[str, ...] = (),
+        router: bool = False,
     ) -> None:
         import socket
 
+        self.router_port = free_port_base(1, socket.SOCK_STREAM) if router else None
+        self.router: subprocess.Popen[bytes] | None = None
         self.files = write_swarm_files(
             generate(k, 0, seed),
             workdir,
@@ -101,6 +107,7 @@ class _IdealSwarm:
             v_max=12.0,
             a_max=2.0,
             keys=keys,
+            router=None if self.router_port is None else f"tcp/127.0.0.1:{self.router_port}",
         )
         self.info = SwarmInfo.load(self.files.swarm)
         self.agents: list[subprocess.Popen[bytes]] = []
@@ -112,6 +119,15 @@ class _IdealSwarm:
         self.counts.mkdir(parents=True)
 
     def __enter__(self) -> _IdealSwarm:
+        if self.router_port is not None:
+            with (self.counts.parent / "router.log").open("wb") as err:
+                self.router = subprocess.Popen(
+                    [sys.executable, "-m", "tpmp", "router", "--swarm", str(self.files.swarm)],
+                    stdout=err,
+                    stderr=err,
+                    start_new_session=True,
+                )
+            wait_listening(self.router_port, self.router)
         ids, n = list(self.info.uavs), self.per_process
         for group in (ids[i : i + n] for i in range(0, len(ids), n)):
             with (self.counts.parent / f"agents-{group[0]}.log").open("wb") as err:
@@ -146,14 +162,19 @@ class _IdealSwarm:
         return n, last
 
     def __exit__(self, *exc: object) -> None:
-        for p in self.agents:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in self.agents:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        for group in (self.agents, [self.router] if self.router is not None else []):
+            for p in group:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGTERM)
+            for p in group:
+                try:
+                    p.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+
+    def processes(self) -> list[subprocess.Popen[bytes]]:
+        """The agent processes (not the router's)."""
+        return list(self.agents)
 
 
 def _keys(work: Path, name: str, k: int) -> Path:
@@ -165,18 +186,29 @@ def _keys(work: Path, name: str, k: int) -> Path:
 
 
 def bench(
-    k: int, n_targets: int, seed: int, mode: str, secure: bool = False, per_process: int = 1
+    k: int,
+    n_targets: int,
+    seed: int,
+    mode: str,
+    secure: bool = False,
+    per_process: int = 1,
+    router: bool = False,
 ) -> dict[str, Any]:
-    """Measure one swarm size in one set-up (``secure``: mutual TLS and access control)."""
+    """Measure one swarm size in one set-up (``secure``: mutual TLS and access control).
+
+    ``router`` (ideal only): every node a client of one router process.
+    """
     rng = np.random.default_rng(seed)
-    label = f"{mode}+tls" if secure else mode
+    label = f"{mode}+tls" if secure else f"{mode}+rt" if router else mode
     work = Path(tempfile.gettempdir()) / f"tpmp-agent-bench-{label}-{k}"
     name = f"b{k}"
     keys = _keys(work, name, k) if secure else None
     swarm: Any = (
-        LocalSwarm(generate(k, 0, seed), work, name=name, v_max=12.0, a_max=2.0, keys=keys)
+        LocalSwarm(
+            generate(k, 0, seed), work, name=name, v_max=12.0, a_max=2.0, keys=keys, router=router
+        )
         if mode == "full"
-        else _IdealSwarm(k, seed, work, keys, per_process)
+        else _IdealSwarm(k, seed, work, keys, per_process, router=router)
     )
     with swarm, Session(swarm.info, connect_timeout_s=60) as s:
         ready: set[int] = set()
@@ -188,9 +220,11 @@ def bench(
                 m.uav for _, _, m, _ in s.drain(0.2) if isinstance(m, State) and m.phase == "ready"
             }
         time.sleep(2.0)
-        procs = swarm.processes() if mode == "full" else swarm.agents  # LocalSwarm: a dict
+        procs = swarm.processes()
         pids = [p.pid for p in procs]
+        rt = swarm.router.pid if swarm.router is not None else None
         cpu0, t0 = [_cpu_s(p) for p in pids], time.time()
+        rt0 = _cpu_s(rt) if rt is not None else 0.0
         lat, stages = [], []
         for _ in tqdm(range(n_targets), desc=f"{mode} K={k}", leave=False):
             x, y = rng.uniform(-150, 150, 2)
@@ -224,6 +258,9 @@ def bench(
         span = time.time() - t0
         cpu = [(_cpu_s(p) - c) / span for p, c in zip(pids, cpu0, strict=True)]
         rss = [_rss_mb(p) for p in pids]
+        router_use = (
+            ((_cpu_s(rt) - rt0) / span, _rss_mb(rt)) if rt is not None else (np.nan, np.nan)
+        )
         refused, reasons = swarm.refused() if mode == "ideal" else (0, [])
     st = np.nanmedian(np.array(stages), axis=0)
     return {
@@ -238,6 +275,8 @@ def bench(
         "cpu_per_agent": float(np.sum(cpu)) / k,
         "rss_mb_per_agent": float(np.sum(rss)) / k,
         "processes": len(pids),
+        "router_cpu": router_use[0],
+        "router_rss_mb": router_use[1],
         "refused": refused,
         "refused_last": reasons,
     }
@@ -298,7 +337,9 @@ def _rate(
     return (total(b[1]) - total(a[1])) / (b[0] - a[0])
 
 
-def traffic(k: int, seed: int, window_s: float, per_process: int = 1) -> dict[str, Any]:
+def traffic(
+    k: int, seed: int, window_s: float, per_process: int = 1, router: bool = False
+) -> dict[str, Any]:
     """State traffic per agent per second, K protocol agents at rest (counted, not timed).
 
     Counted at each agent's bus (samples and payload bytes its subscribers
@@ -306,8 +347,8 @@ def traffic(k: int, seed: int, window_s: float, per_process: int = 1) -> dict[st
     Zenoh's framing included), over ``window_s`` once every agent has heard
     every other (or after ``60 + 4 K`` s, with ``up`` saying how many had).
     """
-    work = Path(tempfile.gettempdir()) / f"tpmp-agent-bench-traffic-{k}"
-    with _IdealSwarm(k, seed, work, per_process=per_process) as swarm:
+    work = Path(tempfile.gettempdir()) / f"tpmp-agent-bench-traffic-{k}{'-rt' if router else ''}"
+    with _IdealSwarm(k, seed, work, per_process=per_process, router=router) as swarm:
         files = [swarm.counts / f"{u}.json" for u in swarm.info.uavs]
         deadline = time.time() + 60 + 4 * k
         while not all(_heard_all(f, k) for f in files) and time.time() < deadline:
@@ -371,9 +412,14 @@ def main() -> None:
     ap.add_argument(
         "--secure", action="store_true", help="each row also with mutual TLS + access control"
     )
+    ap.add_argument(
+        "--router",
+        action="store_true",
+        help="ideal and traffic rows: every node a Zenoh client of one tpmp router process",
+    )
     args = ap.parse_args()
     if args.traffic:
-        _traffic_table(args.traffic, args.seed, args.window, args.per_process)
+        _traffic_table(args.traffic, args.seed, args.window, args.per_process, args.router)
     if not args.full and not args.ideal:
         return
     print(f"target -> every agent committed ({args.targets} targets per row)", flush=True)
@@ -385,7 +431,7 @@ def main() -> None:
     runs = [("full", k) for k in args.full] + [("ideal", k) for k in args.ideal]
     for mode, k, secure in [(m, k, s) for m, k in runs for s in (False, True)[: 1 + args.secure]]:
         try:
-            r = bench(k, args.targets, args.seed, mode, secure, args.per_process)
+            r = bench(k, args.targets, args.seed, mode, secure, args.per_process, args.router)
         except RuntimeError as e:  # a size this machine cannot carry: say so, go on
             print(f"{mode:>9} {k:>4} failed: {str(e).splitlines()[0]}", flush=True)
             continue
@@ -397,11 +443,18 @@ def main() -> None:
             f"{r['processes']:>6} {r['refused']:>8}",
             flush=True,
         )
+        if not np.isnan(r["router_cpu"]):
+            print(
+                f"    router: {100 * r['router_cpu']:.1f}% of a core, {r['router_rss_mb']:.0f} MB",
+                flush=True,
+            )
         for line in r["refused_last"][:5]:
             print(f"    refused: {line}", flush=True)
 
 
-def _traffic_table(ks: list[int], seed: int, window_s: float, per_process: int) -> None:
+def _traffic_table(
+    ks: list[int], seed: int, window_s: float, per_process: int, router: bool = False
+) -> None:
     """Print messages and bytes per agent per second at each K."""
     print(f"traffic per agent per second, protocol agents at rest ({window_s:g} s window)")
     print(
@@ -411,7 +464,7 @@ def _traffic_table(ks: list[int], seed: int, window_s: float, per_process: int) 
     )
     for k in ks:
         try:
-            r = traffic(k, seed, window_s, per_process)
+            r = traffic(k, seed, window_s, per_process, router)
         except RuntimeError as e:
             print(f"{k:>4} failed: {str(e).splitlines()[0]}", flush=True)
             continue
