@@ -12,6 +12,13 @@ When the swarm is larger than the machine carries one process per agent
 agents are hosted in groups, ``tpmp agent --ids A-B`` per group, and the demo
 says so; ``--per-process N`` sets the group size (1: a process each).
 
+When the swarm is larger than :data:`gcs.local.ROUTER_ABOVE` (25) UAVs, or
+with ``--zenoh router``, the demo starts a ``tpmp router`` process and runs
+the agents and its ground station as Zenoh clients of it (K links instead of
+a K² peer mesh, which loses samples at K = 50 on a small machine), and says
+so; ``--zenoh peer`` keeps the mesh. A router is simulation only: a deployed
+swarm runs peer-to-peer (``docs/protocol.md``, "Routers").
+
 With ``--web`` the live map (``tpmp gcs web``) is served from the demo's own
 session on ``--web-port`` while it runs; its address is printed first.
 
@@ -51,13 +58,13 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from agent.host import HOSTED_ENDS
 from agent.messages import Decision, Event, Message, TargetStatus, TargetSubmit
 from experiments.scenario import Scenario, ScenarioError, generate
-from gcs.local import LocalSwarm, agents_per_process
+from gcs.local import ROUTER_ABOVE, LocalSwarm, agents_per_process
 from gcs.plot import plot
 from gcs.record import Recorder
 from gcs.session import GcsError, Session
 from gcs.view import SwarmView, TopologyTimeline
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["add_arguments", "run", "use_router"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -92,6 +99,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="agents hosted per process (default 0: decided from the swarm size and the cores)",
     )
+    p.add_argument(
+        "--zenoh",
+        choices=["auto", "peer", "router"],
+        default="auto",
+        help=f"peer: every agent dials every other; router: all are clients of one tpmp router "
+        f"(default auto: router above {ROUTER_ABOVE} UAVs)",
+    )
+
+
+def use_router(choice: str, k: int) -> bool:
+    """Whether a demo of ``k`` UAVs meets through a router (``--zenoh auto|peer|router``)."""
+    return choice == "router" or (choice == "auto" and k > ROUTER_ABOVE)
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:
@@ -127,6 +146,13 @@ def run(args: argparse.Namespace) -> int:
             f"({n} agent processes; simulation only, an airframe runs one agent)"
             + (f"; UAV {args.kill}'s agent alone, to be killed" if args.kill is not None else "")
         )
+    router = use_router(args.zenoh, k)
+    if router:
+        console.print(
+            f"{k} UAVs: agents and ground station are Zenoh clients of one router process "
+            f"({k} links instead of {k * (k - 1) // 2}; simulation only, a deployed swarm "
+            "runs peer-to-peer)"
+        )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.json").write_text(json.dumps(sc.to_dict(), indent=1))
@@ -146,6 +172,7 @@ def run(args: argparse.Namespace) -> int:
                 per_process=per_process,
                 solo=(args.kill,) if args.kill is not None else (),
                 blend=args.blend,
+                router=router,
             ) as swarm,
             Session(swarm.info, connect_timeout_s=30.0) as session,
             _web_map(args, swarm, session, console) as on_message,
@@ -237,6 +264,8 @@ def _fly(
         dead = [u for u in swarm.dead_agents() if u != killed.get("uav")]
         if dead:
             raise GcsError(f"agent(s) {dead} exited\n{swarm.log_tails()}")
+        if swarm.router is not None and swarm.router.poll() is not None:
+            raise GcsError(f"the Zenoh router exited\n{swarm.log_tails()}")
         if time.time() > deadline:
             raise GcsError(f"the demo did not finish within {timeout_s:g} s\n{swarm.log_tails()}")
 
