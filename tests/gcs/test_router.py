@@ -13,6 +13,7 @@ router is back.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import socket
@@ -180,14 +181,54 @@ def test_the_routers_death_loses_every_neighbour_and_the_swarm_holds(tmp_path: P
             assert not a.proto.quorum(), f"UAV {u} thinks it speaks for the swarm"
             assert (a.proto.committed.r, a.proto.version) == before[u], f"UAV {u} decided alone"
             assert set(a.proto.gone) == set(ids) - {u}
-        # A router back on the same endpoint: the clients redial it (Zenoh's connect retry),
-        # every member is heard again (a healed partition) and the fault hold ends by itself.
+        # A router back on the same endpoint: the clients redial it (Zenoh's connect retry,
+        # up to ~4 s apart). The first majority back is a healed partition's majority: it may
+        # recover a member still redialling out of Ẽ (which then learns the decision and
+        # leaves), or hear it back (member_back). Either way the swarm ends as one: a majority
+        # out of its hold on one topology of exactly them, every other UAV gone.
         with _router(swarm, port, tmp_path / "router2.log"):
-            wait_until(lambda: _assembled(agents, K), 30, what="every agent back behind the router")
             wait_until(
-                lambda: all(
-                    not a.proto.gone and a.proto.phase is Phase.READY for a in agents.values()
-                ),
+                lambda: all(a.proto.alive == set(ids) for a in agents.values()),
                 30,
-                what="every member back and the hold over",
+                what="every token back through the new router",
             )
+            wait_until(lambda: _settled(agents), 30, what="one swarm again after the heal")
+
+
+def _settled(agents: dict[int, _Agent]) -> bool:
+    """A majority ready on one topology version of exactly them; every other UAV has left."""
+    members = {u for u, a in agents.items() if a.proto.phase is Phase.READY}
+    if 2 * len(members) <= len(agents):
+        return False
+    if any(agents[u].proto.phase is not Phase.LEFT for u in set(agents) - members):
+        return False
+    views = {(agents[u].proto.version, frozenset(agents[u].proto.topo.ids)) for u in members}
+    return len(views) == 1 and next(iter(views))[1] == members
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+def test_the_demo_through_a_router_flies_an_agent_killed_mid_run(tmp_path: Path) -> None:
+    """The whole stack as clients of ``tpmp router``: full agents, the mock, the ground station.
+
+    One agent is SIGKILLed mid-run: its neighbours learn it through the router,
+    the swarm re-links around it and covers every target, no edge past r_c.
+    """
+    out = tmp_path / "demo"
+    r = subprocess.run(
+        [
+            sys.executable, "-m", "tpmp", "demo", "--uavs", "6", "--targets", "6", "--seed", "3",
+            "--out", str(out), "--kill", "2", "--kill-at", "8", "--zenoh", "router",
+        ],
+        capture_output=True, text=True, timeout=400,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "Zenoh clients of one router process" in r.stdout
+    swarm = load(out / "swarm" / "swarm.toml")
+    assert swarm.zenoh.mode == "client" and len(swarm.zenoh.connect) == 1
+    assert "router for swarm 'demo'" in (out / "swarm" / "router.log").read_text()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["covered"] == 6 and summary["violations"] == 0, summary
+    assert summary["killed_uav"] == 2 and 0 < summary["recovered_after_s"] < 60
+    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+    assert left.stdout.strip() == ""  # the router stopped with the rest
