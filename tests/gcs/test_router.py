@@ -6,8 +6,9 @@ protocol and bus), and a ground-station session, all on loopback. Liveliness
 tokens now reach an agent through the router, not over a link to each peer:
 an agent killed behind it must still be seen lost by its neighbours (the
 ``neighbour_lost`` alarm, the hold); the router killed, every agent loses
-every other at once and must hold without deciding anything, until a
-router is back.
+every other at once and must hold without deciding anything. (A router
+restarted under the swarm is not tested as healing: its heal can split the
+swarm, ``docs/protocol.md``, "Routers".)
 """
 
 from __future__ import annotations
@@ -181,29 +182,6 @@ def test_the_routers_death_loses_every_neighbour_and_the_swarm_holds(tmp_path: P
             assert not a.proto.quorum(), f"UAV {u} thinks it speaks for the swarm"
             assert (a.proto.committed.r, a.proto.version) == before[u], f"UAV {u} decided alone"
             assert set(a.proto.gone) == set(ids) - {u}
-        # A router back on the same endpoint: the clients redial it (Zenoh's connect retry,
-        # up to ~4 s apart). The first majority back is a healed partition's majority: it may
-        # recover a member still redialling out of Ẽ (which then learns the decision and
-        # leaves), or hear it back (member_back). Either way the swarm ends as one: a majority
-        # out of its hold on one topology of exactly them, every other UAV gone.
-        with _router(swarm, port, tmp_path / "router2.log"):
-            wait_until(
-                lambda: all(a.proto.alive == set(ids) for a in agents.values()),
-                30,
-                what="every token back through the new router",
-            )
-            wait_until(lambda: _settled(agents), 30, what="one swarm again after the heal")
-
-
-def _settled(agents: dict[int, _Agent]) -> bool:
-    """A majority ready on one topology version of exactly them; every other UAV has left."""
-    members = {u for u, a in agents.items() if a.proto.phase is Phase.READY}
-    if 2 * len(members) <= len(agents):
-        return False
-    if any(agents[u].proto.phase is not Phase.LEFT for u in set(agents) - members):
-        return False
-    views = {(agents[u].proto.version, frozenset(agents[u].proto.topo.ids)) for u in members}
-    return len(views) == 1 and next(iter(views))[1] == members
 
 
 @pytest.mark.slow
