@@ -66,8 +66,8 @@ ROUTER_ABOVE = 25
 """Swarms larger than this meet through a Zenoh router (``tpmp router``) in the demo.
 
 The peer mesh (K² links) works at K = 25 on two cores and loses most samples
-at K = 50; K clients of one router do not (``docs/results.md``, "K = 50
-through a router").
+at K = 50; 50 clients of one router did not (``docs/results.md``, "K = 50
+through a router", which also has K = 100).
 """
 
 
