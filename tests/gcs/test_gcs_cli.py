@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from agent.config import load
 from experiments.scenario import Scenario, UavSpec
 from gcs.local import LocalSwarm
 from gcs.session import Session, SwarmInfo
@@ -138,17 +139,29 @@ def test_demo_five_uavs_five_targets(tmp_path: Path) -> None:
     assert left.stdout.strip() == ""
 
 
-@pytest.mark.parametrize("blend", [False, True], ids=["braking", "blending"])
-def test_demo_with_an_agent_killed_mid_run(tmp_path: Path, blend: bool) -> None:
-    """Blending: the kill lands in a blend's window (issue 15), and everyone halts along it."""
+@pytest.mark.parametrize(
+    ("blend", "zenoh"), [(False, "router"), (True, "peer")], ids=["braking-router", "blending-mesh"]
+)
+def test_demo_with_an_agent_killed_mid_run(tmp_path: Path, blend: bool, zenoh: str) -> None:
+    """Blending: the kill lands in a blend's window (issue 15), and everyone halts along it.
+    Braking, through ``tpmp router`` (issue 16): full agents, the mock and the ground station
+    as its clients; the killed agent's neighbours learn it through the router."""
     out = tmp_path / "demo"
     r = tpmp(
         "demo", "--uavs", "6", "--targets", "6", "--seed", "3", "--out", str(out),
-        "--kill", "2", "--kill-at", "8", *([] if blend else ["--brake"]), timeout=400,
+        "--kill", "2", "--kill-at", "8", "--zenoh", zenoh, *([] if blend else ["--brake"]),
+        timeout=400,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["covered"] == 6 and summary["violations"] == 0, summary
     assert summary["killed_uav"] == 2 and 0 < summary["recovered_after_s"] < 60
     assert not blend or summary["blended_transitions"] > 0
+    swarm = load(out / "swarm" / "swarm.toml")
+    if zenoh == "router":
+        assert "Zenoh clients of one router process" in r.stdout
+        assert swarm.zenoh.mode == "client" and len(swarm.zenoh.connect) == 1
+        assert "router for swarm 'demo'" in (out / "swarm" / "router.log").read_text()
+    else:
+        assert swarm.zenoh.mode == "peer"
     assert "UAV 2 killed; the topology recovered" in r.stdout

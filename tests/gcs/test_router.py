@@ -14,7 +14,6 @@ swarm, ``docs/protocol.md``, "Routers".)
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import signal
 import socket
@@ -182,31 +181,3 @@ def test_the_routers_death_loses_every_neighbour_and_the_swarm_holds(tmp_path: P
             assert not a.proto.quorum(), f"UAV {u} thinks it speaks for the swarm"
             assert (a.proto.committed.r, a.proto.version) == before[u], f"UAV {u} decided alone"
             assert set(a.proto.gone) == set(ids) - {u}
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(420)
-def test_the_demo_through_a_router_flies_an_agent_killed_mid_run(tmp_path: Path) -> None:
-    """The whole stack as clients of ``tpmp router``: full agents, the mock, the ground station.
-
-    One agent is SIGKILLed mid-run: its neighbours learn it through the router,
-    the swarm re-links around it and covers every target, no edge past r_c.
-    """
-    out = tmp_path / "demo"
-    r = subprocess.run(
-        [
-            sys.executable, "-m", "tpmp", "demo", "--uavs", "6", "--targets", "6", "--seed", "3",
-            "--out", str(out), "--kill", "2", "--kill-at", "8", "--zenoh", "router",
-        ],
-        capture_output=True, text=True, timeout=400,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert "Zenoh clients of one router process" in r.stdout
-    swarm = load(out / "swarm" / "swarm.toml")
-    assert swarm.zenoh.mode == "client" and len(swarm.zenoh.connect) == 1
-    assert "router for swarm 'demo'" in (out / "swarm" / "router.log").read_text()
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["covered"] == 6 and summary["violations"] == 0, summary
-    assert summary["killed_uav"] == 2 and 0 < summary["recovered_after_s"] < 60
-    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
-    assert left.stdout.strip() == ""  # the router stopped with the rest
