@@ -222,6 +222,9 @@ class SwarmConfig:
     """Acceleration of the common motion profile, m/s²."""
     margin_m: float = field(default=0.0, kw_only=True)
     """TP3 plans with ``r_c - margin_m``: room for tracking and GPS error."""
+    sensing_margin_m: float = field(default=1.5, kw_only=True)
+    """TP3 covers targets within ``r_s - sensing_margin_m`` (:attr:`r_cover`): a UAV TP3
+    places at its target's edge of range, a little off its spot, would not see it."""
     guard_m: float = field(default=1.0, kw_only=True)
     """The safety monitor alarms and holds past ``r_c - guard_m``."""
     battery_leave: float = field(default=0.25, kw_only=True)
@@ -248,6 +251,11 @@ class SwarmConfig:
     stays where no blend keeps the limits, and is counted. The safety monitor bounds
     blended edges by both ends' planned halts (``docs/interpretations.md``, "Re-planning
     without stopping", "A hold inside a blend")."""
+
+    @property
+    def r_cover(self) -> float:
+        """The range TP3 covers targets within: ``r_s - sensing_margin_m``."""
+        return self.r_s - self.sensing_margin_m
 
     @property
     def topology(self) -> Topology:
@@ -346,6 +354,7 @@ _KNOWN = {
         "v_max",
         "a_max",
         "margin_m",
+        "sensing_margin_m",
         "guard_m",
         "battery_leave",
         "area",
@@ -411,6 +420,9 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
     guard = _num(s, "guard_m", "swarm", default_of(SwarmConfig, "guard_m"))
     if not 0 <= margin < r_c or not 0 <= guard < r_c:
         raise ConfigError("swarm.margin_m and swarm.guard_m must lie in [0, r_c)")
+    sensing = _num(s, "sensing_margin_m", "swarm", default_of(SwarmConfig, "sensing_margin_m"))
+    if not 0 <= sensing < r_s:
+        raise ConfigError("swarm.sensing_margin_m must lie in [0, r_s)")
     battery_leave = _num(s, "battery_leave", "swarm", default_of(SwarmConfig, "battery_leave"))
     if not 0 <= battery_leave < 1:
         raise ConfigError("swarm.battery_leave: a fraction in [0, 1)")
@@ -499,6 +511,7 @@ def parse(data: Mapping[str, Any], *, base_dir: Path | None = None) -> SwarmConf
         v_max=_num(s, "v_max", "swarm", positive=True),
         a_max=_num(s, "a_max", "swarm", default_of(SwarmConfig, "a_max"), positive=True),
         margin_m=margin,
+        sensing_margin_m=sensing,
         guard_m=guard,
         battery_leave=battery_leave,
         area=area,

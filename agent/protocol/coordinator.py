@@ -131,9 +131,9 @@ class Coordinator(Rounds):
         # the target and Ẽ, all of which the round carries; planner.elect_root evaluates
         # them all, bit-identical to each UAV's kma_bid, and takes the smallest.
         base = {u: c.dests[u] for u in self.topo.ids}
-        cov = coverage(base, existing, self.cfg.r_s)
+        cov = coverage(base, existing, self.cfg.r_cover)
         root = elect_root(
-            self.topo, base, anchors(cov), (t.x, t.y), r_s=self.cfg.r_s, r_c=self.cfg.r_c
+            self.topo, base, anchors(cov), (t.x, t.y), r_s=self.cfg.r_cover, r_c=self.cfg.r_c
         )
         start = RoundStart(
             r=self.new_round(),

@@ -72,7 +72,7 @@ class Participant(Coordinator):
             self.targets[m.target_id] = Target(m.target_id, m.tx, m.ty, len(self.targets) + 1)
         # The target stays pending here until the decision: should the coordinator die
         # mid-round, its successor still has it.
-        mine = coverage(base, xy(m.existing), self.cfg.r_s)[self.me]  # as planner.tp3 finds it
+        mine = coverage(base, xy(m.existing), self.cfg.r_cover)[self.me]  # as planner.tp3 finds it
         tau = (m.tx, m.ty)
         runner = TpubRunner(
             m.r,
@@ -82,7 +82,7 @@ class Participant(Coordinator):
             mine,
             tau,
             r_plan=self.r_plan,
-            r_s=self.cfg.r_s,
+            r_s=self.cfg.r_cover,
             obstacles=self.cfg.obstacles,
         )
         self.part = Part(m, runner)

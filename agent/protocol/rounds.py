@@ -86,7 +86,7 @@ class Rounds(Targets):
         running leg (the distance to its destination is convex along the leg,
         so the ends bound wherever it departs from), the earliest departure
         ``lead_s`` from now (the decision's time to reach everyone, and the
-        time to plan it), and the running plan's targets within ``r_s`` of
+        time to plan it), and the running plan's targets within ``r_cover`` of
         its destination.
         A UAV whose clock runs ahead of ours would have bid a departure that
         much later: its latest state (stamped by its clock, heard by ours)
@@ -105,7 +105,7 @@ class Rounds(Targets):
         covered = {
             tid
             for tid, x, y in rd.start.plan_targets
-            if any(math.dist((x, y), d) <= self.cfg.r_s for d in dests.values())
+            if any(math.dist((x, y), d) <= self.cfg.r_cover for d in dests.values())
         }
         t_go = now + ahead + lead_s
         if c.before is None:

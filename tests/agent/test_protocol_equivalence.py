@@ -23,7 +23,7 @@ def reference(cfg: SwarmConfig, start: RoundStart) -> TargetPlan:
         (start.tx, start.ty),
         {i: (x, y) for i, x, y in start.existing},
         r_c=cfg.r_c,
-        r_s=cfg.r_s,
+        r_s=cfg.r_cover,
         margin=cfg.margin_m,
         obstacles=cfg.obstacles,
     )

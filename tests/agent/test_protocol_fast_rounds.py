@@ -54,12 +54,16 @@ def test_a_round_is_start_tp3_decision_with_no_bids() -> None:
     start = next(m for m in msgs if isinstance(m, RoundStart))
     base = {u: (x, y) for u, x, y in start.base}
     cfg = h.cfg
-    cov = coverage(base, {}, cfg.r_s)
+    cov = coverage(base, {}, cfg.r_cover)
     tau = (start.tx, start.ty)
-    assert start.root == elect_root(cfg.topology, base, anchors(cov), tau, r_s=cfg.r_s, r_c=cfg.r_c)
+    assert start.root == elect_root(
+        cfg.topology, base, anchors(cov), tau, r_s=cfg.r_cover, r_c=cfg.r_c
+    )
     assert start.root == 3
     done = next(m for m in msgs if isinstance(m, Tp3Done))
-    ref = plan_target(cfg.topology, base, tau, {}, r_c=cfg.r_c, r_s=cfg.r_s, margin=cfg.margin_m)
+    ref = plan_target(
+        cfg.topology, base, tau, {}, r_c=cfg.r_c, r_s=cfg.r_cover, margin=cfg.margin_m
+    )
     assert {u: (x, y) for u, x, y in done.dests} == ref.result.destinations
     assert {u: (x, y) for u, x, y in d.dests} == ref.result.destinations
     # UAVs 0 and 1 moved, two hops and more below the root: their destinations came up
