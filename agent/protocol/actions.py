@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -84,10 +84,10 @@ class Leg:
 
     def setpoint(self, t: float) -> tuple[Point, Point]:
         """Position and velocity (m, m/s, ENU) the UAV should have at time ``t``."""
-        if self.motion is not None:
-            return self.motion.setpoint(self.motion.ids[0], t)
         if self.before is not None and t < self.profile.t_dep:
             return self.before.setpoint(t)
+        if self.motion is not None:
+            return self.motion.setpoint(self.motion.ids[0], t)
         s, rate = self.profile.progress(t)
         dx, dy = self.dest[0] - self.start[0], self.dest[1] - self.start[1]
         return (self.start[0] + s * dx, self.start[1] + s * dy), (rate * dx, rate * dy)
@@ -105,6 +105,13 @@ class Leg:
         ([[1.0, 0.0], [100.0, 0.0]], [[2.0, 0.0], [0.0, 0.0]])
         """
         t = np.asarray(ts, dtype=float).reshape(-1)
+        if self.before is not None and bool(np.any(t < self.profile.t_dep)):
+            early = t < self.profile.t_dep
+            P, V = np.empty((len(t), 2)), np.empty((len(t), 2))
+            P[early], V[early] = self.before.track(t[early])
+            late = replace(self, before=None).track(t[~early])
+            P[~early], V[~early] = late
+            return P, V
         if self.motion is not None:
             _, P, V, _ = sample(self.motion, t)
             return P[0], V[0]
@@ -134,14 +141,14 @@ class Leg:
         lead is that profile's ``v``, with nothing known left (its path is not
         a line); during a halt, the speed that stops in the time the halt has left.
         """
+        if self.before is not None and t < self.profile.t_dep:
+            return self.before.lead(t)  # (the plan flown until this one departs)
         m = self.motion
         if isinstance(m, Halt):
             rate = m.clock(t)[1]  # the halt's clock: the share of the cruise still flown
             return (rate * self._cruise(), math.inf) if m.t_end > t and rate > 0 else None
         if isinstance(m, Blend) and t < m.t_end:
             return self._cruise(), math.inf
-        if self.before is not None and t < self.profile.t_dep:
-            return self.before.lead(t)  # (the plan flown until this one departs)
         prof = self.profile
         base = prof.base if isinstance(prof, Braked) else prof
         s_now, rate = prof.progress(t)
@@ -165,6 +172,8 @@ class Leg:
         blend's clock stops elsewhere: 69.2 m edges on the demo's scenario).
         A brake the swarm plans is :meth:`planned_brake`.
         """
+        if self.before is not None and t < self.profile.t_dep:
+            return self.before.braked(t)  # the plan flown until this one departs stops
         m = self.motion
         if isinstance(m, Halt):
             if m.t_brake <= t:
@@ -174,8 +183,6 @@ class Leg:
             if t < m.t_end:
                 return Leg(self.start, self.dest, self.profile, None, halt(m, t))
             return Leg(self.start, self.dest, self.profile).braked(t)  # at rest already
-        if self.before is not None and t < self.profile.t_dep:
-            return self.before.braked(t)  # the plan flown until this one departs stops
         if isinstance(self.profile, Braked):
             return (
                 self

@@ -108,7 +108,7 @@ class Rounds(Targets):
             if any(math.dist((x, y), d) <= self.cfg.r_cover for d in dests.values())
         }
         t_go = now + ahead + lead_s
-        if c.before is None:
+        if c.before is None or c.t_brake <= 0:
             # never before the running plan departs (the motion a blend starts from): with a
             # lead that shrinks as planning speeds up, a bid may fall before the last one
             t_go = max(t_go, c.t_dep)

@@ -90,10 +90,10 @@ class Committed:
 
     def position(self, uav: int, t: float) -> Point:
         """Where ``uav`` is on the committed plan at time ``t``."""
-        if self.blend is not None:
-            return self.blend.setpoint(uav, t)[0]
         if self.before is not None and t < self.t_dep:
             return self.before.position(uav, t)
+        if self.blend is not None:
+            return self.blend.setpoint(uav, t)[0]
         s, _ = self.profile.progress(t)
         a, b = self.starts[uav], self.dests[uav]
         return (a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]))

@@ -21,7 +21,7 @@ from agent.messages import Decision
 from agent.node import watched_plans
 from agent.protocol import Leg
 from agent.safety import SafetyMonitor
-from experiments.scenario import generate
+from experiments.scenario import Scenario, generate
 from experiments.swarmfiles import write_swarm_files
 from planner import Point
 from planner.blend import Blend, Course, course, transition
@@ -198,6 +198,19 @@ class Watch:
             self.alarms.extend((now, u, n, length, m.why.get(n, "")) for n, length in got)
 
 
+def watched(
+    k: int, m: int, seed: int, tmp_path: Path, *, blend: bool
+) -> tuple[Scenario, SwarmConfig, Harness, Watch]:
+    """The demo's kind of scenario (``k`` UAVs, ``m`` targets) on ideal airframes, watched."""
+    sc = generate(k, m, seed, size_m=500.0, mean_interval_s=3.0)
+    files = write_swarm_files(sc, tmp_path, v_max=12.0, a_max=2.0, area_half_m=500.0)
+    cfg = dataclasses.replace(load(files.swarm), blend=blend)
+    h = Harness(cfg, seed=1, dt=PERIOD_S, fly=True)
+    w = Watch(h, cfg)
+    h.check = w
+    return sc, cfg, h, w
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("blend", [True, False], ids=["blending", "braking"])
@@ -206,12 +219,7 @@ def test_the_demos_plans_raise_no_alarm_and_never_jump(tmp_path: Path, blend: bo
     no setpoint faster than ``v_max``: a plan that departs after the running one ends is
     decided while it still flies, which flies on (it jumped to its end: 4.3 m/s to rest
     in one step, and the monitors then judged the edge off the plan, a 69.8 m alarm)."""
-    sc = generate(10, 20, 1, size_m=500.0, mean_interval_s=3.0)
-    files = write_swarm_files(sc, tmp_path, v_max=12.0, a_max=2.0, area_half_m=500.0)
-    cfg = dataclasses.replace(load(files.swarm), blend=blend)
-    h = Harness(cfg, seed=1, dt=PERIOD_S, fly=True)
-    w = Watch(h, cfg)
-    h.check = w
+    sc, cfg, h, w = watched(10, 20, 1, tmp_path, blend=blend)
     t_start = h.now
     ids: list[int] = []
     for spec in sorted(sc.targets, key=lambda t: (t.t, t.id)):
@@ -248,12 +256,7 @@ def test_a_uav_killed_in_a_blend_halts_everyone_without_an_alarm(tmp_path: Path)
     """The killed-agent demo (6 UAVs, seed 3, UAV 2 killed 8 s in, inside a blend's window)
     on ideal airframes: everyone halts along the blend and no monitor alarms (6 alarms
     before ``State.halt_t``: each monitor guessed its halting neighbours' halts)."""
-    sc = generate(6, 6, 3, size_m=500.0, mean_interval_s=3.0)
-    files = write_swarm_files(sc, tmp_path, v_max=12.0, a_max=2.0, area_half_m=500.0)
-    cfg = dataclasses.replace(load(files.swarm), blend=True)
-    h = Harness(cfg, seed=1, dt=PERIOD_S, fly=True)
-    w = Watch(h, cfg)
-    h.check = w
+    sc, cfg, h, w = watched(6, 6, 3, tmp_path, blend=True)
     t_start = h.now
     ids: list[int] = []
     in_blend = False
