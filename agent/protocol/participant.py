@@ -32,7 +32,6 @@ from agent.protocol.states import Membership
 from agent.protocol.view import Committed, Part, Target, xy
 from agent.tpub import TpubRunner
 from planner import Point, coverage
-from planner.blend import Blend, settle
 from planner.ulmc import Profile
 
 __all__ = ["Participant"]
@@ -128,21 +127,6 @@ class Participant(Coordinator):
             return self.coord_tp3(m, now)
         return []
 
-    def _from_running(self, blend: Blend | None, m: Decision, now: float) -> Blend | None:
-        """The blend flown for ``m``: from the motion flown now, if it departs later.
-
-        The wire's blend starts from the running motion settled at its departure
-        (:func:`planner.blend.settle`: a blend whose window has ended by then is its
-        new course), the same motion from then on but not before; so until then the
-        blend from the running motion itself is flown, halted and bounded.
-        """
-        c = self.committed
-        if blend is None or not now < m.t_dep or not c.running(now):
-            return blend
-        if (c.before is not None and now < c.t_dep) or set(c.motion.ids) != set(blend.ids):
-            return blend
-        return Blend(settle(c.motion, now), blend.new, blend.t0, blend.duration_s)
-
     def on_decision(self, m: Decision, now: float) -> list[Action]:
         """A decision: checked, then applied (and flown, unless held)."""
         if m.r <= self.committed.r:
@@ -162,7 +146,7 @@ class Participant(Coordinator):
         c = self.committed
         v, a = self.cfg.v_max, self.cfg.a_max
         profile = Profile(m.t_dep, m.t_move * v, v, a, m.v0)  # (problem() built it already)
-        blend = self._from_running(blend_of(m, v_max=v, a_max=a), m, now)
+        blend = blend_of(m, v_max=v, a_max=a)
         if (m.t_dep, m.t_move, starts, dests) == (c.t_dep, c.t_move, c.starts, c.dests):
             before = c.before  # the same plan, repeated by a decision that changed nothing
         elif m.t_brake > 0 and c.before is not None and m.t_brake <= c.t_dep:
