@@ -16,7 +16,6 @@ from pathlib import Path
 
 import pytest
 
-from agent.config import load
 from agent.messages import Decision, State
 
 from .swarm_proc import Swarm, small_swarm
@@ -29,11 +28,7 @@ REST_M_S = 0.5
 
 def test_three_targets_2_s_apart_fold_in_without_stopping(tmp_path: Path) -> None:
     sw0 = Swarm(small_swarm(5, 7), tmp_path, v_max=12.0, a_max=2.0)
-    toml = sw0.files.swarm.read_text()
-    assert "[swarm]\n" in toml
-    sw0.files.swarm.write_text(toml.replace("[swarm]\n", "[swarm]\nblend = true\n", 1))
-    sw0.cfg = load(sw0.files.swarm)
-    assert sw0.cfg.blend
+    assert "blend = true" in sw0.files.swarm.read_text() and sw0.cfg.blend  # (the default)
     with sw0 as sw:
         sw.wait(sw.ready, 90, "every agent in formation")
         home = [sw.cfg.formation[u] for u in sw.cfg.topology.ids]
