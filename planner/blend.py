@@ -116,34 +116,19 @@ _MAX_DEPTH = 8
 Array = npt.NDArray[np.float64]
 
 
-def smoothstep(x: float) -> tuple[float, float, float]:
+def smoothstep(x: npt.ArrayLike) -> tuple[Array, Array, Array]:
     """The quintic smoothstep ``w(x) = 10x³ - 15x⁴ + 6x⁵`` and its first two derivatives.
 
-    Clamped to ``(0, 0, 0)`` for ``x <= 0`` and ``(1, 0, 0)`` for ``x >= 1``;
-    both derivatives vanish at both ends, so a blend joins its two motions
-    with continuous velocity and acceleration.
+    At each of ``x``; clamped to ``(0, 0, 0)`` for ``x <= 0`` and ``(1, 0, 0)``
+    for ``x >= 1``; both derivatives vanish at both ends, so a blend joins its
+    two motions with continuous velocity and acceleration.
 
     Examples
     --------
-    >>> smoothstep(0.0), smoothstep(0.5), smoothstep(1.0)
-    ((0.0, 0.0, 0.0), (0.5, 1.875, 0.0), (1.0, 0.0, 0.0))
-    >>> smoothstep(-3.0), smoothstep(math.inf)
-    ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    >>> [c.tolist() for c in smoothstep([-3.0, 0.0, 0.5, 1.0, 2.0])]
+    [[0.0, 0.0, 0.5, 1.0, 1.0], [0.0, 0.0, 1.875, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0]]
     """
-    if not x > 0:
-        return (0.0, 0.0, 0.0)
-    if x >= 1:
-        return (1.0, 0.0, 0.0)
-    x2 = x * x
-    return (
-        x2 * x * (10 - 15 * x + 6 * x2),
-        30 * x2 * (1 - 2 * x + x2),
-        60 * x * (1 - 3 * x + 2 * x2),
-    )
-
-
-def _smoothsteps(x: Array) -> tuple[Array, Array, Array]:
-    """:func:`smoothstep` at each of ``x``."""
+    x = np.asarray(x, dtype=float)
     x2 = x * x
     inside, past = (x > 0) & (x < 1), x >= 1
     w = np.where(inside, x2 * x * (10 - 15 * x + 6 * x2), np.where(past, 1.0, 0.0))
@@ -279,11 +264,6 @@ class Blend:
     def final(self) -> dict[int, Point]:
         """Where every UAV comes to rest."""
         return self.new.final
-
-    def weight(self, t: float) -> tuple[float, float, float]:
-        """``(w, dw/dt, d²w/dt²)`` at time ``t``."""
-        w, d1, d2 = smoothstep((t - self.t0) / self.duration_s)
-        return (w, d1 / self.duration_s, d2 / self.duration_s**2)
 
     def positions(self, t: float) -> dict[int, Point]:
         """Every UAV's position at time ``t``."""
@@ -638,7 +618,7 @@ def _eval(motion: Motion | Halt, ids: tuple[int, ...], t: Array) -> tuple[Array,
         return S + s * L, rate * L, acc * L
     Po, Vo, Ao = _eval(motion.old, ids, t)
     Pn, Vn, An = _eval(motion.new, ids, t)
-    w, d1, d2 = _smoothsteps((t - motion.t0) / motion.duration_s)
+    w, d1, d2 = smoothstep((t - motion.t0) / motion.duration_s)
     w, w1, w2 = _column(w), _column(d1 / motion.duration_s), _column(d2 / motion.duration_s**2)
     D = Pn - Po
     return (

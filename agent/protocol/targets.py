@@ -138,7 +138,7 @@ class Targets(TopologyChanges):
                 self.pending.insert(0, t.id)  # first again once the coordinator decides again
             return out
         self.final[t.id] = "given_up"
-        why = f"decision withheld {t.attempts} times, last for {d.reason or d.outcome}"
+        why = f"decision withheld {t.attempts} times by our own check (decision_withheld events)"
         st = TargetStatus(target_id=t.id, status="given_up", t=now, x=t.x, y=t.y, reason=why)
         return [*out, Publish(st), *self.event(now, "given_up", f"target {t.id}: {why}", "warning")]
 
