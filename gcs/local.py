@@ -11,6 +11,7 @@ observer ports — the vehicles' own GLOBAL_POSITION_INT — never from the agen
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import math
 import os
@@ -98,33 +99,53 @@ def _ephemeral_range() -> tuple[int, int]:
     return lo, hi
 
 
+_HANDED_OUT: collections.deque[range] = collections.deque(maxlen=256)
+"""The ranges this process handed out lately: free when drawn, but bound only later."""
+_HANDED_LOCK = threading.Lock()
+
+
 def free_port_base(n: int, kind: int = socket.SOCK_DGRAM) -> int:
     """A port p such that p .. p+n-1 are free on 127.0.0.1 right now (UDP or TCP).
 
     Chosen below the kernel's ephemeral range where there is room: a port in
     it that is free now may be taken by any outgoing connection before the
     process meant to listen there starts (a swarm's reserve agent, started
-    minutes later, found its Zenoh port taken by a peer's connection).
+    minutes later, found its Zenoh port taken by a peer's connection). Never
+    overlaps a range this process handed out lately: a swarm draws its
+    MAVLink, observer and control ports one after the other before anything
+    binds them (a control port drawn inside the agents' MAVLink range failed
+    a CI run with "Address already in use").
     """
     lo, hi = _ephemeral_range()
     low, high = (10000, lo) if lo - 10000 >= 4 * n + 1000 else (max(1024, hi + 1), 65535)
     if high - low < n + 1:
         low, high = 10000, 65535
-    for _ in range(200):
-        base = random.randrange(low, high - n)
-        socks = []
-        try:
-            for p in range(base, base + n):
-                s = socket.socket(socket.AF_INET, kind)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
+    with _HANDED_LOCK:
+        for _ in range(200):
+            base = random.randrange(low, high - n)
+            want = range(base, base + n)
+            if any(want.start < r.stop and r.start < want.stop for r in _HANDED_OUT):
+                continue
+            if _bindable(want, kind):
+                _HANDED_OUT.append(want)
+                return base
     raise RuntimeError("no free port range")
+
+
+def _bindable(ports: range, kind: int) -> bool:
+    """Whether every port in ``ports`` can be bound on 127.0.0.1 now."""
+    socks = []
+    try:
+        for p in ports:
+            s = socket.socket(socket.AF_INET, kind)
+            socks.append(s)
+            s.bind(("127.0.0.1", p))
+        return True
+    except OSError:
+        return False
+    finally:
+        for s in socks:
+            s.close()
 
 
 class GroundTruth(threading.Thread):
