@@ -481,7 +481,9 @@ def halt_time(motion: Motion, *, a_limit: float | None = None) -> float:
     for what sampling misses. Never shorter than ``v / a`` of the newest course,
     never longer than :data:`MAX_HALT_FACTOR` times that (a motion that breaks the
     limit itself gets the longest). The same motion gives the same time on
-    every agent: the swarm's common stop time.
+    every agent: the swarm's common stop time. A blend is sampled from its
+    earliest nested window on: a blend from a running blend is flown (and may
+    be held) from the moment it is decided, before its own window opens.
 
     ``a_limit`` defaults to ``A_HEADROOM * a_max`` (the blend's limit).
 
@@ -498,7 +500,7 @@ def halt_time(motion: Motion, *, a_limit: float | None = None) -> float:
     base = p.base if isinstance(p, Braked) else p
     floor = base.v / base.a
     a = (A_HEADROOM * base.a if a_limit is None else a_limit) * (1 - _SLACK)
-    t_from = motion.t0 if isinstance(motion, Blend) else base.t_dep
+    t_from = _first_window(motion) if isinstance(motion, Blend) else base.t_dep
     t_to = motion.t_end
     if not motion.ids or not t_to > t_from:
         return floor
@@ -518,6 +520,13 @@ def halt_time(motion: Motion, *, a_limit: float | None = None) -> float:
     root = (lin + np.sqrt(np.maximum(lin * lin - quad * const, 0.0))) / np.where(moving, quad, 1.0)
     need = float(np.max(np.where(moving, 1.0 / np.maximum(root, 1e-300), 0.0), initial=0.0))
     return min(MAX_HALT_FACTOR * floor, max(floor, need))
+
+
+def _first_window(motion: Blend) -> float:
+    """When the earliest window nested in ``motion`` opens."""
+    while isinstance(motion.old, Blend):
+        motion = motion.old
+    return motion.t0
 
 
 def settle(motion: Motion, t: float) -> Motion:
@@ -682,6 +691,7 @@ def blend_into(
     v_limit: float | None = None,
     a_limit: float | None = None,
     max_duration_s: float = MAX_BLEND_S,
+    flown_from: float | None = None,
 ) -> Motion | None:
     """Blend ``running`` at time ``t0`` into a new ULMC course to ``dest``, or None to brake.
 
@@ -699,6 +709,10 @@ def blend_into(
         and ``A_HEADROOM * a_max``.
     max_duration_s : float
         Longest window tried.
+    flown_from : float, optional
+        When the result starts being flown (default ``t0``): the blends of
+        ``running`` whose windows are still open then are kept (:func:`settle`),
+        so that the result is ``running`` itself until ``t0``.
 
     Returns
     -------
@@ -731,7 +745,7 @@ def blend_into(
     a_lim = A_HEADROOM * a_max if a_limit is None else a_limit
     if not (v_lim > 0 and a_lim > 0 and math.isfinite(v_lim) and math.isfinite(a_lim)):
         raise InfeasibleError(f"blend limits must be positive and finite, got {v_lim}, {a_lim}")
-    running = settle(running, t0)
+    running = settle(running, t0 if flown_from is None else min(flown_from, t0))
     _, _, Vel, Acc = sample(running, [t0])
     if not np.any(Vel) and not np.any(Acc):  # at rest: the new plan joins without a blend
         return course(running.positions(t0), dest, t_dep=t0, v_max=v_max, a_max=a_max)
@@ -785,6 +799,7 @@ def transition(
     v_limit: float | None = None,
     a_limit: float | None = None,
     max_duration_s: float = MAX_BLEND_S,
+    flown_from: float | None = None,
 ) -> Transition | None:
     """Switch to ``dest`` at ``t0``: blend when that arrives no later than braking, else brake.
 
@@ -792,7 +807,8 @@ def transition(
     the stop); the blend must keep the limits and arrive no later than that,
     else the braked transition is returned with its reason. A running blend
     cannot brake: when no blend fits, the result is None (the caller lets the
-    new destinations wait).
+    new destinations wait). ``flown_from`` is :func:`blend_into`'s: a blend
+    decided ahead of ``t0`` keeps the windows still open when it is decided.
 
     Examples
     --------
@@ -803,9 +819,9 @@ def transition(
     >>> tr.braked, tr.reason, tr.then.profile.t_dep
     (True, 'no blend within the limits arrives before braking would', 21.0)
     """
-    running = settle(running, t0)
-    if isinstance(running, Course):
-        stop = brake(running, t0)
+    settled = settle(running, t0)
+    if isinstance(settled, Course):
+        stop = brake(settled, t0)
         then = course(stop.final, dest, t_dep=stop.t_end, v_max=v_max, a_max=a_max)
         cap = min(max_duration_s, then.t_end - t0)
     else:
@@ -821,8 +837,9 @@ def transition(
             v_limit=v_limit,
             a_limit=a_limit,
             max_duration_s=cap,
+            flown_from=flown_from,
         )
-    if not isinstance(running, Course):
+    if not isinstance(settled, Course):
         return None if b is None else Transition(b)
     if b is not None and b.t_end <= then.t_end:
         return Transition(b)

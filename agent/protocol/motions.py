@@ -80,9 +80,9 @@ def _t_move(c: Course) -> float:
 
 
 def switch(
-    view: Planning, dests: dict[int, Point], t_go: float
+    view: Planning, dests: dict[int, Point], t_go: float, now: float
 ) -> tuple[dict[int, Point], float, float, float, Blend | None, str]:
-    """How the running plan becomes the one to ``dests`` from ``t_go``.
+    """How the running plan becomes the one to ``dests`` from ``t_go``, decided at ``now``.
 
     Returns ``(starts, t_dep, t_move, t_brake, blend, why)``: a blend
     (``blend`` set, departing at ``t_go``), or braking from ``t_brake``
@@ -90,7 +90,12 @@ def switch(
     its window cannot brake along a line: when no blend fits (or blends would
     nest deeper than the wire carries), the switch waits for the window's
     end, where the motion is a straight course. A blend that would cut into
-    an obstacle brakes there too.
+    an obstacle brakes there too. A blend starts from the running motion as
+    it is at ``now`` (its windows still open then are kept), so that every
+    UAV flies the same motion from the decision on: settled at ``t_go``, a
+    window closing before it would be replaced by its course ahead of time
+    (a 7.9 m jump in the setpoints), and a hold meanwhile would halt it on two
+    different motions either side of ``t_go``.
 
     Raises
     ------
@@ -100,10 +105,10 @@ def switch(
     c = view.committed
     v, a = view.cfg.v_max, view.cfg.a_max
     t0 = t_go
-    tr = transition(c.motion, dests, t0, v_max=v, a_max=a)
+    tr = transition(c.motion, dests, t0, v_max=v, a_max=a, flown_from=now)
     if tr is None or (isinstance(tr.motion, Blend) and len(stages(tr.motion.old)) > MAX_STAGES):
         t0 = max(t_go, c.blend_end)
-        tr = transition(c.motion, dests, t0, v_max=v, a_max=a)
+        tr = transition(c.motion, dests, t0, v_max=v, a_max=a, flown_from=now)
     assert tr is not None  # at the window's end the motion is a course, which can brake
     m = tr.motion
     cut = blend_problem(view.cfg, m, grow_m=BLEND_CLEARANCE_M) if isinstance(m, Blend) else None
@@ -277,6 +282,8 @@ class MoveJob:
     dests: dict[int, Point]
     t_go: float
     t_move: float
+    now: float
+    """When the motion is decided (a blend keeps the running windows still open then)."""
     blend: bool
     route: bool = True
 
@@ -288,14 +295,18 @@ class MoveJob:
         t_brake = 0.0
         blend: Blend | None = None
         why = ""
-        if running and c.before is not None and t_go < c.t_dep:
-            # Still braking into a plan that has not departed: this one replaces it, from the
-            # same stop (the braking goes on: t_brake at that plan's departure).
-            t_brake = t_dep = c.t_dep
+        if c.before is not None and self.now < c.t_dep:
+            # Still braking (or flying out) into a plan that has not departed: this one
+            # replaces it, from the same stop (the braking goes on: t_brake at that plan's
+            # departure). Never a blend from it: until it departs the swarm flies the plan
+            # before it, which a blend's motion does not contain.
+            t_brake = c.t_dep
+            t_dep = max(t_go, c.t_dep)
             starts = dict(c.starts)
         elif running and not self.blend:
-            # Stop the running plan (together, on its common profile), then start this one.
-            t_brake = max(t_go, c.t_dep)
+            # Stop the running plan (together, on its common profile), then start this one;
+            # a blend cannot brake along a line: its window ends first.
+            t_brake = max(t_go, c.t_dep, c.blend_end)
             stop = c.braked(t_brake)
             t_dep = stop.profile.t_end
             starts = {u: stop.position(u, t_dep) for u in ids}
@@ -304,7 +315,7 @@ class MoveJob:
             # Blend the running motion into this plan (planner.blend.transition, as `tpmp plan`
             # does); brake to rest first only where no blend keeps the limits.
             try:
-                starts, t_dep, t_move, t_brake, blend, why = switch(self, dests, t_go)
+                starts, t_dep, t_move, t_brake, blend, why = switch(self, dests, t_go, self.now)
             except PlannerError as e:  # (TP3 named every member: not expected)
                 return Move(t_go, running, dests, {}, t_go, t_move, failed=str(e))
         else:

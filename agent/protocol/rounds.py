@@ -142,6 +142,7 @@ class Rounds(Targets):
             dict(dests),
             t_go,
             t_move,
+            now,
             blend=self.cfg.blend,
             route=s.kind != "midway",
         )
@@ -189,6 +190,7 @@ class Rounds(Targets):
             dict(job.dests),
             t_go,
             t_move,
+            now,
             blend=False,
             route=False,
         )
@@ -252,10 +254,10 @@ class Rounds(Targets):
         return [*out, *self.event(now, "routed", text)]
 
     def _switch(
-        self, dests: dict[int, Point], t_go: float
+        self, dests: dict[int, Point], t_go: float, now: float
     ) -> tuple[dict[int, Point], float, float, float, Blend | None, str]:
         """How the running plan becomes the one to ``dests`` from ``t_go`` (:func:`.switch`)."""
-        return switch(self, dests, t_go)
+        return switch(self, dests, t_go, now)
 
     def _decide_deferred(self, now: float, reason: str, aborted: bool = False) -> list[Action]:
         """Close the round; its target waits for the swarm to stop (Alg. 4) or for a change."""

@@ -14,6 +14,7 @@ import math
 import re
 
 import msgspec
+import numpy as np
 import pytest
 
 from agent.errors import RemoteProtocolError
@@ -226,11 +227,11 @@ def test_braking_stays_where_no_blend_fits_and_is_counted() -> None:
     c = coord.committed
     assert isinstance(c.motion, Course)
     back = {u: (p[0] - 500.0, p[1]) for u, p in c.dests.items()}  # a reversal
-    starts, t_dep, _, t_brake, blend, why = coord._switch(back, h.now)
+    starts, t_dep, _, t_brake, blend, why = coord._switch(back, h.now, h.now)
     assert blend is None and why and t_brake == h.now and t_dep > t_brake
     assert starts == brake(c.motion, h.now).final, "the new plan departs where the swarm stops"
     ahead = {u: (p[0] + 20.0, p[1] + 20.0) for u, p in c.dests.items()}
-    *_, blend, why = coord._switch(ahead, h.now)
+    *_, blend, why = coord._switch(ahead, h.now, h.now)
     assert isinstance(blend, Blend) and not why
 
 
@@ -278,3 +279,34 @@ def test_a_plan_departing_after_the_running_one_ends_lets_it_fly_out(blend: bool
 def xy_of(points: list[tuple[int, float, float]]) -> dict[int, tuple[float, float]]:
     """A decision's ``[id, x, y]`` list as a mapping."""
     return {int(u): (x, y) for u, x, y in points}
+
+
+def test_a_blend_departing_later_flies_the_running_motion_until_then() -> None:
+    """A blend decided ahead of its departure carries the running motion settled at it
+    (:func:`planner.blend.settle`: a blend whose window ends by then is its new course),
+    which is the same motion from the departure on, not before: every UAV flies the
+    running motion until then (it jumped 7.9 m to the settled course's start)."""
+    topo = Topology(range(5), [(i, i + 1) for i in range(4)])
+    pos = {i: (60.0 * i, 0.0) for i in range(5)}
+    cfg = swarm_config(topo, pos, margin=MARGIN_M, v_max=V_MAX, a_max=A_MAX, blend=True)
+    timing = dataclasses.replace(cfg.timing, departure_lead_s=4.0)
+    h = Harness(dataclasses.replace(cfg, timing=timing), seed=1, fly=True)
+    _, second = fold(h)
+    assert second.blend_s > 4.0, "a window longer than the lead"
+    h.run_until(lambda: h.now > second.t_dep + second.blend_s - 3.5, timeout_s=30)
+    flying = {u: p.leg for u, p in h.protos.items()}
+    h.submit(540.0, 30.0)
+    h.run_until(lambda: len(h.decisions) > 2, timeout_s=10)
+    d = h.decisions[-1]
+    h.run_until(lambda: all(p.committed.r == d.r for p in h.protos.values()), 2)
+    assert d.blend_s > 0 and d.t_dep > second.t_dep + second.blend_s > h.now, "settled ahead"
+    for u, p in h.protos.items():
+        for k in range(int((d.t_dep - h.now) / 0.05)):
+            t = h.now + 0.05 * k
+            assert p.leg.setpoint(t)[0] == pytest.approx(flying[u].setpoint(t)[0], abs=1e-9)
+        ts = [h.now + 0.1 * k for k in range(int((d.t_dep + 3.0 - h.now) / 0.1))]
+        P, _ = p.leg.track(ts)
+        want = [c for t in ts for c in p.leg.setpoint(t)[0]]
+        assert P.reshape(-1).tolist() == pytest.approx(want, abs=1e-9)
+        steps = np.linalg.norm(np.diff(P, axis=0), axis=1)
+        assert float(steps.max()) <= 0.1 * V_MAX * 1.01, "no jump at the departure either"

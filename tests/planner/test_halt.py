@@ -109,3 +109,41 @@ def test_a_blend_restricted_to_one_uav_halts_on_the_whole_swarms_clock() -> None
     assert alone < whole  # UAV 1's short leg alone would stop on another clock
     assert b.only([1]).halt_s == b.halt_s == whole
     assert halt(b.only([1]), 13.0).stop_s == halt(b, 13.0).stop_s
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    k=st.integers(2, 7),
+    seed=st.integers(0, 10_000),
+    frac=st.floats(0.02, 0.98),
+    nested=st.floats(0.0, 1.0),
+    lead=st.floats(0.5, 6.0),
+    hold=st.floats(0.0, 1.0),
+)
+def test_a_blend_decided_ahead_is_the_running_motion_until_it_departs_and_halts_from_any_instant(
+    k: int, seed: int, frac: float, nested: float, lead: float, hold: float
+) -> None:
+    """Decided at ``t_dec``, departing ``lead`` later (the agent's departure lead): the
+    windows open at ``t_dec`` are kept (``flown_from``), so a window that closes before
+    the departure is not replaced by its course ahead of time, and a hold from any
+    instant after the decision halts that one motion within the limits (its stop time
+    is sampled from the earliest window on)."""
+    chain = chained_plans(k, seed, r_c=R_C, r_s=R_S, margin=MARGIN)
+    if chain is None:
+        return
+    topo, pos, (d1, d2, d3) = chain
+    old = course(pos, d1, t_dep=0.0, v_max=V, a_max=A)
+    b = blend_into(old, d2, frac * old.t_end, v_max=V, a_max=A)
+    if not isinstance(b, Blend):
+        return
+    t_dec = b.t0 + nested * b.duration_s
+    b2 = blend_into(b, d3, t_dec + lead, v_max=V, a_max=A, flown_from=t_dec)
+    if not isinstance(b2, Blend):
+        return
+    ts = np.linspace(t_dec, b2.t0, 200)
+    _, p_run, _, _ = sample(b, ts)
+    _, p_new, _, _ = sample(b2, ts)
+    assert np.abs(p_run - p_new).max() < 1e-9, "the running motion until the departure"
+    running_end = max(t_dec, min(b2.t0, b.t0 + b.duration_s))  # the running window, flown on
+    check_halts(b2, topo, t_dec + hold * (running_end - t_dec))
+    check_halts(b2, topo, t_dec + hold * (b2.t0 + b2.duration_s - t_dec))
