@@ -286,10 +286,15 @@ def problem(view: SwarmView, m: Decision, now: float) -> str | None:
     cfg = view.cfg
     if not _finite(m.t_dep, m.t_move, m.t_brake, m.t_switch) or m.t_move < 0:
         return "a time is not a finite, non-negative number"
-    if abs(m.t_dep - now) > 3600.0 or (abs(m.t_brake - now) > 3600.0 and m.t_brake > 0):
-        return "its departure is more than an hour away"
     members = set(m.members) if m.version > 0 else set(view.cfg.topology.ids)
     starts, dests = xy(m.starts), xy(m.dests)
+    c = view.committed
+    same = (m.t_dep, m.t_move, starts, dests) == (c.t_dep, c.t_move, c.starts, c.dests)
+    # (a decision that repeats the committed motion departs when it did: the swarm's
+    # initial plan "departed" at 0 s, and a swarm may hover on one plan for hours)
+    far = abs(m.t_dep - now) > 3600.0 and not same
+    if far or (abs(m.t_brake - now) > 3600.0 and m.t_brake > 0):
+        return "its departure is more than an hour away"
     if len(starts) != len(m.starts) or len(dests) != len(m.dests):
         return "a UAV is listed twice"
     if set(dests) != members or set(starts) != members:
@@ -303,8 +308,6 @@ def problem(view: SwarmView, m: Decision, now: float) -> str | None:
         if math.dist(starts[u], dests[u]) > m.t_move * cfg.v_max + 1e-3:
             return f"UAV {u}'s leg is faster than v_max = {cfg.v_max:g} m/s"
     mine = starts.get(view.me)
-    c = view.committed
-    same = (m.t_dep, m.t_move, starts, dests) == (c.t_dep, c.t_move, c.starts, c.dests)
     if mine is not None and not same and view.member and view.me in c.dests:
         # our start must be where we will be: no decision makes a UAV jump
         leg = view.leg.planned_brake(m.t_brake) if m.t_brake > 0 else view.leg

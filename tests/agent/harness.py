@@ -113,13 +113,14 @@ class Harness:
         fly: bool = False,
         plan_s: float = 0.0,
         stale_plans: bool = False,
+        start: float = 1000.0,
     ) -> None:
         self.cfg = cfg
         self.rng = np.random.default_rng(seed)
         self.drop = drop
         self.latency = latency
         self.dt = dt
-        self.now = 1000.0
+        self.now = start  # (a real agent's clock is the epoch's: 1.7e9 s)
         self.fly = fly
         self.plan_s = plan_s
         self.stale_plans = stale_plans

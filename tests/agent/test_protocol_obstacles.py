@@ -14,6 +14,7 @@ import itertools
 import math
 
 import msgspec
+import pytest
 
 from agent.messages import Decision, Event, TargetStatus
 from agent.protocol.decisions import blend_of, fence, legs_problem, problem
@@ -38,6 +39,7 @@ def harness(
     seed: int = 3,
     fly: bool = True,
     area: list[list[float]] | None = AREA,
+    start: float = 1000.0,
     **kw: object,
 ) -> Harness:
     """A chain of ``k`` UAVs along x, ``gap`` apart, among ``obstacles``; every step checked.
@@ -57,7 +59,7 @@ def harness(
         obstacles=[{"x": o.x, "y": o.y, "r": o.r} for o in obstacles],
         **kw,
     )
-    return Harness(cfg, seed=seed, fly=fly, check=clear_and_linked)
+    return Harness(cfg, seed=seed, fly=fly, check=clear_and_linked, start=start)
 
 
 def clear_and_linked(h: Harness) -> None:
@@ -111,11 +113,14 @@ def test_a_target_behind_a_circle_is_reached_by_a_route_of_clear_legs() -> None:
     assert math.dist(h.position(covered_by), (40.0, 420.0)) <= h.cfg.r_s
 
 
-def test_a_target_behind_a_closed_wall_is_given_up_with_the_reason() -> None:
+@pytest.mark.parametrize("start", [1000.0, 1.7e9])
+def test_a_target_behind_a_closed_wall_is_given_up_with_the_reason(start: float) -> None:
     # circles 20 m apart with r = 12 m from fence to fence: TP3 places UAVs on both sides
-    # (a destination may lie beyond a thin wall), but no leg may cross it and none goes round
+    # (a destination may lie beyond a thin wall), but no leg may cross it and none goes round.
+    # On the epoch's clock too: the decision repeats the swarm's initial plan, "departed" at
+    # 0 s (it was withheld as departing "more than an hour away", then given up as withheld)
     wall = [Obstacle(x, 200.0, 12.0) for x in range(-500, 501, 20)]
-    h = harness(wall)
+    h = harness(wall, start=start)
     reply = h.submit(40.0, 400.0)
     h.run_until(lambda: status(h, reply.target_id, "given_up") is not None, timeout_s=60)
     st = status(h, reply.target_id, "given_up")
@@ -123,6 +128,7 @@ def test_a_target_behind_a_closed_wall_is_given_up_with_the_reason() -> None:
     d = h.decisions[-1]
     assert d.outcome == "given_up" and "no clear path around the obstacles" in d.reason
     assert any("no clear path" in e.text for e in events(h, "given_up"))
+    assert not events(h, "decision_withheld") and not events(h, "decision_refused")
     # nobody moved
     assert all(math.dist(h.position(u), h.cfg.formation[u]) < 1e-6 for u in h.protos)
 
