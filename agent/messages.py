@@ -127,6 +127,9 @@ class State(_Msg, tag="state", frozen=True):
     covered: list[int] = []
     link_ok: bool = True
     coordinator: bool = False
+    backs: int = -1
+    """The coordinator this UAV backs for the recovery from its topology ``version`` (-1: none);
+    a coordinator decides a recovery only with a majority of Ẽ backing it."""
     clock_offset_s: float | None = None
     """The autopilot's GPS time minus this computer's clock (None: not measured yet)."""
     halt_t: float | None = None
@@ -789,6 +792,8 @@ def _state(c: _Checker, m: State) -> None:
     c.number("(vx, vy)", math.hypot(m.vx, m.vy), 0.0, c.b.speed_max_m_s, " m/s")
     c.count("epoch", m.epoch)
     c.count("version", m.version)
+    if m.backs != -1:
+        c.uav("backs", m.backs)
     c.length("covered", m.covered, c.b.max_targets)
     if m.clock_offset_s is not None:
         c.number("clock_offset_s", m.clock_offset_s, -MAX_CLOCK_OFFSET_S, MAX_CLOCK_OFFSET_S, " s")

@@ -79,14 +79,18 @@ class Coordinator(Rounds):
         """Open the next round if the swarm is ready and none is open.
 
         Topology changes come first, each decided with the swarm at rest:
-        recovery from a lost or leaving UAV, the move after a reconfiguration's
+        recovery from a lost or leaving UAV (only with a majority backing us,
+        :meth:`~.view.SwarmView.backed`), the move after a reconfiguration's
         switch, a requested reconfiguration, then arrivals; targets after them.
         """
+        self.back(now)
         if not self.is_coordinator or self.round is not None or now < self.decide_after:
             return []
         if self.gone:
-            if not self.quorum():
-                return []  # cut off from most of the swarm: hold, decide nothing (a partition)
+            if not self.backed(now):
+                # Without a majority of Ẽ backing us, hold and decide nothing: cut off from
+                # most of the swarm (a partition), or its members back another coordinator.
+                return []
             if self.interrupted:
                 return self.coord_complete(now)
             return self.coord_recover(now)

@@ -82,6 +82,7 @@ class SwarmProtocol(Inputs):
 
     def tick(self, now: float) -> list[Action]:
         """Advance time: timers, retransmissions, timeouts, the coordinator's work."""
+        self.back(now)  # the recovery backing's release timer (also kept by state, coordinate)
         out = self._timers(now)
         out += self.leaving_tick(now) + self.joining_tick(now)
         out += self.sense(now)  # before the coordinator's covered reports of this tick
@@ -179,6 +180,8 @@ class SwarmProtocol(Inputs):
         tm = self.cfg.timing
         if self.gone or not self.link_ok or now - self.fault_at < tm.fault_clear_s:
             return []
+        if self.ahead():
+            return []  # the swarm flies a later topology: its decision comes first
         for u in self.topo.ids:
             if u == self.me:
                 continue

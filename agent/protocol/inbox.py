@@ -73,24 +73,42 @@ class Inbox(Participant):
             For a message that names an unknown UAV or breaks a protocol rule;
             the adapter logs it, publishes an event and carries on.
         """
-        why = self._sender_problem(msg, sender)
+        why = self._sender_problem(msg, sender, now)
         if why is not None:
             return self._loopback(self.event(now, "refused", why, "warning"), now)
         return self._loopback(self._dispatch(msg, now, sender), now)
 
-    def _sender_problem(self, msg: Message, sender: Sender) -> str | None:
+    def _sender_problem(self, msg: Message, sender: Sender, now: float) -> str | None:
         if sender is None or sender == self.me:
             return None
         kind = type(msg).__name__
         if isinstance(msg, (Command, Reconfigure)):
             ok = isinstance(sender, str) and sender.startswith("gcs/")
             return None if ok else f"{kind} from {sender!r}, which is not a ground station"
-        if isinstance(msg, _FROM_COORDINATOR) and sender != self.coordinator:
+        if (
+            isinstance(msg, _FROM_COORDINATOR)
+            and sender != self.coordinator
+            and not (isinstance(msg, Decision) and self._change_of_another(msg, sender, now))
+        ):
             return f"{kind} from {sender!r}, not the coordinator (UAV {self.coordinator})"
         claimed = author(msg)
         if claimed is not None and claimed != sender:
             return f"{kind} names UAV {claimed} but comes from {sender!r}"
         return None
+
+    def _change_of_another(self, m: Decision, sender: Sender, now: float) -> bool:
+        """A newer topology from a UAV that is not our coordinator, which we must take all the same.
+
+        After a partition, the coordinator our view names may not be the one a
+        majority backed: we take a later version from a coordinator we backed at
+        ours (it decided on our backing), or from a member of it when a majority
+        of Ẽ already reports that version (it took us out, say).
+        """
+        if not isinstance(sender, int) or m.version <= self.version or sender not in m.members:
+            return False
+        if self._backs_version == self.version and sender in self.backed_here:
+            return True
+        return self.moved_on(m.version, now)
 
     def _loopback(self, actions: list[Action], now: float) -> list[Action]:
         """Our own round messages concern us too; then only what may go out goes out."""
@@ -283,6 +301,11 @@ class Inbox(Participant):
             if self.st.motion is Motion.LINK_LOST and not auto:
                 return self.event(now, "resume_refused", "the autopilot link is lost", "warning")
             return []
+        if ahead := self.ahead():  # we missed a decision: a plan of ours would split the swarm
+            if auto:
+                return []
+            why = f"UAV(s) {ahead} fly a later topology version; waiting for its decision"
+            return self.event(now, "resume_refused", why, "warning")
         here = {u: (s.x, s.y) for u, s in self.states.items() if u in self.topo}
         here[self.me] = self.position
         in_force = [e for e in self.topology_at(now).edges if set(e) <= set(here)]

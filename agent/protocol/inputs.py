@@ -242,6 +242,7 @@ class Inputs(Inbox):
     ) -> State:
         """This UAV's state message; the flight layer adds mode, armed, battery, altitude, speed
         and the clock's offset from the autopilot's GPS time."""
+        self.back(now)
         dest = self.committed.dests.get(self.me, self._join_aim or self.leg.dest)
         cov = coverage({self.me: self.position}, self.target_points(), self.cfg.r_s)[self.me]
         msg = State(
@@ -258,6 +259,7 @@ class Inputs(Inbox):
             link_ok=self.link_ok,
             clock_offset_s=clock_offset_s,
             coordinator=self.is_coordinator,
+            backs=self.backs,
             mode=mode,
             armed=armed,
             battery=battery,

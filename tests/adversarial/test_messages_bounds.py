@@ -48,6 +48,8 @@ def good() -> list[Message]:
         State(uav=2, t=T, phase="ready", clock_offset_s=-1.7e9),  # a clock never set: 1970
         State(uav=3, t=T, phase="hold", halt_t=T - 3600.0),  # holding on its halt for an hour
         State(uav=3, t=T, phase="hold", halt_t=T + 0.4),  # its report a little older than it
+        State(uav=4, t=T, phase="hold", backs=0),  # backs UAV 0's recovery
+        State(uav=0, t=T, phase="hold", backs=0),  # a coordinator backs itself
         TargetSubmit(x=100.0, y=100.0),
         TargetSubmit(lat=47.4, lon=8.5),
         SubmitReply(accepted=True, target_id=3, seq=1),
@@ -119,6 +121,9 @@ BAD: list[tuple[Message, str]] = [
     (State(uav=1, t=T, phase="ready", clock_offset_s=1e300), "State.clock_offset_s"),
     (State(uav=1, t=T, phase="hold", halt_t=T + 3600.0), "State.halt_t"),  # a halt to come
     (State(uav=1, t=T, phase="hold", halt_t=-1e300), "State.halt_t"),
+    (State(uav=1, t=T, phase="hold", backs=77), "State.backs: unknown UAV 77"),
+    (State(uav=1, t=T, phase="hold", backs=-2), "State.backs: unknown UAV -2"),
+    (State(uav=1, t=T, phase="hold", backs=2**62), "State.backs: unknown UAV"),
     (TargetSubmit(x=1.0, y=2.0, target_id=-7), "TargetSubmit.target_id"),
     (TargetSubmit(x=1.0, y=2.0, source="s" * 100), "TargetSubmit.source"),
     (TargetStatus(target_id=3, status="accepted", t=T, x=650.0, y=0.0), "outside the area"),
@@ -226,6 +231,7 @@ def test_the_issue_rows_refused_on_receipt() -> None:
         decode(b'{"type":"submit","lat":0,"lon":-181}')
     for payload, why in [
         (b'{"type":"state","uav":4,"t":1,"phase":"ready","x":1.7e308,"y":1.7e308}', "State.x"),
+        (b'{"type":"state","uav":4,"t":1,"phase":"hold","backs":9}', "State.backs"),
         (
             b'{"type":"decision","r":3,"outcome":"committed","target_id":1,'
             b'"dests":[[0,1e308,0],[1,1e308,1e308]]}',
@@ -238,6 +244,13 @@ def test_the_issue_rows_refused_on_receipt() -> None:
     ]:
         with pytest.raises(RemoteProtocolError, match=why.replace("[", r"\[").replace(".", r"\.")):
             B.check(decode(payload))
+
+
+def test_a_backing_that_is_no_uav_id_is_refused_by_the_schema() -> None:
+    """``State.backs`` is an integer on the wire: a text, a float or null is malformed."""
+    for v in (b'"0"', b"0.5", b"null", b"true"):
+        with pytest.raises(RemoteProtocolError):
+            decode(b'{"type":"state","uav":4,"t":1,"phase":"hold","backs":' + v + b"}")
 
 
 def test_building_an_unsendable_message_is_a_local_error() -> None:
