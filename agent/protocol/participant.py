@@ -129,8 +129,8 @@ class Participant(Coordinator):
 
     def on_decision(self, m: Decision, now: float) -> list[Action]:
         """A decision: checked, then applied (and flown, unless held)."""
-        if m.r <= self.committed.r:
-            return []
+        if m.r <= self.committed.r and m.version <= self.version:
+            return []  # (a later topology wins even at a round number we used: a healed split)
         if m.version < self.version:
             raise RemoteProtocolError(
                 f"decision {m.r} is for topology version {m.version}; ours is {self.version}"

@@ -203,3 +203,28 @@ def test_a_backing_is_kept_while_its_coordinator_may_have_used_it_then_released(
     assert h.recoveries(1) == [(1, (1, 2))]
     waited = h.now - t_lost
     assert waited >= tm.leave_timeout_s + 2 * tm.neighbor_timeout_s, waited
+
+
+def test_a_uav_that_resumed_under_the_old_version_still_takes_the_majoritys_removal() -> None:
+    """UAV 0 hears everyone again and resumes at version 0 while 1, backed by 2, removes it.
+
+    Both decisions may carry the same round number; the later topology version
+    wins all the same (measured live: a router heal left UAV 0 at version 0 for
+    good, its own resume's round number above the removal's).
+    """
+    h = three()
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        h.link(a, b, up=False)
+    h.wait(2.5)  # past fault_clear_s: a UAV that hears everyone again resumes at once
+    h.link(1, 2, up=True)
+    h.hear(0, 1)  # one way: 0 hears 1, 1 does not hear 0
+    h.hear(0, 2)
+    h.run_until(lambda: bool(h.recoveries(1)), 3.0)
+    assert h.recoveries(1) == [(1, (1, 2))]
+    mine = [d for src, d in h.decided if src == 0 and d.version == 0 and d.r > 0]
+    assert mine, "UAV 0 resumed (its own decision at version 0) before it heard the removal"
+    h.hear(2, 0)
+    h.hear(1, 0)
+    h.run_until(lambda: 0 in h.departed, 10)
+    assert h.protos[0].snapshot().membership.value == "left"
+    assert {h.protos[u].version for u in (1, 2)} == {1}
