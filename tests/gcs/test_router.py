@@ -6,9 +6,10 @@ protocol and bus), and a ground-station session, all on loopback. Liveliness
 tokens now reach an agent through the router, not over a link to each peer:
 an agent killed behind it must still be seen lost by its neighbours (the
 ``neighbour_lost`` alarm, the hold); the router killed, every agent loses
-every other at once and must hold without deciding anything. (A router
-restarted under the swarm is not tested as healing: its heal can split the
-swarm, ``docs/protocol.md``, "Routers".)
+every other at once and must hold without deciding anything; restarted on
+the same port, the clients redial it one at a time and the heal must end in
+one swarm (before the backing rule it could split it, ``docs/protocol.md``,
+"Routers"; ``benchmarks/router_restart.py`` counts more trials).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import pytest
 from agent.config import SwarmConfig, load
 from agent.messages import Alarm
 from agent.protocol import Phase
+from agent.protocol.states import Membership
 from experiments.scenario import generate
 from experiments.swarmfiles import write_swarm_files
 from gcs.local import free_port_base, wait_listening
@@ -181,3 +183,53 @@ def test_the_routers_death_loses_every_neighbour_and_the_swarm_holds(tmp_path: P
             assert not a.proto.quorum(), f"UAV {u} thinks it speaks for the swarm"
             assert (a.proto.committed.r, a.proto.version) == before[u], f"UAV {u} decided alone"
             assert set(a.proto.gone) == set(ids) - {u}
+
+
+def _one_swarm(agents: dict[int, _Agent]) -> bool:
+    """The members agree on the topology, hear each other, miss nobody; the rest have left."""
+    members = [a for a in agents.values() if a.proto.st.membership is Membership.MEMBER]
+    views = {(a.proto.version, a.proto.topo.ids) for a in members}
+    if len(views) != 1:
+        return False
+    ids = next(iter(views))[1]
+    if {a.me for a in members} != set(ids) or any(a.proto.gone for a in members):
+        return False
+    return all(a.proto.st.membership is Membership.LEFT for u, a in agents.items() if u not in ids)
+
+
+@pytest.mark.timeout(150)
+def test_a_router_restarted_under_the_swarm_heals_into_one_swarm(tmp_path: Path) -> None:
+    """SIGKILLed and started again on its port, twice: each heal ends in one swarm.
+
+    Every agent loses every other, holds, and the clients come back one at a
+    time; the swarm either takes everyone back or, if a majority backed a
+    recovery first, removes one UAV, which hears it and leaves. Never two
+    topologies under one version (``tests/agent/test_recovery_backing.py``
+    replays the order that split it, deterministically).
+    """
+    for trial in range(2):
+        run = tmp_path / f"trial{trial}"
+        run.mkdir()
+        _restart_under_the_swarm(run, trial)
+
+
+def _restart_under_the_swarm(run: Path, trial: int) -> None:
+    """One trial: the swarm assembled and ready, the router killed and started again."""
+    swarm, port, cfg = _swarm(run)
+    ids = [u.id for u in cfg.uavs]
+    with _router(swarm, port, run / "router.log") as router, _agents(cfg, ids) as agents:
+        wait_until(lambda: _assembled(agents, K), 60, what="the swarm assembled")
+        coord = agents[min(ids)]
+        wait_until(lambda: coord.proto.ready(time.time()), 30, what="the coordinator ready")
+        _kill(router)
+        wait_until(
+            lambda: all(a.proto.alive <= {a.me} for a in agents.values()),
+            10,
+            what="every peer lost at every agent",
+        )
+        time.sleep(2.0)  # the router is down ~3 s in all, as in the measured split
+        with _router(swarm, port, run / "router2.log"):
+            wait_until(lambda: _one_swarm(agents), 40, what=f"trial {trial}: one swarm")
+            time.sleep(2.0)  # a conflicting decision, had one been made, shows by now
+            ends = {u: (a.proto.version, a.proto.topo.ids) for u, a in agents.items()}
+            assert _one_swarm(agents), f"trial {trial}: {ends}"
