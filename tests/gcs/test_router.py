@@ -199,7 +199,7 @@ def _one_swarm(agents: dict[int, _Agent]) -> bool:
 
 @pytest.mark.timeout(150)
 def test_a_router_restarted_under_the_swarm_heals_into_one_swarm(tmp_path: Path) -> None:
-    """SIGKILLed and started again on its port, twice: each heal ends in one swarm.
+    """SIGKILLed and started again on its port, four times: each heal ends in one swarm.
 
     Every agent loses every other, holds, and the clients come back one at a
     time; the swarm either takes everyone back or, if a majority backed a
@@ -207,7 +207,7 @@ def test_a_router_restarted_under_the_swarm_heals_into_one_swarm(tmp_path: Path)
     topologies under one version (``tests/agent/test_recovery_backing.py``
     replays the order that split it, deterministically).
     """
-    for trial in range(2):
+    for trial in range(4):
         run = tmp_path / f"trial{trial}"
         run.mkdir()
         _restart_under_the_swarm(run, trial)
