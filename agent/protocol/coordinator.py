@@ -80,7 +80,7 @@ class Coordinator(Rounds):
 
         Topology changes come first, each decided with the swarm at rest:
         recovery from a lost or leaving UAV (only with a majority backing us,
-        :meth:`~.view.SwarmView.backed`), the move after a reconfiguration's
+        :meth:`~.backing.Backing.backed`), the move after a reconfiguration's
         switch, a requested reconfiguration, then arrivals; targets after them.
         """
         self.back(now)

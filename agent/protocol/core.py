@@ -14,7 +14,8 @@ the decision, a decision carries the whole resulting state, and every UAV
 checks it before flying it (:func:`.decisions.problem`).
 
 The parts live in their own modules over one shared view
-(:class:`.view.SwarmView`): :mod:`.topology` (§5), :mod:`.coordinator` (its
+(:class:`.view.SwarmView`): :mod:`.backing` (who may decide a recovery),
+:mod:`.topology` (§5), :mod:`.coordinator` (its
 rounds' ends in :mod:`.rounds`),
 :mod:`.participant`, :mod:`.inbox` (messages and commands) and
 :mod:`.inputs` (the flight layer's reports). The agent's state is the two

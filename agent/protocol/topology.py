@@ -17,9 +17,10 @@ from typing import Literal
 from agent.errors import RemoteProtocolError
 from agent.messages import Decision, JoinRequest, Leaving, Reconfigure
 from agent.protocol.actions import Action, Depart, Fly, Hold, Leg, Publish
+from agent.protocol.backing import Backing
 from agent.protocol.decisions import build, legs_problem, problem
 from agent.protocol.states import HoldCause, Input, Membership, Motion
-from agent.protocol.view import SwarmView, xy
+from agent.protocol.view import xy
 from planner import (
     PlannerError,
     Point,
@@ -49,7 +50,7 @@ LEAVE_REASONS: dict[str, LeaveReason] = {
 """Why a UAV may leave, as the wire spells it; the last four: the vehicle was taken over."""
 
 
-class TopologyChanges(SwarmView):
+class TopologyChanges(Backing):
     """Leaving, joining, recovering and reconfiguring, over the shared view."""
 
     # -- the coordinator's changes ----------------------------------------------------

@@ -217,13 +217,6 @@ class SwarmView:
         self._change_refused_at = -math.inf
         self._requests_seen: set[int] = set()
         self.alive: set[int] = {me}
-        self.backs = -1
-        """Whom this UAV backs for the recovery from ``version`` (-1: nobody; :meth:`back`)."""
-        self._backs_version = 0
-        self._backing_idle_since: float | None = None
-        self._unbacked_until = -math.inf  # a backing released: no other until then
-        self.backed_here: set[int] = set()
-        """Every coordinator this UAV backed at ``_backs_version``: any may have decided on it."""
         self.states: dict[int, State] = {}
         self.heard: dict[int, float] = {}  # when each peer's state last arrived (our clock)
         still = Profile(0.0, 0.0, config.v_max, config.a_max)
@@ -328,98 +321,6 @@ class SwarmView:
         out for sure and counts on neither side.
         """
         return sum(1 for _ in self._live_members()) > sum(1 for u in self.lost if u in self.topo)
-
-    def voters(self) -> int:
-        """Members of Ẽ whose backing counts: all but those that announced their leave."""
-        return sum(1 for u in self.topo.ids if u not in self.gone or u in self.lost)
-
-    def back(self, now: float) -> None:
-        """Bring ``backs`` up to date: set once per topology version, kept, released late.
-
-        Set to the coordinator our view names when a recovery is first needed
-        here (a member gone at our version) and we hear a quorum; alone in a
-        partition we back nobody (a backing given there would be kept, and no
-        coordinator could ever gather a majority). Kept until a decision
-        changes our version: a UAV backs one coordinator per version, so two
-        coordinators can never both hold a majority's backing. Released only
-        after ``leave_timeout_s`` in which no recovery by the UAV backed is
-        pending in our view (nothing gone, or another coordinator named: the
-        one backed is unheard, or a lower id is heard again); then nobody is
-        backed for twice ``neighbor_timeout_s``, so that the coordinator
-        released can no longer count a fresh state of ours backing it when we
-        back another. A decision it made on our backing is accepted meanwhile
-        and after (:attr:`backed_here`); what stays open is the decision of a
-        coordinator we lost for that long just after it decided
-        (``docs/interpretations.md``, "One backing per version").
-        """
-        if self._backs_version != self.version:
-            self.backs, self._backs_version, self._backing_idle_since = -1, self.version, None
-            self._unbacked_until = -math.inf
-            self.backed_here.clear()
-        if self.backs >= 0:
-            if self.gone and self.coordinator == self.backs:
-                self._backing_idle_since = None
-            elif self._backing_idle_since is None:
-                self._backing_idle_since = now
-            elif now - self._backing_idle_since > self.cfg.timing.leave_timeout_s:
-                self.backs, self._backing_idle_since = -1, None
-                self._unbacked_until = now + 2 * self.cfg.timing.neighbor_timeout_s
-        if (
-            self.backs < 0
-            and now >= self._unbacked_until
-            and self.gone
-            and self.st.membership is Membership.MEMBER
-            and self.me not in self.gone
-            and self.quorum()
-        ):
-            self.backs = self.coordinator
-            self.backed_here.add(self.backs)
-
-    def backed(self, now: float) -> bool:
-        """True while we back ourselves and, with the members whose fresh state backs us, are
-        more than half of :meth:`voters`: a recovery needs a majority's explicit backing.
-
-        A fresh state is one heard within ``neighbor_timeout_s``, at our topology
-        version. This implies :meth:`quorum`: a partition's minority decides nothing.
-        """
-        if self.backs != self.me:
-            return False
-        fresh = self.cfg.timing.neighbor_timeout_s
-        n = 1
-        for u in self.topo.ids:
-            st = self.states.get(u)
-            if u == self.me or u in self.gone or st is None:
-                continue
-            heard = self.heard.get(u, -math.inf)
-            if st.backs == self.me and st.version == self.version and now - heard <= fresh:
-                n += 1
-        return 2 * n > self.voters()
-
-    def ahead(self) -> list[int]:
-        """Members whose latest state reports a later topology version than ours.
-
-        We missed a decision (a partition's other side recovered, maybe without
-        us): until it reaches us we resume nothing, or we would decide under a
-        topology the swarm has left.
-        """
-        v = self.version
-        return [u for u, st in self.states.items() if st.version > v and u in self.topo]
-
-    def moved_on(self, version: int, now: float) -> bool:
-        """True if more than half of :meth:`voters` report, fresh, topology ``version`` or later.
-
-        A decision we missed, taken by a coordinator that is not ours (one that
-        removed us, say): the majority flies it, so we take it too.
-        """
-        fresh = self.cfg.timing.neighbor_timeout_s
-        n = 0
-        for u in self.topo.ids:
-            st = self.states.get(u)
-            if u == self.me or st is None or st.version < version:
-                continue
-            if now - self.heard.get(u, -math.inf) <= fresh:
-                n += 1
-        return 2 * n > self.voters()
 
     @property
     def is_coordinator(self) -> bool:
