@@ -12,8 +12,10 @@ backing per version").
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 from agent.config import SwarmConfig
+from agent.messages import State
 from agent.protocol.states import Membership
 from agent.protocol.view import SwarmView
 
@@ -88,15 +90,11 @@ class Backing(SwarmView):
         """
         if self.backs != self.me:
             return False
-        fresh = self.cfg.timing.neighbor_timeout_s
-        n = 1
-        for u in self.topo.ids:
-            st = self.states.get(u)
-            if u == self.me or u in self.gone or st is None:
-                continue
-            heard = self.heard.get(u, -math.inf)
-            if st.backs == self.me and st.version == self.version and now - heard <= fresh:
-                n += 1
+        n = 1 + sum(
+            1
+            for u, st in self._fresh(now)
+            if u not in self.gone and st.backs == self.me and st.version == self.version
+        )
         return 2 * n > self.voters()
 
     def ahead(self) -> list[int]:
@@ -115,12 +113,13 @@ class Backing(SwarmView):
         A decision we missed, taken by a coordinator that is not ours (one that
         removed us, say): the majority flies it, so we take it too.
         """
+        n = sum(1 for _, st in self._fresh(now) if st.version >= version)
+        return 2 * n > self.voters()
+
+    def _fresh(self, now: float) -> Iterator[tuple[int, State]]:
+        """The other members of Ẽ and their latest states, heard within ``neighbor_timeout_s``."""
         fresh = self.cfg.timing.neighbor_timeout_s
-        n = 0
         for u in self.topo.ids:
             st = self.states.get(u)
-            if u == self.me or st is None or st.version < version:
-                continue
-            if now - self.heard.get(u, -math.inf) <= fresh:
-                n += 1
-        return 2 * n > self.voters()
+            if u != self.me and st is not None and now - self.heard.get(u, -math.inf) <= fresh:
+                yield u, st
