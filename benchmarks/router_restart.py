@@ -21,13 +21,8 @@ a summary.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import os
-import signal
 import socket
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -37,12 +32,12 @@ from typing import Any
 from agent.config import SwarmConfig, load
 from agent.messages import Decision
 from agent.protocol import Publish
-from agent.protocol.states import Membership
 from experiments.scenario import generate
 from experiments.swarmfiles import write_swarm_files
-from gcs.local import free_port_base, wait_listening
+from gcs.local import free_port_base
 from tests.agent.zenoh_swarm import _Agent
 from tests.conditions import wait_until
+from tests.gcs.router_swarm import kill, one_swarm, start_router, stop_agents
 
 
 class _Recording(_Agent):
@@ -65,38 +60,6 @@ class _Recording(_Agent):
         super()._execute(actions)
 
 
-def _router(swarm: Path, port: int, log: Path) -> subprocess.Popen[bytes]:
-    with log.open("ab") as out:
-        p = subprocess.Popen(
-            [sys.executable, "-m", "tpmp", "router", "--swarm", str(swarm)],
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    wait_listening(port, p)
-    return p
-
-
-def _kill(p: subprocess.Popen[bytes]) -> None:
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(p.pid, signal.SIGKILL)
-    p.wait(timeout=10)
-
-
-def _settled(agents: dict[int, _Recording]) -> bool:
-    """Members agree on version and members, hear each other, nothing gone; the rest left."""
-    members = [a for a in agents.values() if a.proto.st.membership is Membership.MEMBER]
-    if not members:
-        return False
-    views = {(a.proto.version, a.proto.topo.ids) for a in members}
-    if len(views) != 1:
-        return False
-    (_, ids) = next(iter(views))
-    if {a.me for a in members} != set(ids) or any(a.proto.gone for a in members):
-        return False
-    return all(a.proto.st.membership is Membership.LEFT for u, a in agents.items() if u not in ids)
-
-
 def trial(k: int, seed: int, gap_s: float, settle_s: float, tmp: Path) -> dict[str, Any]:
     """One router restart; what happened, as a dict."""
     port = free_port_base(1, socket.SOCK_STREAM)
@@ -109,7 +72,7 @@ def trial(k: int, seed: int, gap_s: float, settle_s: float, tmp: Path) -> dict[s
     )
     cfg = load(files.swarm)
     log: list[tuple[int, int, tuple[int, ...]]] = []
-    router = _router(files.swarm, port, tmp / "router.log")
+    router = start_router(files.swarm, port, tmp / "router.log")
     agents = {u.id: _Recording(cfg, u.id, log) for u in cfg.uavs}
     out: dict[str, Any] = {}
     try:
@@ -124,17 +87,17 @@ def trial(k: int, seed: int, gap_s: float, settle_s: float, tmp: Path) -> dict[s
         coord = agents[min(ids)]
         wait_until(lambda: coord.proto.ready(time.time()), 30, what="the coordinator ready")
         killed = time.time()
-        _kill(router)
+        kill(router)
         wait_until(
             lambda: all(a.proto.alive <= {a.me} for a in agents.values()), 15, what="peers lost"
         )
         time.sleep(max(0.0, killed + gap_s - time.time()))
-        router = _router(files.swarm, port, tmp / "router.log")
+        router = start_router(files.swarm, port, tmp / "router.log")
         healed = time.time()
         end = healed + settle_s
-        while time.time() < end and not _settled(agents):
+        while time.time() < end and not one_swarm(agents):
             time.sleep(0.1)
-        settled = _settled(agents)
+        settled = one_swarm(agents)
         if settled:
             time.sleep(2.0)  # anything decided late still shows
         by_version: dict[int, set[tuple[int, ...]]] = {}
@@ -142,7 +105,7 @@ def trial(k: int, seed: int, gap_s: float, settle_s: float, tmp: Path) -> dict[s
             by_version.setdefault(v, set()).add(members)
         split = any(len(m) > 1 for m in by_version.values())
         out |= {
-            "outcome": "split" if split else ("consistent" if _settled(agents) else "unsettled"),
+            "outcome": "split" if split else ("consistent" if one_swarm(agents) else "unsettled"),
             "settle_s": round(time.time() - healed, 1) if settled else None,
             "decided": [list(r) for r in log],
             "end": {
@@ -151,13 +114,9 @@ def trial(k: int, seed: int, gap_s: float, settle_s: float, tmp: Path) -> dict[s
             },
         }
     finally:
-        for a in agents.values():
-            a.halt.set()
-        for a in agents.values():
-            a.join(timeout=2)
-            a.bus.close()
+        stop_agents(agents.values())
         if router.poll() is None:
-            _kill(router)
+            kill(router)
     return out
 
 

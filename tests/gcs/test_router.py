@@ -15,11 +15,8 @@ one swarm (before the backing rule it could split it, ``docs/protocol.md``,
 from __future__ import annotations
 
 import contextlib
-import os
-import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,41 +26,27 @@ import pytest
 from agent.config import SwarmConfig, load
 from agent.messages import Alarm
 from agent.protocol import Phase
-from agent.protocol.states import Membership
 from experiments.scenario import generate
 from experiments.swarmfiles import write_swarm_files
-from gcs.local import free_port_base, wait_listening
+from gcs.local import free_port_base
 from gcs.session import Session, SwarmInfo
 from tests.agent.zenoh_swarm import _Agent
 from tests.conditions import wait_until
+from tests.gcs.router_swarm import kill, one_swarm, spawn, start_router, stop_agents
 
 pytestmark = [pytest.mark.live, pytest.mark.timeout(180)]
 
 K = 3
 
 
-def _spawn(*args: str, log: Path) -> subprocess.Popen[bytes]:
-    with log.open("wb") as out:
-        return subprocess.Popen(
-            [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT, start_new_session=True
-        )
-
-
-def _kill(p: subprocess.Popen[bytes]) -> None:
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(p.pid, signal.SIGKILL)
-    p.wait(timeout=10)
-
-
 @contextlib.contextmanager
 def _router(swarm: Path, port: int, log: Path) -> Iterator[subprocess.Popen[bytes]]:
-    p = _spawn("-m", "tpmp", "router", "--swarm", str(swarm), log=log)
+    p = start_router(swarm, port, log)
     try:
-        wait_listening(port, p)
         yield p
     finally:
         if p.poll() is None:
-            _kill(p)
+            kill(p)
 
 
 def _swarm(tmp_path: Path) -> tuple[Path, int, SwarmConfig]:
@@ -89,11 +72,7 @@ def _agents(cfg: SwarmConfig, ids: list[int]) -> Iterator[dict[int, _Agent]]:
     try:
         yield agents
     finally:
-        for a in agents.values():
-            a.halt.set()
-        for a in agents.values():
-            a.join(timeout=2)
-            a.bus.close()
+        stop_agents(agents.values())
 
 
 def _assembled(agents: dict[int, _Agent], k: int) -> bool:
@@ -109,7 +88,7 @@ def test_an_agent_killed_behind_the_router_is_lost_to_its_neighbours(tmp_path: P
     victim = max(u.id for u in cfg.uavs)
     neighbours = {a for e in cfg.edges for a in e if victim in e} - {victim}
     with _router(swarm, port, tmp_path / "router.log"):
-        proc = _spawn(
+        proc = spawn(
             "-m",
             "tests.agent.zenoh_swarm",
             "--config",
@@ -131,7 +110,7 @@ def test_an_agent_killed_behind_the_router_is_lost_to_its_neighbours(tmp_path: P
                 assert all(a.refused == [] for a in agents.values())
                 gcs.drain()
                 killed = time.time()
-                _kill(proc)
+                kill(proc)
                 wait_until(
                     lambda: all(victim not in agents[n].proto.alive for n in neighbours),
                     10,
@@ -155,7 +134,7 @@ def test_an_agent_killed_behind_the_router_is_lost_to_its_neighbours(tmp_path: P
                 )
         finally:
             if proc.poll() is None:
-                _kill(proc)
+                kill(proc)
 
 
 def test_the_routers_death_loses_every_neighbour_and_the_swarm_holds(tmp_path: Path) -> None:
@@ -166,7 +145,7 @@ def test_the_routers_death_loses_every_neighbour_and_the_swarm_holds(tmp_path: P
         coord = agents[min(ids)]
         wait_until(lambda: coord.proto.ready(time.time()), 30, what="the coordinator ready")
         before = {u: (a.proto.committed.r, a.proto.version) for u, a in agents.items()}
-        _kill(router)
+        kill(router)
         wait_until(
             lambda: all(a.proto.alive <= {a.me} for a in agents.values()),
             10,
@@ -185,20 +164,8 @@ def test_the_routers_death_loses_every_neighbour_and_the_swarm_holds(tmp_path: P
             assert set(a.proto.gone) == set(ids) - {u}
 
 
-def _one_swarm(agents: dict[int, _Agent]) -> bool:
-    """The members agree on the topology, hear each other, miss nobody; the rest have left."""
-    members = [a for a in agents.values() if a.proto.st.membership is Membership.MEMBER]
-    views = {(a.proto.version, a.proto.topo.ids) for a in members}
-    if len(views) != 1:
-        return False
-    ids = next(iter(views))[1]
-    if {a.me for a in members} != set(ids) or any(a.proto.gone for a in members):
-        return False
-    return all(a.proto.st.membership is Membership.LEFT for u, a in agents.items() if u not in ids)
-
-
 @pytest.mark.timeout(150)
-def test_a_router_restarted_under_the_swarm_heals_into_one_swarm(tmp_path: Path) -> None:
+def test_a_router_restarted_under_the_swarm_heals_intoone_swarm(tmp_path: Path) -> None:
     """SIGKILLed and started again on its port, four times: each heal ends in one swarm.
 
     Every agent loses every other, holds, and the clients come back one at a
@@ -221,7 +188,7 @@ def _restart_under_the_swarm(run: Path, trial: int) -> None:
         wait_until(lambda: _assembled(agents, K), 60, what="the swarm assembled")
         coord = agents[min(ids)]
         wait_until(lambda: coord.proto.ready(time.time()), 30, what="the coordinator ready")
-        _kill(router)
+        kill(router)
         wait_until(
             lambda: all(a.proto.alive <= {a.me} for a in agents.values()),
             10,
@@ -229,7 +196,7 @@ def _restart_under_the_swarm(run: Path, trial: int) -> None:
         )
         time.sleep(2.0)  # the router is down ~3 s in all, as in the measured split
         with _router(swarm, port, run / "router2.log"):
-            wait_until(lambda: _one_swarm(agents), 40, what=f"trial {trial}: one swarm")
+            wait_until(lambda: one_swarm(agents), 40, what=f"trial {trial}: one swarm")
             time.sleep(2.0)  # a conflicting decision, had one been made, shows by now
             ends = {u: (a.proto.version, a.proto.topo.ids) for u, a in agents.items()}
-            assert _one_swarm(agents), f"trial {trial}: {ends}"
+            assert one_swarm(agents), f"trial {trial}: {ends}"
