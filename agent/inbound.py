@@ -7,6 +7,12 @@ believed; with ``udpin`` the link locks to the address of the autopilot's
 first heartbeat and counts (``foreign``) and ignores any other sender. A
 heartbeat after a silence, or time since boot going backwards (a reboot),
 starts the telemetry requests over.
+
+Over UDP a datagram holds whole frames, so a frame of a message the agent never
+reads (PX4 streams ATTITUDE, LOCAL_POSITION_NED and more to an onboard link) is
+counted (``skipped``) and not decoded: an idle hovering agent's largest Python cost
+was pymavlink decoding them. Streams (TCP, serial) and a link that keeps a tlog
+decode every frame: a stream's false frame start is found only by its CRC.
 """
 
 from __future__ import annotations
@@ -26,10 +32,17 @@ from agent.autopilots import Autopilot, flavour_for
 from agent.streams import StreamKeeper, streams_for
 from agent.telemetry import Telemetry, update
 from agent.tlog import Tlog
-from agent.transports import Address, Framer, Transport, UdpInTransport
+from agent.transports import Address, Framer, Transport, UdpInTransport, UdpOutTransport
 from agent.urls import Url
 
-__all__ = ["HEARTBEAT_TIMEOUT_S", "ONBOARD_COMPUTER", "REBOOT_BACKSTEP_MS", "Codec", "Inbound"]
+__all__ = [
+    "HEARTBEAT_TIMEOUT_S",
+    "ONBOARD_COMPUTER",
+    "READ",
+    "REBOOT_BACKSTEP_MS",
+    "Codec",
+    "Inbound",
+]
 
 log = logging.getLogger("tpmp.mavlink")
 
@@ -64,6 +77,18 @@ class Codec(mav.MAVLink):  # type: ignore[misc]
             else:
                 self.signing.stream_timestamps[stream] = before
         return ok
+
+
+READ = frozenset(
+    getattr(mav, f"MAVLINK_MSG_ID_{name}")
+    for name in (
+        "HEARTBEAT", "GLOBAL_POSITION_INT", "SYS_STATUS", "GPS_RAW_INT", "EKF_STATUS_REPORT",
+        "ESTIMATOR_STATUS", "SYSTEM_TIME", "COMMAND_ACK", "PARAM_VALUE", "STATUSTEXT",
+    )
+)  # fmt: skip
+"""The messages the link always decodes: those it folds into its telemetry or answers to
+(plus the streams it asks for, and what a :meth:`Inbound.messages` block waits for)."""
+_IDS = {cls.msgname: msg_id for msg_id, cls in mav.mavlink_map.items()}
 
 
 def _header(frame: bytes) -> tuple[int, int, int, bool]:
@@ -102,6 +127,7 @@ class Inbound:
     _listeners: list[Callable[[Any, float], None]]
     _cond: threading.Condition
     _framers: dict[Address | None, Framer]
+    _waited: Counter[int]
     _last_provision: float
     _stop: threading.Event
     send: Callable[[Any], None]
@@ -133,8 +159,12 @@ class Inbound:
         if udpin is not None:
             framer = Framer()  # a datagram holds whole frames
         frames = framer.feed(data)
+        skip = self.tlog is None and isinstance(self.transport, (UdpInTransport, UdpOutTransport))
         while frames:
             frame = frames.pop(0)
+            if skip and not self._reads(_header(frame)[2]):
+                self.stats["skipped"] += 1
+                continue
             try:
                 msg = self.mav.decode(bytearray(frame))
             except mav.MAVError as e:
@@ -147,6 +177,15 @@ class Inbound:
             if isinstance(msg, mav.MAVLink_unknown):
                 continue
             self._on_message(msg, frame, addr, udpin)
+
+    def _reads(self, msg_id: int) -> bool:
+        """Whether a message of this id is decoded: read always, streamed, or waited for."""
+        streams = self.streams
+        return (
+            msg_id in READ
+            or (streams is not None and msg_id in streams.ids)
+            or self._waited[msg_id] > 0
+        )
 
     def _refused_signature(
         self, frame: bytes, addr: Address | None, udpin: UdpInTransport | None
@@ -262,13 +301,16 @@ class Inbound:
     def messages(self, *kinds: str) -> Iterator[queue.Queue[Any]]:
         """A queue of the autopilot's messages of these types, filled while the block runs."""
         inbox: queue.Queue[Any] = queue.Queue()
+        ids = [_IDS[k] for k in kinds]
 
         def on(msg: Any, now: float) -> None:
             if msg.get_type() in kinds:
                 inbox.put(msg)
 
+        self._waited.update(ids)
         self._listeners.append(on)
         try:
             yield inbox
         finally:
             self._listeners.remove(on)
+            self._waited.subtract(ids)

@@ -128,6 +128,8 @@ class MavlinkLink(Inbound, Microservices):
         self._cond = threading.Condition()
         self._tx = threading.Lock()
         self._framers: dict[Address | None, Framer] = {}
+        self._waited: Counter[int] = Counter()
+        """Message ids a :meth:`messages` block waits for (decoded while it runs)."""
         self._last_provision = -1e9
         self._stop = threading.Event()
         self._threads = [

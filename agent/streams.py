@@ -100,6 +100,8 @@ class StreamKeeper:
     def __init__(self, streams: tuple[Stream, ...]) -> None:
         self.streams = streams
         self._by_id = {s.msg_id: s for s in streams}
+        self.ids = frozenset(self._by_id)
+        """The ids of the messages asked for."""
         self._seen: dict[int, float] = {}
         self._tries: dict[int, int] = {}
         self._next: float | None = None

@@ -64,22 +64,32 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def _receivers(key: str, up: int) -> int:
-    """How many agents receive a put on ``key`` when ``up`` agents are up."""
+def _receivers(key: str, up: int, followers: dict[int, int]) -> int:
+    """How many agents receive a put on ``key`` when ``up`` agents are up: the subscriptions
+    of docs/protocol.md ("State traffic"): a full-rate state its followers (the UAV's
+    Ẽ-neighbours and the coordinator, UAV 0), a summary and the swarm-wide keys everyone."""
     if key.endswith("/routes"):
         return 0
     if key.endswith("/inbox"):
         return 1
+    parts = key.split("/")
+    if key.endswith("/state") and len(parts) >= 4 and parts[-3] == "uav" and parts[-2].isdigit():
+        return min(followers.get(int(parts[-2]), up - 1), up - 1)
     return max(0, up - 1)
 
 
-def bench(k: int, per_process: int, window_s: float, seed: int) -> dict[str, Any]:
+def bench(k: int, per_process: int, window_s: float, seed: int, router: bool) -> dict[str, Any]:
     """Measure one swarm size in one set-up."""
     pp = per_process or agents_per_process(k)
     work = Path(tempfile.gettempdir()) / f"tpmp-scale-bench-{k}-{pp}"
     sc = generate(k, 0, seed)
-    out: dict[str, Any] = {"K": k, "per_process": pp}
-    swarm = LocalSwarm(sc, work, v_max=12.0, a_max=2.0, per_process=pp, name=f"sb{k}x{pp}")
+    degree = {u: sum(1 for e in sc.edges if u in e) for u in range(k)}
+    followers = {u: d + (0 if u == 0 or (0, u) in sc.edges or (u, 0) in sc.edges else 1)
+                 for u, d in degree.items()}  # fmt: skip
+    out: dict[str, Any] = {"K": k, "per_process": pp, "router": router}
+    swarm = LocalSwarm(
+        sc, work, v_max=12.0, a_max=2.0, per_process=pp, name=f"sb{k}x{pp}", router=router
+    )
     started = time.time()
     with swarm, Session(swarm.info, connect_timeout_s=60) as s:
         ready: set[int] = set()
@@ -96,10 +106,13 @@ def bench(k: int, per_process: int, window_s: float, seed: int) -> dict[str, Any
         out["startup_s"] = time.time() - started
         time.sleep(2.0)
         procs = swarm.processes()
-        sitl = swarm.procs[0]
+        sitl = swarm.mock
+        assert sitl is not None
         pids = [p.pid for p in procs if p.poll() is None]
         s.drain()
         cpu0 = [_cpu_s(p) for p in pids]
+        hub = swarm.router.pid if swarm.router is not None else None
+        hub0 = _cpu_s(hub) if hub is not None else 0.0
         sitl0, t0 = _cpu_s(sitl.pid), time.time()
         msgs = sent_b = recv_m = recv_b = 0
         mode_lost = 0
@@ -107,7 +120,7 @@ def bench(k: int, per_process: int, window_s: float, seed: int) -> dict[str, Any
             for _, key, msg, raw in s.drain(0.1):
                 if "/alive/" in key:
                     continue
-                n = _receivers(key, out["up"])
+                n = _receivers(key, out["up"], followers)
                 msgs += 1
                 sent_b += len(raw)
                 recv_m += n
@@ -118,6 +131,7 @@ def bench(k: int, per_process: int, window_s: float, seed: int) -> dict[str, Any
         cpu = sum(_cpu_s(p) - c for p, c in zip(pids, cpu0, strict=True)) / span
         rss = sum(_rss_mb(p) for p in pids)
         out["sitl_cpu"] = (_cpu_s(sitl.pid) - sitl0) / span
+        out["router_cpu"] = (_cpu_s(hub) - hub0) / span if hub is not None else 0.0
         rates = []
         for i in range(k):
             try:
@@ -157,6 +171,7 @@ def main() -> None:
     )
     ap.add_argument("--window", type=float, default=20.0, help="hovering window measured, s")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--router", action="store_true", help="agents as clients of `tpmp router`")
     args = ap.parse_args()
     print(
         f"hovering, {args.window:g} s window; {os.cpu_count()} cores, {socket.gethostname()}; "
@@ -165,13 +180,14 @@ def main() -> None:
     )
     print(
         f"{'K':>4} {'per proc':>8} {'procs':>5} {'up':>4} {'start s':>7} {'CPU/agent':>9} "
-        f"{'RSS MB':>6} {'mock CPU':>8} {'tx msg/s':>8} {'tx B/s':>8} {'rx msg/s':>8} "
-        f"{'rx B/s':>8} {'sp med Hz':>9} {'sp min Hz':>9} {'<18 Hz':>6} {'mode lost':>9}"
+        f"{'RSS MB':>6} {'mock CPU':>8} {'router':>6} {'tx msg/s':>8} {'tx B/s':>8} "
+        f"{'rx msg/s':>8} {'rx B/s':>8} {'sp med Hz':>9} {'sp min Hz':>9} {'<18 Hz':>6} "
+        f"{'mode lost':>9}"
     )
     for k in args.k:
         for pp in args.per_process:
             try:
-                r = bench(k, pp, args.window, args.seed)
+                r = bench(k, pp, args.window, args.seed, args.router)
             except (RuntimeError, OSError) as e:  # a size this machine cannot carry: say so
                 print(f"{k:>4} {pp:>8} failed: {str(e).splitlines()[0]}", flush=True)
                 continue
@@ -179,6 +195,7 @@ def main() -> None:
                 f"{r['K']:>4} {r['per_process']:>8} {r['processes']:>5} {r['up']:>4} "
                 f"{r['startup_s']:>7.0f} {100 * r['cpu_per_agent']:>8.1f}% "
                 f"{r['rss_mb_per_agent']:>6.0f} {100 * r['sitl_cpu']:>7.0f}% "
+                f"{100 * r['router_cpu']:>5.0f}% "
                 f"{r['sent_msgs']:>8.1f} {r['sent_bytes']:>8.0f} {r['recv_msgs']:>8.1f} "
                 f"{r['recv_bytes']:>8.0f} {r['sp_median_hz']:>9.1f} {r['sp_min_hz']:>9.1f} "
                 f"{r['sp_under_18']:>6} {r['mode_lost']:>9}",

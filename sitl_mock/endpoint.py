@@ -35,7 +35,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_mock.links import PtyLink, TcpLink, split_stream
 
-__all__ = ["PEER_TIMEOUT_S", "Endpoint", "SigningConfig", "Source", "split_frames", "split_stream"]
+__all__ = [
+    "DATAGRAM_MAX",
+    "PEER_TIMEOUT_S",
+    "Endpoint",
+    "SigningConfig",
+    "Source",
+    "split_frames",
+    "split_stream",
+]
 
 log = logging.getLogger("sitl_mock")
 Address = tuple[str, int]
@@ -90,6 +98,25 @@ class _Codec(mavlink.MAVLink):  # type: ignore[misc]
             else:
                 self.signing.stream_timestamps[stream] = before
         return ok
+
+
+DATAGRAM_MAX = 1400
+"""Frames of one tick share a UDP datagram up to this size, as the firmware packs them
+(ArduPilot sends on frame boundaries what its buffer holds; PX4 buffers a loop's frames)."""
+
+
+def _datagrams(frames: Iterable[bytes]) -> list[bytes]:
+    """Join whole frames, in order, into datagrams of at most :data:`DATAGRAM_MAX` bytes."""
+    out: list[bytes] = []
+    cur = bytearray()
+    for frame in frames:
+        if cur and len(cur) + len(frame) > DATAGRAM_MAX:
+            out.append(bytes(cur))
+            cur.clear()
+        cur += frame
+    if cur:
+        out.append(bytes(cur))
+    return out
 
 
 def split_frames(data: bytes) -> tuple[list[bytes], int]:
@@ -325,8 +352,7 @@ class Endpoint:
     def _send_udp(
         self, link: str, msgs: list[mavlink.MAVLink_message], dests: list[Address]
     ) -> None:
-        for msg in msgs:
-            buf = self._pack(link, msg)
+        for buf in _datagrams(self._pack(link, msg) for msg in msgs):
             for addr in dests:
                 try:
                     self.sock.sendto(buf, addr)

@@ -226,3 +226,24 @@ def test_clock_within_the_limit_is_fine(links: list[MavlinkLink | Peer], port: i
     flight = Flight(config(), 0, link)
     wait_until(lambda: link.clock_offset_s is not None, 8, "SYSTEM_TIME")
     assert flight.clock_ok()[0]
+
+
+def test_frames_the_agent_never_reads_are_skipped_unless_a_block_waits_for_them(
+    links: list[MavlinkLink | Peer], port: int
+) -> None:
+    """PX4 streams ATTITUDE to an onboard link: counted and not decoded, telemetry intact."""
+    link, peer = pair(links, port)
+    wait_until(lambda: link.telemetry.heartbeat_t > 0, 5.0, "a heartbeat")
+    attitude = mav.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0)
+    before = link.stats["skipped"]
+    for _ in range(5):
+        peer.send(attitude)
+    wait_until(lambda: link.stats["skipped"] >= before + 5, 5.0, "5 frames skipped")
+    with link.messages("ATTITUDE", "HEARTBEAT") as inbox:
+        peer.send(attitude)
+        kinds = set()
+        deadline = time.monotonic() + 5.0
+        while "ATTITUDE" not in kinds and time.monotonic() < deadline:
+            kinds.add(inbox.get(timeout=5.0).get_type())
+    assert "ATTITUDE" in kinds
+    assert link.stats["malformed"] == 0 and link.telemetry.heartbeat_t > 0

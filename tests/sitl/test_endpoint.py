@@ -12,7 +12,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl_mock.endpoint import SIGNING_EPOCH_S, Endpoint, SigningConfig, split_frames
+from sitl_mock.endpoint import (
+    DATAGRAM_MAX,
+    SIGNING_EPOCH_S,
+    Endpoint,
+    SigningConfig,
+    split_frames,
+)
 from sitl_mock.links import split_stream
 
 pytestmark = pytest.mark.live
@@ -173,3 +179,19 @@ def test_split_stream_accounts_for_every_byte_however_it_is_cut(
         total_frames += sum(len(f) for f in frames)
         total_junk += junk
     assert total_frames + total_junk + len(rest) == len(data)
+
+
+def test_a_ticks_frames_share_datagrams_of_whole_frames(pair: Pair) -> None:
+    """As the firmware does, many frames go in one datagram, never one cut across two."""
+    ep, sock = pair()
+    msgs = [mavlink.MAVLink_named_value_float_message(i, b"x%d" % i, float(i)) for i in range(100)]
+    ep.send(msgs, [sock.getsockname()])
+    datagrams = []
+    while sum(len(split_frames(d)[0]) for d in datagrams) < 100:
+        datagrams.append(sock.recvfrom(65535)[0])
+    assert 1 < len(datagrams) < 100
+    assert all(len(d) <= DATAGRAM_MAX for d in datagrams)
+    receiver = _client()
+    got = [receiver.decode(bytearray(f)) for d in datagrams for f in split_frames(d)[0]]
+    assert all(split_frames(d)[1] == 0 for d in datagrams)
+    assert [m.time_boot_ms for m in got] == list(range(100))
