@@ -20,9 +20,16 @@ every ``summary_period_s``) and at the full rate only the peers it
 Peers' ``state`` messages do not queue: only the latest of each UAV matters,
 so they are kept aside and taken with :meth:`ZenohBus.take_states` once per
 tick. That keeps the K² state traffic of a large swarm from delaying the round
-messages behind it. State, routes and events are put with congestion control
-``DROP`` (a congested link loses a sample, the next one follows); protocol
-traffic and alarms ``BLOCK`` at a higher priority, which Zenoh bounds by closing
+messages behind it. At an agent they wait in Zenoh's own ring buffers
+(:data:`STATE_RING`), not in callbacks: a callback takes the GIL for every
+sample on the session's one receiving thread, and a coordinator hearing 25
+moving UAVs (250 states a second) in a process hosting several agents fell
+behind by seconds, and its own puts with it (``docs/results.md``, issue 16);
+the loop decodes what the rings hold once per tick.
+
+State, routes and events are put with congestion control ``DROP`` (a congested
+link loses a sample, the next one follows); protocol traffic and alarms
+``BLOCK`` at a higher priority, which Zenoh bounds by closing
 a link blocked longer than ``wait_before_close`` (5 s). Those puts, the
 replies to submissions and the coordinator's queryable declarations go
 through an :class:`~agent.outbox.Outbox`: one sender thread waits on a
@@ -73,6 +80,10 @@ SUBMISSIONS_PER_WINDOW = 100
 
 SUBMIT_WINDOW_S = 10.0
 
+STATE_RING = 256
+"""Samples a state subscription holds between two ticks; past it the oldest go (only the
+latest state of each UAV is read)."""
+
 BAD_PER_S = 10
 """Refusals reported per second and sender key; beyond, they are counted (flood guard)."""
 
@@ -120,6 +131,7 @@ class ZenohBus:
         self._quiet: dict[str, int] = {}
         self._states: dict[int, State] = {}
         self._states_lock = threading.Lock()
+        self._drain_lock = threading.Lock()
         self._counts: dict[tuple[str, str], list[int]] = {}
         self._heard: dict[int, int] = {}
         self._counts_lock = threading.Lock()
@@ -129,17 +141,18 @@ class ZenohBus:
             raise LinkError(f"cannot open Zenoh session: {e}") from e
         self.outbox = Outbox(f"uav-{me}" if me is not None else "observer")
         k = self.keys
-        subs = [k.summary(), k.plan(), k.targets(), k.events(), k.command(), k.reconfigure()]
+        subs = [k.plan(), k.targets(), k.events(), k.command(), k.reconfigure()]
         if me is not None:
             subs.append(k.inbox(me))
         else:  # an observer (tests, benchmarks) hears every state and the routes too
-            subs += [k.state(), k.routes()]
+            subs += [k.summary(), k.state(), k.routes()]
         self._subs = [self._subscribe(key) for key in subs]
+        self._summaries = self._subscribe(k.summary(), ring=True) if me is not None else None
         # Full-rate states: everyone's until follow() says whose (changed on the outbox's
         # thread only, after this); it, the wish and whether a job is queued, under the lock.
         self._followed: dict[int | None, Any] = {}
         if me is not None:
-            self._followed[None] = self._subscribe(k.state())
+            self._followed[None] = self._subscribe(k.state(), ring=True)
         self._want: frozenset[int] | None = None
         self._follow_queued = False
         self._follow_failed = False
@@ -155,10 +168,11 @@ class ZenohBus:
 
     # -- inbound ----------------------------------------------------------------------
 
-    def _subscribe(self, key: str) -> Any:
-        return self.session.declare_subscriber(
-            key, direct(self._on_sample), allowed_origin=zenoh.Locality.REMOTE
-        )
+    def _subscribe(self, key: str, *, ring: bool = False) -> Any:
+        """A subscriber calling back on Zenoh's thread, or (``ring``) one whose samples wait in
+        a ring of :data:`STATE_RING` for :meth:`take_states`."""
+        handler: Any = zenoh.handlers.RingChannel(STATE_RING) if ring else direct(self._on_sample)
+        return self.session.declare_subscriber(key, handler, allowed_origin=zenoh.Locality.REMOTE)
 
     def follow(self, peers: Collection[int] | None) -> None:
         """Hear these UAVs' full-rate state (None: every UAV's); the others' in their summaries.
@@ -196,7 +210,7 @@ class ZenohBus:
         wanted: set[int | None] = {None} if want is None else set(want)
         try:
             for u in wanted - have:
-                sub = self._subscribe(self.keys.state("*" if u is None else u))
+                sub = self._subscribe(self.keys.state("*" if u is None else u), ring=True)
                 with self._follow_lock:
                     self._followed[u] = sub
             for u in have - wanted:
@@ -234,7 +248,9 @@ class ZenohBus:
             with self._counts_lock:
                 self._heard[msg.uav] = self._heard.get(msg.uav, 0) + 1
             with self._states_lock:
-                self._states[msg.uav] = msg
+                old = self._states.get(msg.uav)
+                if old is None or msg.t >= old.t:  # a summary can arrive after a newer state
+                    self._states[msg.uav] = msg
         else:
             self.inbox.put(("msg", msg, sender))
 
@@ -287,15 +303,31 @@ class ZenohBus:
 
     def states_heard(self) -> dict[int, int]:
         """How many states (full-rate and summaries) arrived from each UAV so far."""
+        self._drain()
         with self._counts_lock:
             return dict(self._heard)
 
     def take_states(self) -> list[State]:
         """The latest state of every peer heard since the last call."""
+        self._drain()
         with self._states_lock:
             out = list(self._states.values())
             self._states.clear()
         return out
+
+    def _drain(self) -> None:
+        """Decode and check what the state rings hold (one caller at a time)."""
+        with self._follow_lock:
+            rings = [*self._followed.values(), self._summaries]
+        with self._drain_lock:
+            for sub in rings:
+                if sub is None:
+                    continue
+                try:
+                    while (sample := sub.try_recv()) is not None:
+                        self._on_sample(sample)
+                except zenoh.ZError as e:  # undeclared meanwhile, or the session closed
+                    log.debug("state ring not drained: %s", e)
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         tail = str(sample.key_expr).rsplit("/", 1)[-1]

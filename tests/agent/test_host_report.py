@@ -74,7 +74,7 @@ class Swarm:
         for u in (0, 1, 2):
             q: queue.Queue[tuple[Any, ...]] = queue.Queue()
             self.buses[u] = ZenohBus(cfg, u, q)
-            self.inboxes[u] = Inbox(q)
+            self.inboxes[u] = Inbox(q, self.buses[u])
 
     def ground(self) -> Session:
         self.gcs = Session(_info(self.cfg), identity="ops")

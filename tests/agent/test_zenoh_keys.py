@@ -29,7 +29,7 @@ def test_items_carry_the_sender_and_contradictions_are_refused() -> None:
     cfg = swarm_config(CHAIN, POSITIONS, zenoh_base=port, name="open")
     q: queue.Queue[tuple[Any, ...]] = queue.Queue()
     bus = ZenohBus(cfg, 0, q)
-    box = Inbox(q)
+    box = Inbox(q, bus)
     peer = raw_session([cfg.uav(0).zenoh_listen])
     try:
         k = bus.keys
@@ -53,7 +53,7 @@ def test_items_carry_the_sender_and_contradictions_are_refused() -> None:
         assert all(m != bid or s == 2 for m, s in msgs)
         assert any("join names UAV 2 but came from UAV 1" in b for b in box.bad())
         assert any("state names UAV 2 but came from UAV 1" in b for b in box.bad())
-        assert bus.take_states() == []
+        assert box.states == [] and bus.take_states() == []
     finally:
         peer.close()
         bus.close()
@@ -64,7 +64,7 @@ def test_a_flood_of_bad_messages_is_reported_in_summary() -> None:
     cfg = swarm_config(CHAIN, POSITIONS, zenoh_base=port, name="flood")
     q: queue.Queue[tuple[Any, ...]] = queue.Queue()
     bus = ZenohBus(cfg, 0, q)
-    box = Inbox(q)
+    box = Inbox(q, bus)
     peer = raw_session([cfg.uav(0).zenoh_listen])
     try:
         k = bus.keys

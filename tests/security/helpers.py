@@ -63,11 +63,17 @@ def raw_session(
 class Inbox:
     """Everything one bus delivered, kept for assertions."""
 
-    def __init__(self, q: queue.Queue[tuple[Any, ...]]) -> None:
+    def __init__(self, q: queue.Queue[tuple[Any, ...]], bus: Any = None) -> None:
         self.q = q
+        self.bus = bus
+        """With a bus, each pump also takes its states, as the agent's loop does every tick
+        (a state's refusal is found then)."""
         self.items: list[tuple[Any, ...]] = []
+        self.states: list[Any] = []
 
     def pump(self, timeout_s: float = 0.05) -> None:
+        if self.bus is not None:
+            self.states += self.bus.take_states()
         try:
             self.items.append(self.q.get(timeout=timeout_s))
             while True:

@@ -51,7 +51,7 @@ class Live:
         for u in (0, 1, 2):
             q: queue.Queue[tuple[Any, ...]] = queue.Queue()
             self.buses[u] = ZenohBus(cfg, u, q)
-            self.inboxes[u] = Inbox(q)
+            self.inboxes[u] = Inbox(q, self.buses[u])
         self.info = SwarmInfo.load(swarm_file)
         self.gcs = Session(self.info, identity="ops")
         for u, box in self.inboxes.items():
