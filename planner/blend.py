@@ -625,9 +625,14 @@ def _eval(motion: Motion | Halt, ids: tuple[int, ...], t: Array) -> tuple[Array,
         L = np.array([motion.dest[u] for u in ids], dtype=float).reshape(len(ids), 1, 2) - S
         s, rate, acc = (_column(c) for c in motion.profile.evaluate(t))
         return S + s * L, rate * L, acc * L
+    x = (t - motion.t0) / motion.duration_s
+    if t.size and bool(np.all(x >= 1.0)):  # past the window: the new motion alone
+        return _eval(motion.new, ids, t)
+    if t.size and bool(np.all(x <= 0.0)):  # before it: the old alone (nested blends prune)
+        return _eval(motion.old, ids, t)
     Po, Vo, Ao = _eval(motion.old, ids, t)
     Pn, Vn, An = _eval(motion.new, ids, t)
-    w, d1, d2 = smoothstep((t - motion.t0) / motion.duration_s)
+    w, d1, d2 = smoothstep(x)
     w, w1, w2 = _column(w), _column(d1 / motion.duration_s), _column(d2 / motion.duration_s**2)
     D = Pn - Po
     return (

@@ -124,8 +124,9 @@ class VehicleProtocol:
         self.links: dict[str, StreamScheduler] = {}
         for link in links:
             self.links[link] = StreamScheduler(firmware_hz, self._stream_params(link))
-        if observer:
-            self.links[OBSERVER] = StreamScheduler(rates_hz)
+        if observer:  # ground truth: the position at the configured rate, and the heartbeat
+            kept = (mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+            self.links[OBSERVER] = StreamScheduler({m: rates_hz.get(m, 0.0) for m in kept})
         self.transfer = MissionTransfer(sysid)
         self.fence_items: tuple[MissionItem, ...] = ()
         self.requests: list[Request] = []

@@ -141,10 +141,17 @@ def test_observer_port_receives_telemetry_read_only() -> None:
         count=2, base_port=base, observer_base_port=observer_base, ekf_delay_s=0.0, speedup=2.0
     )
     with Fleet(cfg):
-        observer = Client(observer_base + 1)
+        observer = Client(observer_base + 1, request_streams=False)  # a tap, no ground station
         try:
             gpi = observer.wait("GLOBAL_POSITION_INT")
             assert gpi.get_srcSystem() == 2
+            kinds = set()
+            deadline = time.monotonic() + 1.5
+            while time.monotonic() < deadline:
+                m = observer.conn.recv_match(blocking=True, timeout=0.2)
+                if m is not None:
+                    kinds.add(m.get_type())
+            assert kinds == {"GLOBAL_POSITION_INT", "HEARTBEAT"}  # ground truth, nothing else
         finally:
             observer.close()
 
