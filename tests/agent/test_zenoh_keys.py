@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from agent.messages import Command, HelpRequest, JoinRequest, State, encode
-from agent.zenoh_bus import ZenohBus
+from agent.zenoh_bus import STATE_RING, ZenohBus
 from gcs.local import free_port_base
 from tests.security.helpers import CHAIN, POSITIONS, Inbox, raw_session
 
@@ -82,6 +82,41 @@ def test_a_flood_of_bad_messages_is_reported_in_summary() -> None:
         assert len(reports) <= 2 * 10 + 5, len(reports)  # not one per message
         summary = next(b for b in reports if "more refused unreported" in b)
         assert int(summary.rsplit("(and ", 1)[1].split()[0]) >= 200
+    finally:
+        peer.close()
+        bus.close()
+
+
+def test_states_wait_in_a_bounded_ring_and_the_newest_of_each_uav_is_taken() -> None:
+    """States are decoded when the loop takes them (no per-sample callback); a flood leaves
+    at most the ring's length, and a summary arriving after a newer state loses."""
+    port = free_port_base(3, socket.SOCK_STREAM)
+    cfg = swarm_config(CHAIN, POSITIONS, zenoh_base=port, name="ring")
+    q: queue.Queue[tuple[Any, ...]] = queue.Queue()
+    bus = ZenohBus(cfg, 0, q)
+    peer = raw_session([cfg.uav(0).zenoh_listen])
+    try:
+        k = bus.keys
+        probe = encode(State(uav=1, t=1.0, phase="ready"))
+        deadline = time.time() + 10
+        while not bus.take_states():  # until the subscription has reached the peer
+            assert time.time() < deadline, "no state arrived"
+            peer.put(k.state(1), probe)
+            time.sleep(0.1)
+        time.sleep(0.3)
+        bus.take_states()
+        before = bus.states_heard().get(1, 0)
+        n = STATE_RING + 200
+        for i in range(n):
+            peer.put(k.state(1), encode(State(uav=1, t=10.0 + i, phase="ready")))
+        peer.put(k.summary(1), encode(State(uav=1, t=5.0, phase="ready")))  # older, last
+        peer.put(k.summary(2), encode(State(uav=2, t=7.0, phase="ready")))
+        time.sleep(1.5)
+        got = {s.uav: s.t for s in bus.take_states()}
+        assert got == {1: 10.0 + n - 1, 2: 7.0}
+        decoded = bus.states_heard()[1] - before
+        assert STATE_RING // 2 <= decoded <= STATE_RING + 1, decoded  # the ring's, + summary
+        assert not [i for i in list(q.queue) if i[0] == "msg" and isinstance(i[1], State)]
     finally:
         peer.close()
         bus.close()
