@@ -12,7 +12,7 @@ When the swarm is larger than the machine carries one process per agent
 agents are hosted in groups, ``tpmp agent --ids A-B`` per group, and the demo
 says so; ``--per-process N`` sets the group size (1: a process each).
 
-When the swarm is larger than :data:`gcs.local.ROUTER_ABOVE` (25) UAVs, or
+When the swarm is larger than :data:`gcs.local.ROUTER_ABOVE` (10) UAVs, or
 with ``--zenoh router``, the demo starts a ``tpmp router`` process and runs
 the agents and its ground station as Zenoh clients of it (K links instead of
 a K² peer mesh, which loses samples at K = 50 on a small machine), and says

@@ -63,12 +63,15 @@ def agents_per_process(k: int, cores: int | None = None) -> int:
     return math.ceil(k / (PROCESSES_PER_CORE * cores))
 
 
-ROUTER_ABOVE = 25
+ROUTER_ABOVE = 10
 """Swarms larger than this meet through a Zenoh router (``tpmp router``) in the demo.
 
-The peer mesh (K² links) works at K = 25 on two cores and loses most samples
-at K = 50; 50 clients of one router did not (``docs/results.md``, "K = 50
-through a router", which also has K = 100).
+The peer mesh (K² links) loses most samples at K = 50, 50 clients of one router
+did not (``docs/results.md``, "K = 50 through a router", which also has K = 100);
+and at K = 25 a hovering agent costs 3.9 % of a core in the mesh, 2.2 % as a
+client of the router (4 % of a core), where the mock and the agents are what a
+small machine runs out of ("Cheaper moving agents"). The default demo (10 UAVs)
+stays a mesh, as deployed.
 """
 
 

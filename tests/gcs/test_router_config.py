@@ -94,8 +94,8 @@ def test_the_router_refuses_a_secured_swarm(tmp_path: Path) -> None:
         ("router", 3, True),
     ],
 )
-def test_the_demo_meets_through_a_router_above_25_uavs_or_when_asked(
+def test_the_demo_meets_through_a_router_above_10_uavs_or_when_asked(
     choice: str, k: int, router: bool
 ) -> None:
-    assert ROUTER_ABOVE == 25
+    assert ROUTER_ABOVE == 10
     assert use_router(choice, k) is router
