@@ -121,6 +121,7 @@ class SwarmProtocol(Inputs):
             and not self.launched
             and (self.cfg.autostart or self.joining)
             and self.autopilot_ready  # Flight.launch needs Flight.connect done
+            and self.link_ok  # a gap before launch: launched once the link is back
             and now - self.created >= tm.startup_listen_s
         ):
             if self.clock_off is not None:

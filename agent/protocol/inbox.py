@@ -267,6 +267,8 @@ class Inbox(Participant):
             if self.clock_off is not None:
                 self.clock_said = -math.inf  # the operator asked: always answered
                 return self.clock_refusal(now, "takeoff refused")
+            if not self.link_ok:
+                return self.event(now, "command", "takeoff refused: the autopilot link is lost")
             self.st.apply(Input.LAUNCH)
             self.launched = True
             return [Launch(), *self.event(now, "takeoff", f"UAV {self.me} launching")]

@@ -143,14 +143,20 @@ class Inputs(Inbox):
         """The autopilot link is gone, its last report ``silent_s`` ago: stop planning, tell all.
 
         ``autopilot_fail_s`` counts from that last report, not from when the gap was seen.
+        On the ground before its launch the UAV is on no edge in flight: it tells the
+        swarm (an event) and does not launch until the link is back, but raises no alarm
+        (a swarm-wide hold for a grounded UAV's gap would stop everyone for nothing).
         """
         self.link_ok = False
         self.link_lost_since = now - max(0.0, silent_s)
+        why = f"no position report for {silent_s:.1f} s" if silent_s > 0 else "no heartbeat"
+        if not self.launched and self.st.motion in (Motion.STARTING, Motion.STANDBY):
+            text = f"autopilot link lost ({why}) before launch; not launching until it is back"
+            return self.event(now, "link_lost", text, "warning")
         if self.st.can(Input.LINK_LOST):
             self.st.apply(Input.LINK_LOST)
         out: list[Action] = [Publish(Alarm(t=now, uav=self.me, kind="link_lost"))]
         out += [Hold("autopilot link lost")]
-        why = f"no position report for {silent_s:.1f} s" if silent_s > 0 else "no heartbeat"
         out += self.event(now, "link_lost", f"autopilot link lost ({why}); not planning", "error")
         return self._loopback(out, now)
 
@@ -161,7 +167,9 @@ class Inputs(Inbox):
         self.fault_at = now
         if self.st.motion is Motion.LINK_LOST:
             self.st.apply(Input.LINK_RESTORED)
-        return self.event(now, "link_restored", "autopilot link restored; holding")
+        grounded = not self.launched and self.st.motion in (Motion.STARTING, Motion.STANDBY)
+        text = "autopilot link restored" + ("" if grounded else "; holding")
+        return self.event(now, "link_restored", text)
 
     def clock(self, now: float, ok: bool, why: str) -> list[Action]:
         """The agent's clock against the autopilot's GPS time (``[mavlink] clock_limit_s``).

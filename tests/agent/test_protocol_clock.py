@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from agent.messages import Alarm, Command, Event
-from agent.protocol import Launch, Motion, Phase, Publish, SwarmProtocol
+from agent.protocol import Hold, Launch, Motion, Phase, Publish, SwarmProtocol
 from planner import Topology
 from tests.adversarial.test_protocol_rows import covered_soon, events, line, statuses
 from tests.agent.harness import swarm_config
@@ -66,3 +66,32 @@ def test_clock_off_a_committed_decision_is_refused_and_the_swarm_holds() -> None
     h.handle(2, h.protos[2].clock(h.now, True, "clock within 0.010 s"))
     assert events(h, "clock_ok")
     covered_soon(h, -80.0, 60.0)
+
+
+def test_a_link_gap_before_launch_is_told_not_alarmed_and_delays_the_launch() -> None:
+    """On the ground a UAV is on no edge in flight: no swarm-wide alarm or hold, but no
+    launch (autostart or takeoff) until its autopilot is heard again; after launch, as before."""
+    topo = Topology(range(2), [(0, 1)])
+    cfg = swarm_config(topo, {0: (0.0, 0.0), 1: (40.0, 0.0)}, autostart=True)
+    auto = SwarmProtocol(cfg, 1, now=0.0)
+    auto.connected(0.1)
+    out = auto.link_lost(0.5, 0.6)
+    assert not any(isinstance(a, Publish) and isinstance(a.msg, Alarm) for a in out)
+    assert not any(isinstance(a, Hold) for a in out)
+    told = said(out, "link_lost")
+    assert told and "before launch" in told[0].text and told[0].level == "warning"
+    ticks = [auto.tick(1.0 + 0.5 * i) for i in range(20)]  # past startup_listen_s
+    assert not any(isinstance(a, Launch) for t in ticks for a in t)
+    assert said(auto.link_restored(11.0), "link_restored")
+    assert any(isinstance(a, Launch) for a in auto.tick(11.5))
+    out = auto.link_lost(12.0, 0.6)  # launched: the swarm holds
+    assert any(isinstance(a, Publish) and isinstance(a.msg, Alarm) for a in out)
+
+    standby = SwarmProtocol(swarm_config(topo, {0: (0.0, 0.0), 1: (40.0, 0.0)}), 0, now=0.0)
+    standby.connected(0.5)
+    standby.link_lost(0.6, 0.0)
+    out = standby.receive(Command(cmd="takeoff"), 1.0)
+    assert not any(isinstance(a, Launch) for a in out) and not standby.launched
+    assert "takeoff refused" in said(out, "command")[0].text
+    standby.link_restored(1.5)
+    assert any(isinstance(a, Launch) for a in standby.receive(Command(cmd="takeoff"), 2.0))
