@@ -53,6 +53,11 @@ def decode_param(wire: float, param_type: int, *, bytewise: bool) -> float:
     return float(struct.unpack(fmt, raw)[0])
 
 
+def _same(echoed: float, value: float) -> bool:
+    """Whether an echoed parameter is the value set (float32 on the wire)."""
+    return math.isclose(echoed, value, rel_tol=1e-6, abs_tol=1e-6)
+
+
 def encode_param(value: float, param_type: int, *, bytewise: bool) -> float:
     """The ``param_value`` that sets ``value`` (the inverse of :func:`decode_param`).
 
@@ -217,8 +222,8 @@ class Microservices:
         param_type = known[1] if known is not None else self._read_param(name, timeout_s)[1]
         wire = encode_param(value, param_type, bytewise=self._bytewise())
         msg = self.mav.param_set_encode(self.sysid, 1, name.encode(), wire, param_type)
-        echoed, _ = self._param(name, timeout_s, msg)
-        if not math.isclose(echoed, value, rel_tol=1e-6, abs_tol=1e-6):
+        echoed, _ = self._param(name, timeout_s, msg, want=value)
+        if not _same(echoed, value):
             raise LinkError(f"system {self.sysid} refused {name} = {value:g} (it stays {echoed:g})")
 
     def _read_param(self, name: str, timeout_s: float) -> tuple[float, int]:
@@ -229,17 +234,31 @@ class Microservices:
     def _bytewise(self) -> bool:
         return self.flavour is not None and self.flavour.param_bytewise
 
-    def _param(self, name: str, timeout_s: float, msg: Any) -> tuple[float, int]:
-        """Send ``msg`` until a PARAM_VALUE of ``name`` comes: (decoded value, param_type)."""
+    def _param(
+        self, name: str, timeout_s: float, msg: Any, want: float | None = None
+    ) -> tuple[float, int]:
+        """Send ``msg`` until a PARAM_VALUE of ``name`` comes: (decoded value, param_type).
+
+        With ``want`` (a set), an echo of another value is waited past until the time is
+        up: on a slow link it may be the late answer to an earlier read, not a refusal.
+        The last echo seen is returned then (a refusal: the firmware echoes the old value).
+        """
+        last: tuple[float, int] | None = None
         for _ in range(3):
             with self._cond:
                 self._params.pop(name, None)
             self.send(msg)
             deadline = self.clock() + timeout_s / 3
             with self._cond:
-                while name not in self._params and self.clock() < deadline:
+                taken: tuple[float, int] | None = None
+                while self.clock() < deadline:
+                    echo = self._params.get(name)
+                    if echo is not None and echo is not taken:  # a PARAM_VALUE since
+                        taken, (wire, param_type) = echo, echo
+                        last = decode_param(wire, param_type, bytewise=self._bytewise()), param_type
+                        if want is None or _same(last[0], want):
+                            return last
                     self._cond.wait(0.1)
-                if name in self._params:
-                    wire, param_type = self._params[name]
-                    return decode_param(wire, param_type, bytewise=self._bytewise()), param_type
+        if last is not None:
+            return last
         raise LinkError(f"parameter {name} was not echoed by system {self.sysid}")

@@ -106,6 +106,8 @@ class Peer:
         """ArduCopter's fence defaults, read and written by PARAM_REQUEST_READ / PARAM_SET."""
         self.refuse_params: set[str] = set()
         """PARAM_SETs of these are answered with the unchanged value (out of range)."""
+        self.late_reads: set[str] = set()
+        """A PARAM_SET of these comes after a late answer to an earlier read (the old value)."""
         self._fence_count = 0
         self.ack_to: tuple[int, int] | None = None
         """Address ACKs to this (system, component) instead of the sender (a wrong target)."""
@@ -250,6 +252,11 @@ class Peer:
             self.fence = []
             self.send(self.mav.mission_ack_encode(msg.get_srcSystem(), 191, 0, 1))
         elif kind in ("PARAM_REQUEST_READ", "PARAM_SET") and msg.param_id in self.params:
+            if kind == "PARAM_SET" and msg.param_id in self.late_reads:
+                old = self.params[msg.param_id]
+                pid = msg.param_id.encode()
+                self.send(self.mav.param_value_encode(pid, old, mav.MAV_PARAM_TYPE_REAL32, 3, 0))
+                time.sleep(0.3)  # the set's own echo comes later
             if kind == "PARAM_SET" and msg.param_id not in self.refuse_params:
                 self.params[msg.param_id] = msg.param_value
                 self.fence_enabled = self.params["FENCE_ENABLE"] == 1

@@ -54,6 +54,25 @@ def test_a_refused_parameter_value_is_an_error_not_a_silent_success() -> None:
         peer.close()
 
 
+def test_a_late_answer_to_a_read_is_not_taken_for_a_refusal() -> None:
+    """On a slow link the old value may arrive after the set (a read's late answer): the set
+    waits for its echo; a value really refused still is, after the wait."""
+    port = free_port_base(1)
+    link = MavlinkLink(f"udpin://127.0.0.1:{port}", 1)
+    peer = Peer(agent_port=port)
+    peer.late_reads |= {"FENCE_RADIUS", "FENCE_ALT_MAX"}
+    peer.refuse_params.add("FENCE_ALT_MAX")
+    try:
+        wait_until(lambda: link.flavour is not None, 5, "heartbeat")
+        link.set_param("FENCE_RADIUS", 50)
+        assert peer.params["FENCE_RADIUS"] == 50
+        with pytest.raises(LinkError, match=r"refused FENCE_ALT_MAX = 60 \(it stays 100"):
+            link.set_param("FENCE_ALT_MAX", 60)
+    finally:
+        link.close()
+        peer.close()
+
+
 def test_the_setpoint_loss_timeout_is_only_lowered_and_remembered() -> None:
     """GUID_TIMEOUT down to the bound (restored later); an owner's lower value stays."""
     port = free_port_base(1)
