@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -38,39 +39,43 @@ def test_a_value_an_integer_parameter_cannot_hold_is_refused_before_sending(valu
         encode_param(value, INT32, bytewise=True)
 
 
-def test_a_refused_parameter_value_is_an_error_not_a_silent_success() -> None:
+@pytest.fixture
+def linked() -> Iterator[tuple[MavlinkLink, Peer]]:
+    """A link and its autopilot peer, the heartbeat heard."""
     port = free_port_base(1)
     link = MavlinkLink(f"udpin://127.0.0.1:{port}", 1)
     peer = Peer(agent_port=port)
-    peer.refuse_params.add("FENCE_RADIUS")
     try:
         wait_until(lambda: link.flavour is not None, 5, "heartbeat")
-        link.set_param("FENCE_TYPE", 4)
-        assert peer.params["FENCE_TYPE"] == 4
-        with pytest.raises(LinkError, match=r"refused FENCE_RADIUS = 50 \(it stays 300"):
-            link.set_param("FENCE_RADIUS", 50)
+        yield link, peer
     finally:
         link.close()
         peer.close()
 
 
-def test_a_late_answer_to_a_read_is_not_taken_for_a_refusal() -> None:
+def test_a_refused_parameter_value_is_an_error_not_a_silent_success(
+    linked: tuple[MavlinkLink, Peer],
+) -> None:
+    link, peer = linked
+    peer.refuse_params.add("FENCE_RADIUS")
+    link.set_param("FENCE_TYPE", 4)
+    assert peer.params["FENCE_TYPE"] == 4
+    with pytest.raises(LinkError, match=r"refused FENCE_RADIUS = 50 \(it stays 300"):
+        link.set_param("FENCE_RADIUS", 50)
+
+
+def test_a_late_answer_to_a_read_is_not_taken_for_a_refusal(
+    linked: tuple[MavlinkLink, Peer],
+) -> None:
     """On a slow link the old value may arrive after the set (a read's late answer): the set
     waits for its echo; a value really refused still is, after the wait."""
-    port = free_port_base(1)
-    link = MavlinkLink(f"udpin://127.0.0.1:{port}", 1)
-    peer = Peer(agent_port=port)
+    link, peer = linked
     peer.late_reads |= {"FENCE_RADIUS", "FENCE_ALT_MAX"}
     peer.refuse_params.add("FENCE_ALT_MAX")
-    try:
-        wait_until(lambda: link.flavour is not None, 5, "heartbeat")
-        link.set_param("FENCE_RADIUS", 50)
-        assert peer.params["FENCE_RADIUS"] == 50
-        with pytest.raises(LinkError, match=r"refused FENCE_ALT_MAX = 60 \(it stays 100"):
-            link.set_param("FENCE_ALT_MAX", 60)
-    finally:
-        link.close()
-        peer.close()
+    link.set_param("FENCE_RADIUS", 50)
+    assert peer.params["FENCE_RADIUS"] == 50
+    with pytest.raises(LinkError, match=r"refused FENCE_ALT_MAX = 60 \(it stays 100"):
+        link.set_param("FENCE_ALT_MAX", 60)
 
 
 def test_the_setpoint_loss_timeout_is_only_lowered_and_remembered() -> None:
