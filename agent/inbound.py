@@ -244,19 +244,20 @@ class Inbound:
         if self.tlog is not None:
             self.tlog.write(frame)
         now = self.clock()
+        restart = False  # the streams are asked for again only after the listeners ran
         with self._cond:
             before = self._telemetry
             t = update(before, msg, now)
             self._telemetry = t  # before the flavour: start-up reads both without the lock
             if autopilot_hb:
-                self._on_heartbeat(msg, before, now)
+                restart = self._on_heartbeat(msg, before, now)
                 # only now: start-up reads "heard but no flavour" as an autopilot we do not fly
                 self.heard.add(src)
             if 0 <= t.boot_ms < before.boot_ms - REBOOT_BACKSTEP_MS:
                 self.reboots += 1
                 self.last_gap_t = now
                 log.warning("system %d rebooted: asking for telemetry again", self.sysid)
-                self._restart_streams(now)
+                restart = True
             if self.streams is not None:
                 self.streams.seen(msg.get_msgId(), now)
             if kind == "COMMAND_ACK":
@@ -275,23 +276,25 @@ class Inbound:
             self._cond.notify_all()
         for listener in list(self._listeners):
             listener(msg, now)
+        if restart:  # after the take-over watch saw this report: a vehicle it finds no longer
+            with self._cond:  # ours is asked by REQUEST_DATA_STREAM only, never by a command
+                if self.streams is not None:
+                    self.streams.restart(now)
 
-    def _on_heartbeat(self, msg: Any, before: Telemetry, now: float) -> None:
+    def _on_heartbeat(self, msg: Any, before: Telemetry, now: float) -> bool:
+        """Fold an autopilot heartbeat in; True if the streams are to be asked for again."""
         if self.flavour is None:
             with contextlib.suppress(ValueError):
                 self.flavour = flavour_for(msg.autopilot)
                 self.streams = StreamKeeper(
                     streams_for(self.position_hz, self.flavour.estimator_msg)
                 )
-                self._restart_streams(now)
+                return True
         elif now - before.heartbeat_t > HEARTBEAT_TIMEOUT_S:
             log.warning("system %d heard again after a gap: asking for telemetry", self.sysid)
             self.last_gap_t = now
-            self._restart_streams(now)
-
-    def _restart_streams(self, now: float) -> None:
-        if self.streams is not None:
-            self.streams.restart(now)
+            return True
+        return False
 
     def add_listener(self, fn: Callable[[Any, float], None]) -> None:
         """Call ``fn(msg, now)`` on the reader thread for every message from the autopilot."""
