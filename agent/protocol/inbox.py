@@ -232,10 +232,14 @@ class Inbox(Participant):
         del self.lost[msg.uav]
         return self.event(now, "member_back", f"UAV {msg.uav} is heard again: a member still")
 
+    @property
+    def before_launch(self) -> bool:
+        """On the ground, not launched yet (starting or standby): on no edge in flight."""
+        return self.st.motion in (Motion.STARTING, Motion.STANDBY) and not self.launched
+
     def _duplicate(self, now: float, why: str) -> list[Action]:
         """A swarm that already holds our id: refuse to start (before launching only)."""
-        before_launch = self.st.motion in (Motion.STARTING, Motion.STANDBY) and not self.launched
-        if not before_launch or self.st.membership is not Membership.MEMBER:
+        if not self.before_launch or self.st.membership is not Membership.MEMBER:
             return []
         text = f"{why}: UAV {self.me} is already a member; use --join"
         self.st.apply(Input.LAND)

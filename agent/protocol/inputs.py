@@ -150,7 +150,7 @@ class Inputs(Inbox):
         self.link_ok = False
         self.link_lost_since = now - max(0.0, silent_s)
         why = f"no position report for {silent_s:.1f} s" if silent_s > 0 else "no heartbeat"
-        if not self.launched and self.st.motion in (Motion.STARTING, Motion.STANDBY):
+        if self.before_launch:
             text = f"autopilot link lost ({why}) before launch; not launching until it is back"
             return self.event(now, "link_lost", text, "warning")
         if self.st.can(Input.LINK_LOST):
@@ -167,8 +167,7 @@ class Inputs(Inbox):
         self.fault_at = now
         if self.st.motion is Motion.LINK_LOST:
             self.st.apply(Input.LINK_RESTORED)
-        grounded = not self.launched and self.st.motion in (Motion.STARTING, Motion.STANDBY)
-        text = "autopilot link restored" + ("" if grounded else "; holding")
+        text = "autopilot link restored" + ("" if self.before_launch else "; holding")
         return self.event(now, "link_restored", text)
 
     def clock(self, now: float, ok: bool, why: str) -> list[Action]:
