@@ -39,6 +39,9 @@ __all__ = [
     "HEARTBEAT_TIMEOUT_S",
     "ONBOARD_COMPUTER",
     "READ",
+    "READER_GRACE_S",
+    "READER_LATE_S",
+    "READ_POLL_S",
     "REBOOT_BACKSTEP_MS",
     "Codec",
     "Inbound",
@@ -48,6 +51,18 @@ log = logging.getLogger("tpmp.mavlink")
 
 HEARTBEAT_TIMEOUT_S = 3.0
 """The link counts as lost when no heartbeat came for this long."""
+
+READ_POLL_S = 0.2
+"""The reader waits this long for bytes at a time: a reader running on time has looked at
+the transport within this (and a little scheduling) of now."""
+
+READER_LATE_S = 0.1
+"""A reader back from its poll this much past it is late (logged, ``stats["reader_late"]``)."""
+
+READER_GRACE_S = 0.5
+"""At most this much of a late reader's lateness is not counted as the autopilot's position
+silence (:meth:`agent.mavlink_link.MavlinkLink.position_silence`): what arrived meanwhile waits
+unread in the socket; past it, the silence counts whoever is to blame."""
 
 REBOOT_BACKSTEP_MS = 5000
 """Time since boot going back by more than this means the autopilot rebooted."""
@@ -121,6 +136,7 @@ class Inbound:
     statustexts: deque[tuple[float, int, str]]
     reboots: int
     last_gap_t: float
+    looked_at: float
     _telemetry: Telemetry
     _acks: dict[int, int]
     _params: dict[str, tuple[float, int]]
@@ -137,11 +153,16 @@ class Inbound:
 
     def _read(self) -> None:
         while not self._stop.is_set():
+            now = self.clock()
+            late = now - self.looked_at - READ_POLL_S  # past its poll: scheduling and handling
+            if late > READER_LATE_S:
+                self._late(late)
+            self.looked_at = now
             try:
-                chunks = self.transport.recv(0.2)
+                chunks = self.transport.recv(READ_POLL_S)
             except OSError as e:
                 log.warning("MAVLink read error on %s: %s", self.url, e)
-                time.sleep(0.2)
+                time.sleep(READ_POLL_S)
                 continue
             for data, addr in chunks:
                 try:
@@ -149,6 +170,19 @@ class Inbound:
                 except Exception as e:  # remote bytes must never end the reader
                     self.stats["malformed"] += 1
                     log.warning("MAVLink frame from %s refused: %r", addr or self.url, e)
+
+    def _late(self, late: float) -> None:
+        """The process ran the reader ``late`` s after its poll was due: it is overloaded."""
+        self.stats["reader_late"] += 1
+        n = self.stats["reader_late"]
+        if n & (n - 1) == 0:  # the 1st, 2nd, 4th, 8th ...
+            log.warning(
+                "MAVLink reader of system %d ran %.2f s late (%d times so far): the companion "
+                "computer is overloaded; reports wait in the socket meanwhile",
+                self.sysid,
+                late,
+                n,
+            )
 
     def _on_chunk(self, data: bytes, addr: Address | None) -> None:
         udpin = self.transport if isinstance(self.transport, UdpInTransport) else None

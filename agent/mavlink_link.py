@@ -36,7 +36,15 @@ if TYPE_CHECKING:
 from agent.autopilots import Autopilot
 from agent.commands import Microservices
 from agent.errors import LinkError
-from agent.inbound import HEARTBEAT_TIMEOUT_S, ONBOARD_COMPUTER, Codec, Inbound
+from agent.inbound import (
+    HEARTBEAT_TIMEOUT_S,
+    ONBOARD_COMPUTER,
+    READ_POLL_S,
+    READER_GRACE_S,
+    READER_LATE_S,
+    Codec,
+    Inbound,
+)
 from agent.params import ParamGuard
 from agent.streams import DataStream, StreamKeeper
 from agent.telemetry import Telemetry
@@ -118,6 +126,8 @@ class MavlinkLink(Inbound, Microservices):
         self.reboots = 0
         self.last_gap_t = -1e9
         """When the autopilot was last heard again after a silence (or a reboot)."""
+        self.looked_at = self.clock()
+        """When the reader last started looking at the transport."""
         self.params = ParamGuard(self)
         """Parameters the agent changed, restored with ``params.restore()``."""
         self._telemetry = Telemetry()
@@ -210,6 +220,20 @@ class MavlinkLink(Inbound, Microservices):
         """The latest telemetry (a frozen snapshot)."""
         with self._cond:
             return self._telemetry
+
+    def position_silence(self) -> float:
+        """Seconds the autopilot has sent no position report, as far as the reader has looked.
+
+        0 before the first report. A reader this process has not run since its poll was
+        due (an overloaded companion computer) has not looked at what arrived meanwhile:
+        up to :data:`READER_GRACE_S` of that lateness is not the autopilot's silence.
+        """
+        t = self.telemetry.position_t
+        if t <= 0:
+            return 0.0
+        now = self.clock()
+        behind = now - self.looked_at - READ_POLL_S - READER_LATE_S
+        return max(0.0, now - t - min(max(0.0, behind), READER_GRACE_S))
 
     def alive(self) -> bool:
         """True while heartbeats keep coming."""

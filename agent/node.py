@@ -292,7 +292,7 @@ class Node:
             (x, y), (ve, vn), self._fix_t = fix
             proto.telemetry(x, y, now, ve, vn, battery=tel.battery, armed=tel.armed)
         out += proto.clock(now, *flight.clock_ok())
-        silent_s = link.clock() - tel.position_t if tel.position_t > 0 else 0.0
+        silent_s = link.position_silence()
         ok = link.alive() and silent_s <= self.cfg.link.position_silence_s
         if ok != self._link_was_ok and tel.heartbeat_t > 0:
             out += proto.link_lost(now, silent_s) if not ok else proto.link_restored(now)

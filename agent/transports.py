@@ -21,7 +21,7 @@ from typing import Protocol
 
 from agent.urls import Serial, Tcp, UdpIn, UdpOut, Url
 
-__all__ = ["Address", "Framer", "Transport", "UdpInTransport", "open_transport"]
+__all__ = ["MAX_DATAGRAMS", "Address", "Framer", "Transport", "UdpInTransport", "open_transport"]
 
 log = logging.getLogger("tpmp.mavlink")
 
@@ -30,6 +30,9 @@ Address = tuple[str, int]
 _V1, _V2 = 0xFE, 0xFD
 _SIGNED = 0x01
 _MAX_BUFFER = 1 << 16
+MAX_DATAGRAMS = 64
+"""Datagrams one :meth:`Transport.recv` returns at most: a flood (a stranger on
+``udpin``) must not keep the reader draining the socket and never decoding."""
 
 
 def _readable(fd: socket.socket | int, timeout_s: float) -> bool:
@@ -116,7 +119,7 @@ class UdpInTransport:
         """Every datagram that arrives within ``timeout_s``."""
         ready = _readable(self.sock, timeout_s)
         out: list[tuple[bytes, Address | None]] = []
-        while ready:
+        while ready and len(out) < MAX_DATAGRAMS:
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -147,7 +150,7 @@ class UdpOutTransport:
         """Datagrams from the autopilot."""
         ready = _readable(self.sock, timeout_s)
         out: list[tuple[bytes, Address | None]] = []
-        while ready:
+        while ready and len(out) < MAX_DATAGRAMS:
             try:
                 out.append((self.sock.recv(65535), None))
             except OSError:  # ICMP port unreachable while the autopilot is not up yet

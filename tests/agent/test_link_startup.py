@@ -8,6 +8,7 @@ refusals, streams asked for again after a link gap and a reboot, the clock.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Iterator
 
@@ -17,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from agent.config import SwarmConfig, load
 from agent.errors import LinkError
 from agent.flight import Flight
+from agent.inbound import READER_GRACE_S
 from agent.mavlink_link import MavlinkLink
 from gcs.local import free_port_base
 
@@ -247,3 +249,41 @@ def test_frames_the_agent_never_reads_are_skipped_unless_a_block_waits_for_them(
             kinds.add(inbox.get(timeout=5.0).get_type())
     assert "ATTITUDE" in kinds
     assert link.stats["malformed"] == 0 and link.telemetry.heartbeat_t > 0
+
+
+def test_a_late_reader_is_not_the_autopilots_silence_up_to_the_grace(
+    links: list[MavlinkLink | Peer], port: int
+) -> None:
+    """An overloaded process that runs its reader late: the reports wait in the socket, so
+    that lateness is not a lost link (up to READER_GRACE_S); a silent autopilot is one."""
+    link, peer = pair(links, port)
+    flight = Flight(config(), 0, link)
+    flight.connect()
+    assert flight.failed is None
+    wait_until(lambda: link.telemetry.position_t > 0, 5, "a position report")
+    hold, held = threading.Event(), threading.Event()
+
+    def stall(msg: object, _t: float) -> None:  # the reader, kept from its next look
+        if hold.is_set() and getattr(msg, "get_type", lambda: "")() == "GLOBAL_POSITION_INT":
+            held.set()
+            time.sleep(1.0 + READER_GRACE_S)
+            hold.clear()
+
+    link.add_listener(stall)
+    hold.set()
+    wait_until(held.is_set, 5, "the reader held up")
+    t0 = time.monotonic()
+    worst = 0.0
+    while time.monotonic() - t0 < 0.9:  # positions keep arriving, unread
+        worst = max(worst, link.position_silence())
+        time.sleep(0.01)
+    assert worst < 0.5, f"a late reader looked like {worst:.2f} s of silence"
+    wait_until(lambda: link.position_silence() > 0.5, 2.0, "silence past the grace")
+    assert link.stats["reader_late"] == 0  # (counted when it is back)
+    wait_until(lambda: not hold.is_set(), 3, "the reader back")
+    wait_until(lambda: link.position_silence() < 0.2, 2, "fresh reports")
+    assert link.stats["reader_late"] >= 1
+    peer.silent = True  # the autopilot itself falls silent: the reader looks on time
+    t_off = time.monotonic()
+    wait_until(lambda: link.position_silence() > 0.5, 2, "the silence seen")
+    assert time.monotonic() - t_off < 0.5 + 0.3
