@@ -169,7 +169,6 @@ class Node:
         threading.Thread(target=flight.connect, name="connect", daemon=True).start()
         period = 1.0 / cfg.timing.setpoint_hz
         next_tick = next_state = next_summary = next_routes = self.clock()
-        self._link_was_ok = True
         self._fence_told = False
         self._fix_t = math.inf  # when the position fed to the protocol was reported
         routes_key: tuple[int, bool] | None = None
@@ -292,11 +291,9 @@ class Node:
             (x, y), (ve, vn), self._fix_t = fix
             proto.telemetry(x, y, now, ve, vn, battery=tel.battery, armed=tel.armed)
         out += proto.clock(now, *flight.clock_ok())
-        silent_s = link.position_silence()
-        ok = link.alive() and silent_s <= self.cfg.link.position_silence_s
-        if ok != self._link_was_ok and tel.heartbeat_t > 0:
-            out += proto.link_lost(now, silent_s) if not ok else proto.link_restored(now)
-            self._link_was_ok = ok
+        out += proto.autopilot_link(
+            now, link.position_silence(), link.alive(), heard=tel.heartbeat_t > 0
+        )
         if flight.fence.startswith("refused") and not self._fence_told:
             self._fence_told = True  # a refused geofence is reported, never fatal
             out += proto.event(now, "fence", f"UAV {self.me}: geofence {flight.fence}", "warning")

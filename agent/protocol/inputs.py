@@ -139,7 +139,7 @@ class Inputs(Inbox):
                 out.append(Publish(InView(target_id=t.id, uav=self.me, t=now, x=x, y=y)))
         return out
 
-    def link_lost(self, now: float, silent_s: float = 0.0) -> list[Action]:
+    def link_lost(self, now: float, silent_s: float = 0.0, why: str = "") -> list[Action]:
         """The autopilot link is gone, its last report ``silent_s`` ago: stop planning, tell all.
 
         ``autopilot_fail_s`` counts from that last report, not from when the gap was seen.
@@ -149,7 +149,8 @@ class Inputs(Inbox):
         """
         self.link_ok = False
         self.link_lost_since = now - max(0.0, silent_s)
-        why = f"no position report for {silent_s:.1f} s" if silent_s > 0 else "no heartbeat"
+        if not why:
+            why = f"no position report for {silent_s:.1f} s" if silent_s > 0 else "no heartbeat"
         if self.before_launch:
             text = f"autopilot link lost ({why}) before launch; not launching until it is back"
             return self.event(now, "link_lost", text, "warning")
@@ -169,6 +170,26 @@ class Inputs(Inbox):
             self.st.apply(Input.LINK_RESTORED)
         text = "autopilot link restored" + ("" if self.before_launch else "; holding")
         return self.event(now, "link_restored", text)
+
+    def autopilot_link(
+        self, now: float, silent_s: float, heartbeat: bool, heard: bool = True
+    ) -> list[Action]:
+        """The link's report, every tick: ``silent_s`` without a position report (as far as
+        the reader has looked), ``heartbeat`` while heartbeats come, ``heard`` once any came.
+
+        Lost past ``[mavlink] position_silence_s`` of silence or without heartbeats
+        (:meth:`link_lost`), restored once both are back (:meth:`link_restored`); before
+        the first heartbeat there is no link to lose (start-up waits for it).
+        """
+        if not heard:
+            return []
+        ok = heartbeat and silent_s <= self.cfg.link.position_silence_s
+        if ok == self.link_ok:
+            return []
+        if ok:
+            return self.link_restored(now)
+        why = "" if heartbeat else "no heartbeat"
+        return self.link_lost(now, silent_s, why)
 
     def clock(self, now: float, ok: bool, why: str) -> list[Action]:
         """The agent's clock against the autopilot's GPS time (``[mavlink] clock_limit_s``).

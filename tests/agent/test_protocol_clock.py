@@ -95,3 +95,20 @@ def test_a_link_gap_before_launch_is_told_not_alarmed_and_delays_the_launch() ->
     assert "takeoff refused" in said(out, "command")[0].text
     standby.link_restored(1.5)
     assert any(isinstance(a, Launch) for a in standby.receive(Command(cmd="takeoff"), 2.0))
+
+
+def test_the_link_threshold_is_the_protocols() -> None:
+    """The node reports silence and heartbeats each tick; the protocol decides the loss
+    (``[mavlink] position_silence_s``) and the restoration, each once."""
+    topo = Topology(range(2), [(0, 1)])
+    cfg = swarm_config(topo, {0: (0.0, 0.0), 1: (40.0, 0.0)}, autostart=True)
+    p = SwarmProtocol(cfg, 1, now=0.0)
+    limit = cfg.link.position_silence_s
+    assert p.autopilot_link(0.1, 9.0, False, heard=False) == []  # no link yet: start-up's
+    assert p.autopilot_link(0.2, limit, True) == []  # at the limit: still a link
+    lost = p.autopilot_link(0.3, limit + 0.01, True)
+    assert said(lost, "link_lost") and not p.link_ok
+    assert p.autopilot_link(0.35, limit + 0.06, True) == []  # told once
+    assert said(p.autopilot_link(0.4, 0.05, True), "link_restored") and p.link_ok
+    gone = said(p.autopilot_link(0.5, 0.05, False), "link_lost")  # heartbeats gone
+    assert gone and "no heartbeat" in gone[0].text
