@@ -9,7 +9,7 @@ one JSON object. Requests::
     {"op": "clock", "vehicle": 3, "offset_s": 2.5}     (SYSTEM_TIME runs 2.5 s ahead)
     {"op": "received", "vehicle": 3, "since_wall_s": 1765000000.0, "limit": 200}
                                           -> {"ok": true, "counts": [...], "entries": [...]}
-    {"op": "status"}                      -> {"ok": true, "vehicles": [...]}
+    {"op": "status"}                      -> {"ok": true, "vehicles": [...], "late": {...}}
 
 ``received`` answers :meth:`~sitl_mock.record.ReceivedRecord.summary`: counts of
 every message type per sender (link, peer address, sysid, compid) since
@@ -73,7 +73,9 @@ class ControlServer:
     def _dispatch(self, req: dict[str, Any]) -> dict[str, Any]:
         op = req["op"]
         if op == "status":
-            return {"ok": True, "vehicles": [self._status(i) for i in range(self.fleet.count)]}
+            vehicles = [self._status(i) for i in range(self.fleet.count)]
+            late = {"ticks": self.fleet.late_ticks, "worst_s": round(self.fleet.latest_late_s, 3)}
+            return {"ok": True, "vehicles": vehicles, "late": late}
         index = int(req["vehicle"])
         if not 0 <= index < self.fleet.count:
             raise IndexError(f"no vehicle {index}")

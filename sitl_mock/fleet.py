@@ -51,6 +51,9 @@ __all__ = ["Fleet"]
 
 log = logging.getLogger("sitl_mock")
 
+LATE_TICK_S = 0.1
+"""A runner tick this far past due is late (logged, :attr:`Fleet.late_ticks`)."""
+
 
 class _Slot:
     """One vehicle with its protocol, endpoint, record and boot time."""
@@ -93,6 +96,10 @@ class Fleet:
         self._clock = clock
         self._lock = threading.RLock()
         self._stop = threading.Event()
+        self.late_ticks = 0
+        """Runner ticks more than :data:`LATE_TICK_S` past due (the process was starved)."""
+        self.latest_late_s = 0.0
+        """The worst lateness of a runner tick so far, s."""
         self._thread: threading.Thread | None = None
         self._selector = selectors.DefaultSelector()
         self._t0 = 0.0
@@ -359,11 +366,31 @@ class Fleet:
                     else:
                         key.data.handle()
                 if wall >= next_tick:
+                    self._late(wall - next_tick)
                     for slot in self._slots:
                         self._guarded(slot, self._tick, slot, now, max_dt, wall)
                     next_tick += period
                     if next_tick < wall:
                         next_tick = wall + period
+
+    def _late(self, late_s: float) -> None:
+        """A tick ``late_s`` past due: every vehicle's telemetry waits with it. Firmware on
+        its own board is never late for the fleet's reasons, so a late runner (its process
+        starved of CPU) is logged and counted: a simulation that cannot keep time tells."""
+        if late_s <= LATE_TICK_S:
+            return
+        self.late_ticks += 1
+        self.latest_late_s = max(self.latest_late_s, late_s)
+        n = self.late_ticks
+        if n & (n - 1) == 0:  # the 1st, 2nd, 4th, 8th ...
+            log.warning(
+                "fleet runner %.2f s late (%d late ticks so far, worst %.2f s): %d vehicles' "
+                "telemetry waited with it; the machine is overloaded",
+                late_s,
+                n,
+                self.latest_late_s,
+                len(self._slots),
+            )
 
     def _guarded(self, slot: _Slot, fn: Callable[..., None], *args: object) -> None:
         """Run one vehicle's work; a bug in one vehicle must not stop the fleet."""

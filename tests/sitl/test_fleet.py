@@ -394,3 +394,22 @@ def test_runner_follows_an_injected_clock_and_speedup() -> None:
         clock.t += 2.0
         wait_until(lambda: fleet.state(1).time_s == pytest.approx(6.0), 5)
         assert fleet.sim_time() == pytest.approx(6.0)
+
+
+@pytest.mark.timeout(30)
+def test_a_late_runner_is_counted_and_reported() -> None:
+    """The runner's process starved for 0.5 s (here: its clock jumps as a starved thread's
+    does): every vehicle's telemetry waited, which the fleet counts, logs and reports."""
+    jump = [0.0]
+    base = free_port_base(2)
+    cfg = FleetConfig(count=1, base_port=base, ekf_delay_s=0.0, control_port=base + 1)
+    with Fleet(cfg, clock=lambda: time.monotonic() + jump[0]) as fleet:
+        wait_until(lambda: fleet.state(0) is not None, 5.0)
+        jump[0] = 0.5
+        wait_until(lambda: fleet.latest_late_s >= 0.45, 5.0)
+        assert fleet.late_ticks >= 1
+        status = _status(base + 1)
+        assert status is not None and status["late"] == {
+            "ticks": fleet.late_ticks,
+            "worst_s": round(fleet.latest_late_s, 3),
+        }
