@@ -60,9 +60,10 @@ READER_LATE_S = 0.1
 """A reader back from its poll this much past it is late (logged, ``stats["reader_late"]``)."""
 
 READER_GRACE_S = 0.5
-"""At most this much of a late reader's lateness is not counted as the autopilot's position
-silence (:meth:`agent.mavlink_link.MavlinkLink.position_silence`): what arrived meanwhile waits
-unread in the socket; past it, the silence counts whoever is to blame."""
+"""At most this much of the time since the reader last looked is not counted as the
+autopilot's position silence while bytes wait for it, unread in the socket or undecoded in its
+hands (:meth:`agent.mavlink_link.MavlinkLink.position_silence`); past it, the silence counts
+whoever is to blame."""
 
 REBOOT_BACKSTEP_MS = 5000
 """Time since boot going back by more than this means the autopilot rebooted."""
@@ -137,6 +138,7 @@ class Inbound:
     reboots: int
     last_gap_t: float
     looked_at: float
+    handling: bool
     _telemetry: Telemetry
     _acks: dict[int, int]
     _params: dict[str, tuple[float, int]]
@@ -157,13 +159,14 @@ class Inbound:
             late = now - self.looked_at - READ_POLL_S  # past its poll: scheduling and handling
             if late > READER_LATE_S:
                 self._late(late)
-            self.looked_at = now
+            self.looked_at, self.handling = now, False
             try:
                 chunks = self.transport.recv(READ_POLL_S)
             except OSError as e:
                 log.warning("MAVLink read error on %s: %s", self.url, e)
                 time.sleep(READ_POLL_S)
                 continue
+            self.handling = bool(chunks)
             for data, addr in chunks:
                 try:
                     self._on_chunk(data, addr)

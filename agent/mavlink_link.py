@@ -39,9 +39,7 @@ from agent.errors import LinkError
 from agent.inbound import (
     HEARTBEAT_TIMEOUT_S,
     ONBOARD_COMPUTER,
-    READ_POLL_S,
     READER_GRACE_S,
-    READER_LATE_S,
     Codec,
     Inbound,
 )
@@ -128,6 +126,8 @@ class MavlinkLink(Inbound, Microservices):
         """When the autopilot was last heard again after a silence (or a reboot)."""
         self.looked_at = self.clock()
         """When the reader last started looking at the transport."""
+        self.handling = False
+        """Whether the reader holds bytes it took and has not decoded yet."""
         self.params = ParamGuard(self)
         """Parameters the agent changed, restored with ``params.restore()``."""
         self._telemetry = Telemetry()
@@ -224,16 +224,19 @@ class MavlinkLink(Inbound, Microservices):
     def position_silence(self) -> float:
         """Seconds the autopilot has sent no position report, as far as the reader has looked.
 
-        0 before the first report. A reader this process has not run since its poll was
-        due (an overloaded companion computer) has not looked at what arrived meanwhile:
-        up to :data:`READER_GRACE_S` of that lateness is not the autopilot's silence.
+        0 before the first report. While bytes wait for the reader (unread in the socket,
+        or taken and not yet decoded: a process too loaded to run it on time), what came
+        since its last look is unknown, not silent: up to :data:`READER_GRACE_S` of that
+        time does not count. A reader waiting on an empty socket has seen all there is.
         """
         t = self.telemetry.position_t
         if t <= 0:
             return 0.0
         now = self.clock()
-        behind = now - self.looked_at - READ_POLL_S - READER_LATE_S
-        return max(0.0, now - t - min(max(0.0, behind), READER_GRACE_S))
+        silent = now - t
+        if self.handling or self.transport.pending():
+            silent -= min(max(0.0, now - self.looked_at), READER_GRACE_S)
+        return max(0.0, silent)
 
     def alive(self) -> bool:
         """True while heartbeats keep coming."""

@@ -98,6 +98,10 @@ class Transport(Protocol):
         """Write to the autopilot (dropped while its address is unknown)."""
         ...
 
+    def pending(self) -> bool:
+        """Whether bytes wait unread (safe from any thread)."""
+        ...
+
     def close(self) -> None:
         """Release the socket or port."""
         ...
@@ -128,6 +132,10 @@ class UdpInTransport:
             ready = _readable(self.sock, 0.0)
         return out
 
+    def pending(self) -> bool:
+        """Whether datagrams wait unread (anyone's: the reader drops a stranger's)."""
+        return _readable(self.sock, 0.0)
+
     def send(self, data: bytes) -> None:
         """Send to the locked address only."""
         if self.peer is not None:
@@ -157,6 +165,10 @@ class UdpOutTransport:
                 break
             ready = _readable(self.sock, 0.0)
         return out
+
+    def pending(self) -> bool:
+        """Whether datagrams from the autopilot wait unread."""
+        return _readable(self.sock, 0.0)
 
     def send(self, data: bytes) -> None:
         """Send to the autopilot."""
@@ -212,6 +224,14 @@ class TcpTransport:
             return []
         return [(data, None)]
 
+    def pending(self) -> bool:
+        """Whether bytes wait unread on the connection."""
+        sock = self.sock
+        try:
+            return sock is not None and _readable(sock, 0.0)
+        except (OSError, ValueError):  # closed meanwhile by the reader
+            return False
+
     def send(self, data: bytes) -> None:
         """Write to the autopilot if connected."""
         if self.sock is not None:
@@ -240,6 +260,13 @@ class SerialTransport:
             return []
         data = self.port.read(4096)
         return [(bytes(data), None)] if data else []
+
+    def pending(self) -> bool:
+        """Whether bytes wait unread on the port."""
+        try:
+            return _readable(self.port.fileno(), 0.0)
+        except (OSError, ValueError):
+            return False
 
     def send(self, data: bytes) -> None:
         """Write to the port (a full buffer drops the write rather than blocking the caller)."""
