@@ -706,6 +706,14 @@ def _check_transport(z: ZenohConfig, listen: Sequence[str]) -> None:
             '--out DIR` and set [zenoh] keys = "DIR" (endpoints tls/HOST:PORT), or set '
             "[zenoh] insecure = true for plain TCP on a trusted network"
         )
+    if z.mode == "client":
+        # Behind a router every sample arrives on the router's link: the access rules (which
+        # name each link's certificate) would see the router, never the UAV that sent it.
+        raise ConfigError(
+            "zenoh.mode: 'client' with keys is not supported: behind a router the access "
+            "rules would see the router's certificate, not each UAV's; a secured swarm runs "
+            "mode = 'peer' (or set insecure = true for a router on a trusted network)"
+        )
     for where, ep in [
         *((f"uav[{i}].zenoh_listen", ep) for i, ep in enumerate(listen)),
         *((f"zenoh.connect[{i}]", c) for i, c in enumerate(z.connect)),

@@ -46,6 +46,22 @@ def test_keys_want_tls_endpoints(tmp_path: Path) -> None:
         parse(d)
 
 
+def test_a_secured_swarm_is_not_a_client_of_routers() -> None:
+    d = _demo()
+    del d["zenoh"]["insecure"]
+    d["zenoh"] |= {"keys": "keys", "mode": "client", "connect": ["tls/127.0.0.1:7447"]}
+    for u in d["uav"]:
+        u["zenoh_listen"] = u["zenoh_listen"].replace("tcp/", "tls/")
+    with pytest.raises(ConfigError, match="'client' with keys is not supported") as e:
+        parse(d)
+    assert "router's certificate" in str(e.value) and "mode = 'peer'" in str(e.value)
+    d["zenoh"]["mode"] = "peer"
+    assert parse(d).zenoh.mode == "peer"
+    d["zenoh"] |= {"mode": "client", "insecure": True, "connect": ["tcp/127.0.0.1:7447"]}
+    del d["zenoh"]["keys"]
+    assert parse(d).zenoh.mode == "client"  # an open swarm behind `tpmp router` still may
+
+
 def test_the_ground_station_reads_the_same_settings(tmp_path: Path) -> None:
     text = DEMO.read_text().replace("insecure = true", "")
     (tmp_path / "s.toml").write_text(text)
