@@ -104,6 +104,8 @@ def check_sender(key: str, sender: Sender, msg: Message, me: int | None) -> str 
     'join names UAV 3 but came from UAV 2'
     >>> check_sender(k.plan(2), 2, Command(cmd="hold"), 0)
     'a command does not belong on .../plan'
+    >>> check_sender(k.plan(3), 3, join, 3)
+    "join under UAV 3's own key from another session: someone else holds its certificate"
     """
     leaf = key.rsplit("/", 2)[-2] if "/inbox/" in key else key.rsplit("/", 1)[-1]
     name = type(msg).__name__
@@ -117,6 +119,11 @@ def check_sender(key: str, sender: Sender, msg: Message, me: int | None) -> str 
         return None if ok else f"a {tag} from UAV {sender}, not a ground station"
     if not isinstance(sender, int):
         return f"a {tag} from {sender}, not a UAV"
+    if sender == me:  # the bus hears other sessions only: this is not our own put
+        return (
+            f"{tag} under UAV {me}'s own key from another session: "
+            "someone else holds its certificate"
+        )
     for uav in _own_ids(msg):
         if uav != sender:
             return f"{tag} names UAV {uav} but came from UAV {sender}"

@@ -212,6 +212,13 @@ def test_a_uav_certificate_cannot_speak_for_another_uav_or_command(
             bad = live.inboxes[u].bad()
             assert any("names UAV 0 but came from UAV 1" in b for b in bad), bad
             assert any("does not belong on .../plan" in b for b in bad), bad
+        # UAV 1's own agent hears its key used by another session: the thief is found out.
+        live.inboxes[1].wait(
+            lambda items: any("UAV 1's own key" in i[1] for i in items if i[0] == "bad"),
+            10,
+            "UAV 1 refusing its own key from another session",
+        )
+        assert not live.inboxes[1].msgs(), live.inboxes[1].msgs()
         assert live.buses[2].take_states() == [], "a forged state was taken"
         assert not [i for i in live.inboxes[0].items if i[0] == "submit"], "a UAV submitted"
     finally:
