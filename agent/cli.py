@@ -146,7 +146,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"tpmp agent: error: {e}", file=sys.stderr)
         return 2
     from agent.node import Node
+    from agent.security import init_zenoh_log
 
+    init_zenoh_log()
     logging.getLogger("tpmp.cli").info(
         "agent for UAV %d of swarm %r starting (config %s)", args.id, cfg.name, args.config
     )
@@ -183,7 +185,9 @@ def _run_hosted(args: argparse.Namespace) -> int:
         print(f"tpmp agent: error: {e}", file=sys.stderr)
         return 2
     from agent.host import Host
+    from agent.security import init_zenoh_log
 
+    init_zenoh_log()
     logging.getLogger("tpmp.cli").info(
         "%d agents of swarm %r in one process (simulation; config %s)",
         len(ids),

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -25,9 +26,35 @@ from agent.config import ZenohConfig
 from agent.errors import ConfigError, LinkError
 from agent.pki import read_roster
 
-__all__ = ["identity_files", "session_config"]
+__all__ = ["ZENOH_LOG", "identity_files", "init_zenoh_log", "session_config"]
 
 log = logging.getLogger("tpmp.security")
+
+ZENOH_LOG = "error,zenoh_link_tls=warn,zenoh_link_quic=warn"
+"""Zenoh's own log unless ``RUST_LOG`` says otherwise: its errors, and each TLS link it refuses.
+
+Zenoh 1.10.2 logs a refused handshake on the listening side at ``warn``
+(``zenoh_link_tls::unicast``: "peer sent no certificates", "invalid peer
+certificate: ...", "received corrupt message ..." for plain TCP), once per
+dial: a stranger redialling costs a line every 1 to 4 s. An access-control
+drop is logged only at ``trace``, beside every message it lets through, so it
+is not in this default (``docs/security.md``, "What is logged").
+"""
+
+
+def init_zenoh_log(default: str | None = ZENOH_LOG) -> None:
+    """Start Zenoh's log on stdout at ``RUST_LOG``, else ``default`` (None: no log), uncoloured.
+
+    A secured agent must leave a trace of the links it refuses, and only
+    Zenoh sees those. Its lines are Rust's, on stdout, not Python's records
+    (so not in ``--log-file``). ``NO_COLOR`` is set unless given: log files
+    get no escape codes. The first call of a process decides.
+    """
+    os.environ.setdefault("NO_COLOR", "1")
+    if default is None:
+        zenoh.try_init_log_from_env()  # type: ignore[no-untyped-call]
+    else:
+        zenoh.init_log_from_env_or(default)
 
 
 def identity_files(keys: str, identity: str) -> dict[str, str]:

@@ -28,6 +28,7 @@ from agent.messages import (
     TargetStatus,
     TargetSubmit,
 )
+from agent.security import init_zenoh_log
 from gcs.record import Recorder
 from gcs.session import GcsError, Session, SwarmInfo
 from gcs.view import SwarmView, TopologyTimeline, snapshot
@@ -110,6 +111,9 @@ def _fail(msg: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Dispatch a ``tpmp gcs`` subcommand."""
+    # Zenoh's lines go to stdout, which is this command's output: only when RUST_LOG asks.
+    # A ground station listens nowhere, so it has no refused link of its own to report.
+    init_zenoh_log(None)
     try:
         info = SwarmInfo.load(args.swarm)
         if args.gcs_command == "plot":

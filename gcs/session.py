@@ -190,7 +190,13 @@ class Session:
         while not self.alive:
             if time.time() > deadline:
                 where = ", ".join(self.info.endpoints)
-                raise GcsError(f"no agent of swarm {self.info.name!r} answers at {where}")
+                why = (
+                    ""
+                    if self.info.zenoh.insecure
+                    else " (TLS: are these keys the swarm's? RUST_LOG=zenoh=debug "
+                    "shows each refused dial)"
+                )
+                raise GcsError(f"no agent of swarm {self.info.name!r} answers at {where}{why}")
             time.sleep(0.05)
 
     def submit(self, sub: TargetSubmit, timeout_s: float = 10.0) -> SubmitReply:
