@@ -6,6 +6,13 @@ setpoint once it has seen the new mode in the next heartbeat (from the
 mock's own record), it leaves with reason ``operator``,
 the swarm recovers around it with no Ẽ edge in force over r_c in ground
 truth, and the next targets are covered.
+
+Then issue 14's MAVLink attack on this unsigned swarm: a stranger on loopback
+force-disarms another flying vehicle with one COMMAND_LONG to its port. The
+vehicle takes it (an unsigned link has no defence; the signed swarm's test
+shows it dropped), and the agent notices what it did not command: it
+announces the take-over, leaves with reason ``disarmed``, and the swarm
+recovers around it too.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.messages import Leaving
 from sitl_mock import control_request
+from tests.security.stranger import Stranger
 
 from .swarm_proc import Swarm, small_swarm
 from .test_swarm_topology import assert_ground_truth, inner, recovered
@@ -69,6 +77,30 @@ def test_operator_loiter_takes_one_vehicle_and_the_swarm_recovers(tmp_path: Path
         assert note.reason == "operator"
         assert victim not in d.members
         print(f"operator take-over to recovered: {d.t_switch - taken_at:.1f} s")
+
+        # A stranger force-disarms a flying leaf of the new topology (not the coordinator's 0).
+        leaf = max(u for u in d.members if u != 0 and sum(u in e for e in d.edges) == 1)
+        leaf_index = sw.info.uavs.index(leaf)
+        vehicles = control_request(sw.control_port, {"op": "status"})["vehicles"]
+        stranger = Stranger(vehicles[leaf_index]["udp_port"])
+        disarmed_at = time.time()
+        try:
+            stranger.force_disarm(leaf_index + 1)
+            acks = stranger.acks(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        finally:
+            stranger.close()
+        assert [a.result for a in acks] == [mav.MAV_RESULT_ACCEPTED], acks
+        sw.out[leaf] = disarmed_at
+        sw.exits_ok.add(leaf)
+        alarm = sw.wait_event("taken_over", leaf, 10, "the disarm noticed", since=disarmed_at - 1)
+        print(f"disarm noticed {alarm.t - disarmed_at:.2f} s after the stranger's command")
+        assert alarm.t - disarmed_at < 2.0, "noticed at the next heartbeat (1 Hz)"
+        d2 = recovered(sw, f"UAV {leaf} left", 90)
+        note = next(m for m in sw.received if isinstance(m, Leaving) and m.uav == leaf)
+        assert note.reason == "disarmed", note
+        assert leaf not in d2.members and victim not in d2.members
+        status = control_request(sw.control_port, {"op": "status"})
+        assert not status["vehicles"][leaf_index]["armed"], status["vehicles"][leaf_index]
 
         ids = [sw.submit(x, y).target_id for x, y in ((-120.0, 90.0), (100.0, -110.0))]
         sw.wait(lambda: set(ids) <= set(sw.statuses("covered")), 240, "the next targets covered")
