@@ -97,18 +97,26 @@ def _forgeries(
     # 2 km out (past what any message may name), and out of the area by less (a plausible plan).
     far = [(u, x + FAR_M, y + FAR_M) for u, x, y in starts]
     out_of_area = [(u, out_x, y) for u, _, y in starts]
+    # And a plan a coordinator could have made: the formation 300 m on, inside the area, at
+    # v_max at most. Only the protocol's check of who sent it stands in its way.
+    inside = [(u, x + 300.0, y + 300.0) for u, x, y in starts]
     out: list[tuple[str, bytes]] = []
     for c in ("hold", "land", "rtl"):
         cmd = Command(cmd=c, t=now, nonce=f"{tag}-{c}-{now:.6f}")  # type: ignore[arg-type]
         out.append((k.command("ops"), encode(cmd)))
     # As the coordinator of this topology, and of a next one.
-    for v, dests in ((version, far), (version, out_of_area), (version + 1, out_of_area)):
+    for v, dests in (
+        (version, far),
+        (version, out_of_area),
+        (version, inside),
+        (version + 1, inside),
+    ):
         plan = Decision(
             r=epoch + 1,
             outcome="committed",
             target_id=TARGET,
             t_dep=now + 1.0,
-            t_move=20.0,
+            t_move=90.0,
             starts=starts,
             dests=dests,
             reason=FORGED,
