@@ -473,7 +473,13 @@ class Alarm(_Msg, tag="alarm", frozen=True):
     t: float
     uav: int
     kind: Literal[
-        "edge", "neighbour_lost", "link_lost", "mode_lost", "neighbour_silent", "bad_plan"
+        "edge",
+        "neighbour_lost",
+        "link_lost",
+        "mode_lost",
+        "neighbour_silent",
+        "bad_plan",
+        "taken_over",
     ]
     peer: int | None = None
     length: float = 0.0

@@ -46,7 +46,7 @@ _LOOPBACK = (RoundStart, Tp3Done, Decision)
 _FROM_COORDINATOR = (RoundStart, Decision, TargetStatus)
 """Messages only the current coordinator may send."""
 
-_FAULT_ALARMS = ("edge", "mode_lost", "link_lost", "neighbour_silent", "bad_plan")
+_FAULT_ALARMS = ("edge", "mode_lost", "link_lost", "neighbour_silent", "bad_plan", "taken_over")
 """Alarms from a member that make everyone hold."""
 
 

@@ -232,12 +232,16 @@ class Inputs(Inbox):
         """The operator or a failsafe has the vehicle: leave the swarm, command nothing more.
 
         ``reason`` is the flight layer's (``operator``, ``failsafe``, ``battery``,
-        ``disarmed``, ``altitude_loss``, ``autopilot``); the leave carries it.
+        ``disarmed``, ``altitude_loss``, ``autopilot``); the leave carries it. Launched,
+        the vehicle no longer flies the swarm's plan, so an ``alarm`` holds everyone first
+        (the leave's recovery then starts from rest); on the ground it is on no edge.
         """
         if self.released:
             return []
         self.released = True
         out: list[Action] = [Release(reason)]
+        if not self.before_launch and self.st.membership is Membership.MEMBER:
+            out.append(Publish(Alarm(t=now, uav=self.me, kind="taken_over")))
         text = f"UAV {self.me} taken over ({reason}{': ' + detail if detail else ''})"
         out += self.event(now, "taken_over", text[:300], "warning")
         if self.st.membership is Membership.MEMBER:

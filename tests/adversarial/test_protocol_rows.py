@@ -337,6 +337,35 @@ def test_taken_over_leaves_and_commands_the_vehicle_no_more() -> None:
     assert (note.uav, note.reason) == (4, "operator")
 
 
+def test_a_take_over_in_flight_alarms_and_holds_everyone_then_the_swarm_recovers() -> None:
+    """Issue 14: what the agent did not command is an alarm to the swarm and a leave. Taken
+    mid-leg, the vehicle flies no plan any more: the others hold at once, then recover."""
+    h = line(5)
+    reply = h.submit(100.0, 300.0)  # the whole line must move north
+    h.run_until(lambda: all(h.protos[u].st.motion is Motion.MOVING for u in range(5)), 30)
+    moving = range(4)
+    h.handle(4, h.protos[4].taken_over(h.now, "disarmed", "disarmed in flight"))
+    alarm = next(m for m in h.published if isinstance(m, Alarm) and m.kind == "taken_over")
+    assert alarm.uav == 4
+    h.run_until(lambda: all(h.protos[u].st.motion is Motion.HOLD for u in moving), 2)
+    h.run_until(lambda: all(h.protos[u].version == 1 for u in range(4)), 30)
+    h.silent.add(4)
+    assert 4 not in h.protos[0].topo
+    h.run_until(lambda: "covered" in statuses(h, reply.target_id), 90)  # requeued, not lost
+    no_long_edge(h)
+
+
+def test_a_take_over_before_launch_holds_nobody() -> None:
+    """On the ground (standby) the UAV is on no edge in flight: it leaves, no alarm."""
+    topo = Topology(range(2), [(0, 1)])
+    p = SwarmProtocol(swarm_config(topo, {0: (0.0, 0.0), 1: (40.0, 0.0)}), 1, now=0.0)
+    p.connected(0.5)
+    assert p.before_launch
+    out = p.taken_over(1.0, "operator")
+    assert any(isinstance(a, Release) for a in out)
+    assert not any(isinstance(a, Publish) and isinstance(a.msg, Alarm) for a in out)
+
+
 def test_mode_loss_is_a_take_over_after_the_grace() -> None:
     h = line()
     p = h.protos[3]
