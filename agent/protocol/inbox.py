@@ -218,6 +218,20 @@ class Inbox(Participant):
             out += self._member_back(msg, now)
         return out
 
+    def confirmed_leaves(self) -> list[Leaving]:
+        """Leaves whose UAV's own latest state, stamped or heard after the claim, says ``leaving``.
+
+        (Without its autopilot a UAV stamps its state with its last fix, older than its leave.)
+        """
+        out = []
+        for u, (m, at) in list(self.leave_claims.items()):
+            st = self.states.get(u)
+            after = st is not None and (st.t >= m.t - 1.0 or self.heard.get(u, -math.inf) > at)
+            if after and st is not None and st.phase in ("leaving", "left"):
+                del self.leave_claims[u]
+                out.append(m)
+        return out
+
     def _member_back(self, msg: State, now: float) -> list[Action]:
         """A member counted lost flies on, in our topology, its token back: a healed partition.
 

@@ -401,18 +401,8 @@ class TopologyChanges(Backing):
             return []
         if not (self.plausible(m.x, m.y)):
             raise RemoteProtocolError(f"leaving of UAV {m.uav} at an implausible position")
-        self.leave_claims[m.uav] = m
+        self.leave_claims[m.uav] = (m, self.leave_claims.get(m.uav, (m, now))[1])  # first heard
         return []
-
-    def confirmed_leaves(self) -> list[Leaving]:
-        """Leaves whose UAV's own latest state says ``leaving``: they count now."""
-        out = []
-        for u, m in list(self.leave_claims.items()):
-            st = self.states.get(u)
-            if st is not None and st.phase in ("leaving", "left") and st.t >= m.t - 1.0:
-                del self.leave_claims[u]
-                out.append(m)
-        return out
 
     # -- joining -------------------------------------------------------------------------
 

@@ -204,7 +204,8 @@ class SwarmView:
         self.gone: dict[int, Point] = {}  # members lost or leaving, and their last positions
         self.lost: dict[int, bool] = {}  # of those, lost by their token only: is it back?
         self.leave_reason: str | None = None
-        self.leave_claims: dict[int, Leaving] = {}  # heard, not yet confirmed by the leaver
+        # heard (and when, on our clock), not yet confirmed by the leaver
+        self.leave_claims: dict[int, tuple[Leaving, float]] = {}
         self._leave_announced: float | None = None
         self._leave_msg: Leaving | None = None
         self._join_aim: Point | None = None

@@ -277,11 +277,36 @@ def test_row_restart_with_a_held_id_is_refused_use_join() -> None:
     assert not any(isinstance(a, Launch) for a in out)
 
 
+class FrozenFixes(Harness):
+    """The harness with the node's state stamps: a UAV's state is stamped with its last fix.
+
+    With its autopilot gone (``frozen``), that time stands still
+    (``Node._publish_state``: ``min(now, fix time)``).
+    """
+
+    frozen: dict[int, float]
+
+    def broadcast_states(self) -> None:
+        for p in self.protos.values():
+            vx, vy = p.velocity
+            t = min(self.now, getattr(self, "frozen", {}).get(p.me, self.now))
+            self.handle(p.me, [Publish(p.state(t, vx=vx, vy=vy))])
+
+
 def test_row_autopilots_vanish_every_accepted_target_gets_a_final_status() -> None:
-    """Before: agents exited with the target still ``accepted``."""
-    h = line()
+    """Before: agents exited with the target still ``accepted``.
+
+    Every agent leaves at once, and each waits for the others' states to
+    confirm their leaves: states stamped with the last fix, older than the
+    leaves, confirmed none, so nobody was the last one out (seen live:
+    ``tests/adversarial/test_live_rows.py``).
+    """
+    topo = Topology(range(4), [(i, i + 1) for i in range(3)])
+    cfg = swarm_config(topo, {i: (50.0 * i, 0.0) for i in range(4)}, margin=2.0, area=AREA)
+    h = FrozenFixes(cfg, seed=7, fly=True, check=no_long_edge)
     reply = h.submit(300.0, 80.0)
     h.run_until(lambda: h.protos[0].round is not None, 5)
+    h.frozen = {u: h.now for u in h.protos}
     for u in h.protos:
         h.handle(u, h.protos[u].link_lost(h.now))
     h.run_until(lambda: len(h.departed) == len(h.protos), 60)
