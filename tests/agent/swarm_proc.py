@@ -20,6 +20,7 @@ from tests.planner.swarms import random_swarm
 __all__ = [
     "FAST_CLIMB",
     "FAST_DESCENT",
+    "LOW_RTL",
     "OBSERVER_REDIAL",
     "Swarm",
     "climb_fast",
@@ -49,9 +50,27 @@ At the defaults the last 10 m take 20 s on ArduCopter (LAND_SPEED 0.5 m/s),
 """
 
 
-def climb_fast(sitl: Path, flavour: str) -> None:
-    """Give every vehicle of the fleet file ``sitl`` the :data:`FAST_CLIMB` limits at boot."""
-    params = "".join(f"{k} = {v}\n" for k, v in FAST_CLIMB[flavour].items())
+LOW_RTL: dict[str, dict[str, float]] = {
+    "ardupilot": {"RTL_ALT": 1000},  # cm
+    "px4": {"RTL_RETURN_ALT": 10.0},  # m
+}
+"""A return altitude below the swarm's (20 m and up): a return to launch flies home level.
+
+At the defaults (60 m on PX4, 15 m on ArduCopter) a test's vehicle climbs
+first, and then comes down all the way at the landing speed.
+"""
+
+
+def climb_fast(sitl: Path, flavour: str, *, descent: bool = False) -> None:
+    """Give every vehicle of the fleet file ``sitl`` the :data:`FAST_CLIMB` limits at boot.
+
+    With ``descent``, :data:`FAST_DESCENT` and :data:`LOW_RTL` too (for a test
+    whose vehicles land or return but that is not about either).
+    """
+    limits = {**FAST_CLIMB[flavour]}
+    if descent:
+        limits |= FAST_DESCENT[flavour] | LOW_RTL[flavour]
+    params = "".join(f"{k} = {v}\n" for k, v in limits.items())
     with sitl.open("a") as f:  # the mock's [params] table: each vehicle's parameters at boot
         f.write(f"\n[params]\n{params}")
 
@@ -96,11 +115,12 @@ class Swarm(LocalSwarm):
         flavour: str = "px4",
         reserves: tuple[UavSpec, ...] = (),
         fast_climb: bool = True,
+        fast_descent: bool = False,
         **swarm: Any,
     ) -> None:
         super().__init__(scenario, tmp, flavour=flavour, reserves=reserves, **swarm)
-        if fast_climb:
-            climb_fast(self.files.sitl, flavour)
+        if fast_climb or fast_descent:
+            climb_fast(self.files.sitl, flavour, descent=fast_descent)
         self.cfg = load(self.files.swarm)
         self.out: dict[int, float] = {}  # UAVs taken out on purpose, and when
         self.exits_ok: set[int] = set()  # agents that may exit
