@@ -21,7 +21,6 @@ import queue
 import re
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -420,15 +419,6 @@ def events_of(sw: Swarm, uav: int) -> list[str]:
     return [f"{m.code}: {m.text}" for m in sw.received if isinstance(m, Event) and m.uav == uav]
 
 
-def gcs(sw: Swarm, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "tpmp", "gcs", "--swarm", str(sw.files.swarm), *args],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_a_partitioned_agent_holds_by_itself_and_the_swarm_carries_on(tmp_path: Path) -> None:
@@ -436,8 +426,9 @@ def test_a_partitioned_agent_holds_by_itself_and_the_swarm_carries_on(tmp_path: 
 
     The swarm's side holds too, recovers without it (it is lost, for all the
     swarm can tell), and once the partition heals it takes the coordinator's
-    word: it is out of Ẽ and returns to launch. A resume and a target later,
-    no Ẽ edge has been over r_c in ground truth.
+    word: it is out of Ẽ and returns to launch. The swarm's hold, a fault's,
+    ends by itself (issue 12: no operator's ``resume``); a target later, no Ẽ
+    edge has been over r_c in ground truth.
     """
     scenario = small_swarm(5, 7)
     topo = Topology([u.id for u in scenario.uavs], scenario.edges)
@@ -499,8 +490,21 @@ def test_a_partitioned_agent_holds_by_itself_and_the_swarm_carries_on(tmp_path: 
         if last.phase == "left":
             sw.exits_ok.add(cut)  # it flies home and its agent ends once it has landed
         assert not sw.decided_by(cut), f"UAV {cut} decided while cut off: {sw.decided_by(cut)}"
-        r = gcs(sw, "command", "resume")
-        assert r.returncode == 0, r.stdout + r.stderr
+
+        # no operator: the hold was a fault's, and it ends by itself (a recovery without the
+        # cut-off UAV lifts it, or the fault clears once everyone is heard again and at rest)
+        def resumed() -> bool:
+            d = sw.changes()[-1] if sw.changes() else None
+            members = d.members if d is not None else sorted(topo.ids)
+            version = d.version if d is not None else 0
+            st = {m.uav: m for m in sw.received if isinstance(m, State)}
+            return all(
+                u in st and st[u].t > t_heal and st[u].phase == "ready" and st[u].version == version
+                for u in members
+            )
+
+        sw.wait(resumed, 30, "every member ready again, by itself")
+        t_ready = time.time()
         reply = sw.submit(-150.0, 120.0)
         assert reply.accepted, reply
         tid2 = reply.target_id
@@ -515,5 +519,6 @@ def test_a_partitioned_agent_holds_by_itself_and_the_swarm_carries_on(tmp_path: 
             f"\npartition of UAV {cut} ({speeds[cut]:.1f} m/s at the freeze): braking after "
             + ", ".join(f"{u}: {b - t_freeze:.2f} s" for u, b in sorted(brakes.items()) if b)
             + f"; its longest edge {longest_cut:.1f} m; it ended {last.phase} "
-            f"(version {last.version}); the longest live edge {longest:.1f} m"
+            f"(version {last.version}); the swarm ready {t_ready - t_heal:.1f} s after the heal, "
+            f"by itself; the longest live edge {longest:.1f} m"
         )
