@@ -102,10 +102,9 @@ def last_seen(sw: Swarm, uav: int, since: float = -math.inf) -> list[tuple[float
 
 
 def leave_by_command(sw: Swarm, uav: int, cmd: str) -> Decision:
-    """``gcs command <cmd> --uav <uav>``: wait for the recovery without it and its agent's exit.
+    """``gcs command <cmd> --uav <uav>``, then the recovery without it; that topology decision.
 
-    Idempotent, so that each test can start from here. Returns the topology
-    decision that took ``uav`` out.
+    Idempotent, so that each test can start from here.
     """
     if uav not in sw.out:
         before = sw.changes()[-1].version if sw.changes() else 0
@@ -119,44 +118,75 @@ def leave_by_command(sw: Swarm, uav: int, cmd: str) -> Decision:
             return d is not None and d.version > before and uav not in d.members
 
         sw.wait(recovered, 60, f"the recovery without UAV {uav} ({cmd})")
-    d = next(d for d in sw.changes() if uav not in d.members)
+    return next(d for d in sw.changes() if uav not in d.members)
+
+
+def landed(sw: Swarm, uav: int) -> None:
+    """Wait for ``uav``'s agent to end: a departed agent stops once its vehicle has disarmed."""
     sw.wait(lambda: sw.agents[uav].poll() is not None, 90, f"UAV {uav} landed, its agent ended")
-    return d
 
 
 def test_rtl_or_land_of_one_uav_is_a_leave_and_the_swarm_plans_on(swarm: Swarm) -> None:
-    """Row 11: the UAV commanded home or down alone leaves (Alg. 5); the swarm covers targets."""
+    """Row 11: the UAV commanded home or down alone leaves (Alg. 5); the swarm covers targets.
+
+    The swarm stands at its launch spots here, so the return to launch comes
+    straight down too: what is tested is the swarm's side, not the autopilot's.
+    """
     sw = swarm
-    home = {u.id: (u.x, u.y) for u in small_swarm(5, 7).uavs}
+    t_cmd = {}
     for uav, cmd in ((RTL_UAV, "rtl"), (LAND_UAV, "land")):
-        t_cmd = time.time()
+        t_cmd[uav] = time.time()
         d = leave_by_command(sw, uav, cmd)
-        note = next((m for m in sw.received if isinstance(m, Leaving) and m.uav == uav), None)
-        assert note is not None, f"UAV {uav} announced no leave"
-        assert sw.agents[uav].returncode in (0, 3), sw.log_tails()  # departed, landed
-        assert f"UAV {uav}" in d.change and d.t_switch > t_cmd - 1.0, d
-        # it came down in ground truth: where it stood (land) or at its home (rtl)
-        track = last_seen(sw, uav, t_cmd)
-        assert track, f"no ground truth for UAV {uav}"
-        start, end = track[0][1:], track[-1][1:]
-        want = home[uav] if cmd == "rtl" else start
-        assert math.dist(end, want) < 3.0, f"UAV {uav} came down at {end}, not at {want}"
+        assert f"UAV {uav}" in d.change and d.t_switch > t_cmd[uav] - 1.0, d
     version = sw.changes()[-1].version
     sw.wait(lambda: all_ready(sw, version), 30, f"every member ready at version {version}")
     assert members(sw) == [0, 1, 2]
     cover(sw, -120.0, 90.0)
-    assert sorted(sw.dead_agents()) == sorted({RTL_UAV, LAND_UAV}), sw.log_tails()
+    for uav in (RTL_UAV, LAND_UAV):
+        note = next((m for m in sw.received if isinstance(m, Leaving) and m.uav == uav), None)
+        assert note is not None, f"UAV {uav} announced no leave"
+        landed(sw, uav)
+        assert sw.agents[uav].returncode == 3, sw.log_tails()  # departed (not home), disarmed
+        track = last_seen(sw, uav, t_cmd[uav])  # ground truth: it came down where it stood
+        assert track, f"no ground truth for UAV {uav}"
+        start, end = track[0][1:], track[-1][1:]
+        assert math.dist(start, end) < 3.0, f"UAV {uav} came down at {end}, not at {start}"
+    assert sorted(sw.dead_agents()) == [LAND_UAV, RTL_UAV], sw.log_tails()
     assert_edges_kept(sw)
 
 
+def committed(sw: Swarm, tid: int) -> Decision | None:
+    """The committed decision heard for target ``tid``, if any."""
+    return next(
+        (
+            m
+            for m in sw.received
+            if isinstance(m, Decision) and m.target_id == tid and m.outcome == "committed"
+        ),
+        None,
+    )
+
+
+def under_way(sw: Swarm, tid: int) -> bool:
+    """Target ``tid``'s plan is being flown (2 s past its departure)."""
+    d = committed(sw, tid)
+    return d is not None and time.time() > d.t_dep + 2.0
+
+
 def test_an_agent_restarted_without_join_is_refused_and_the_swarm_flies_on(swarm: Swarm) -> None:
-    """Row 14: the restarted agent exits with status 2, "use --join"; nothing else changes."""
+    """Row 14: the restarted agent exits with status 2, "use --join"; the swarm plans and flies.
+
+    The swarm's plan for a new target is flown meanwhile; the next test kills the mock in it.
+    """
     sw = swarm
     leave_by_command(sw, LAND_UAV, "land")
+    landed(sw, LAND_UAV)
     version = sw.changes()[-1].version
     sw.wait(lambda: all_ready(sw, version), 30, f"every member ready at version {version}")
     t0 = time.time()
     where = last_seen(sw, LAND_UAV, t0 - 2.0)[-1][1:]
+    reply = sw.submit(220.0, 200.0)  # a long leg: still flown when the next test starts
+    assert reply.accepted, reply
     args = ["agent", "--config", str(sw.files.swarm), "--id", str(LAND_UAV)]
     again = sw._spawn(f"agent{LAND_UAV}-again", *args)  # its own log: the first one stays
     try:
@@ -170,10 +200,11 @@ def test_an_agent_restarted_without_join_is_refused_and_the_swarm_flies_on(swarm
     assert "use --join" in log, log[-3000:]
     said = [e for e in sw.events("duplicate_id") if e.uav == LAND_UAV and e.t >= t0]
     assert said and "use --join" in said[0].text, "the refusal was not published"
+    sw.wait(lambda: under_way(sw, reply.target_id), 60, f"target {reply.target_id}'s plan flown")
     # its vehicle stayed on the ground, where it landed
     moved = [(t, x, y) for t, x, y in last_seen(sw, LAND_UAV, t0) if math.dist((x, y), where) > 1.0]
     assert not moved, f"UAV {LAND_UAV} moved after the restart: {moved[:3]}"
-    # the swarm took no notice: no hold, no change, no decision of its; it covers a target
+    # the swarm took no notice: no hold, no alarm, no change; nobody flies for UAV 3
     disturbed = [
         m
         for m in sw.received
@@ -181,8 +212,9 @@ def test_an_agent_restarted_without_join_is_refused_and_the_swarm_flies_on(swarm
         or (isinstance(m, Alarm) and m.t >= t0)
     ]
     assert not disturbed, disturbed
-    cover(sw, 100.0, -110.0)
     assert sw.changes()[-1].version == version
+    d = committed(sw, reply.target_id)
+    assert d is not None and LAND_UAV not in {u for u, *_ in d.dests}, d
     assert not [m for m in sw.received if isinstance(m, State) and m.uav == LAND_UAV and m.t >= t0
                 and m.phase not in ("starting", "standby", "left")]  # fmt: skip
     assert_edges_kept(sw)
@@ -193,15 +225,22 @@ def test_the_mock_killed_mid_plan_every_accepted_target_gets_a_final_status(
 ) -> None:
     """Row 15 (ends the swarm): the agents exit and the flown target is ``given_up``."""
     sw = swarm
-    reply = sw.submit(220.0, 200.0)
-    assert reply.accepted, reply
-    tid = reply.target_id
-
-    def under_way() -> bool:
-        d = next((m for m in sw.received if isinstance(m, Decision) and m.target_id == tid), None)
-        return d is not None and d.outcome == "committed" and time.time() > d.t_dep + 2.0
-
-    sw.wait(under_way, 60, f"target {tid}'s plan under way")
+    sw.pump()
+    covered = sw.statuses("covered")
+    flown = [
+        t
+        for t in sw.statuses("accepted")
+        if t not in covered
+        and (d := committed(sw, t)) is not None
+        and d.t_dep + d.t_move > time.time() + 5.0
+    ]
+    if flown:  # the previous test's plan, still flown
+        tid = flown[-1]
+    else:
+        reply = sw.submit(220.0, 200.0)
+        assert reply.accepted, reply
+        tid = reply.target_id
+    sw.wait(lambda: under_way(sw, tid), 60, f"target {tid}'s plan under way")
     assert tid not in sw.statuses("covered")
     assert_edges_kept(sw)  # up to the kill: afterwards there is no ground truth
     flying = [u for u, p in sw.agents.items() if p.poll() is None]
