@@ -168,3 +168,37 @@ def test_tcp_reconnect_keeps_signing(opened: list[MavlinkLink | Peer]) -> None:
         assert link.stats["unsigned"] == 0 and link.stats["bad_signature"] == 0
     finally:
         server.close()
+
+
+def test_the_agent_provisions_an_unsigned_mock_vehicle_which_then_enforces_signing() -> None:
+    """Agent and mock together (each was tested against a stand-in): the link's SETUP_SIGNING
+    keys the vehicle, which from then on signs what it sends and refuses unsigned commands."""
+    from sitl_mock import Fleet, FleetConfig
+
+    base = free_port_base(2)
+    cfg = FleetConfig(count=1, base_port=base, ekf_delay_s=0.0)
+    with Fleet(cfg) as fleet:
+        link = MavlinkLink(f"udpin://127.0.0.1:{base}", 1, signing_key=KEY, provision_signing=True)
+        try:
+            flight = connect(link, timeout_s=15.0)
+            assert flight.failed is None, flight.failed
+            assert fleet.signed(0)  # keyed by the agent's SETUP_SIGNING
+            heard, refused = link.telemetry.heartbeat_t, link.stats["unsigned"]
+            assert refused > 0  # what it heard before it keyed the vehicle
+            wait_until(lambda: link.telemetry.heartbeat_t > heard, 5, "signed heartbeats")
+            before = fleet.stats(0).get("unsigned", 0)
+            stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                fake = mav.MAVLink(None, 66, 190)  # a stranger on loopback, unsigned
+                arm = fake.command_long_encode(
+                    1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+                )
+                for _ in range(3):
+                    stranger.sendto(arm.pack(fake), ("127.0.0.1", fleet.vehicle_port(0)))
+                wait_until(lambda: fleet.stats(0).get("unsigned", 0) >= before + 3, 5, "refused")
+            finally:
+                stranger.close()
+            assert not fleet.state(0).armed
+            assert link.stats["unsigned"] == refused and link.stats["bad_signature"] == 0
+        finally:
+            link.close()
