@@ -256,7 +256,7 @@ class Node:
                 except RemoteProtocolError as e:
                     item[2](SubmitReply(accepted=False, reason=str(e)))
                     raise
-                reply, actions = proto.submit(item[1], now)
+                reply, actions = proto.submit(item[1], now, item[3])  # the key's sender
                 item[2](reply)
                 return actions
 

@@ -113,7 +113,7 @@ class Coordinator(Rounds):
             tid, kind = c.waiting[0][0], "start"
             self.fold_backlog = [w[0] for w in c.waiting[1:]]
         elif self.pending:
-            tid = self.pending.pop(0)
+            tid = self.next_pending()
             kind = "midway" if c.running(now) and c.plan_targets else "start"
         else:
             return []
@@ -129,7 +129,13 @@ class Coordinator(Rounds):
         if tid in self.final:
             c.waiting = [v for v in c.waiting if v[0] != tid]
             return []
-        existing = {k: (v.x, v.y) for k, v in self.targets.items() if v.seq < t.seq}
+        # the targets before it (§4.2), and any covered already: fair planning
+        # (next_pending) may have covered a later one first, and it must stay covered
+        existing = {
+            k: (v.x, v.y)
+            for k, v in self.targets.items()
+            if k != tid and (v.seq < t.seq or self.final.get(k) == "covered")
+        }
         plan_targets = {} if kind == "start" else c.plan_targets
         # KMA (§4.2): every UAV's bid is a function of the round's base, the earlier targets,
         # the target and Ẽ, all of which the round carries; planner.elect_root evaluates

@@ -63,9 +63,12 @@ class SwarmProtocol(Inputs):
         super().__init__(config, me, now=now, join=join)
         self._stopped = False
 
-    def submit(self, sub: TargetSubmit, now: float) -> tuple[SubmitReply, list[Action]]:
-        """A target submission (the coordinator's queryable); answers accepted or refused."""
-        reply, actions = super().submit(sub, now)
+    def submit(
+        self, sub: TargetSubmit, now: float, sender: str
+    ) -> tuple[SubmitReply, list[Action]]:
+        """A target submission from ground station ``sender`` (the coordinator's queryable);
+        answers accepted or refused."""
+        reply, actions = super().submit(sub, now, sender)
         if reply.accepted and reply.reason != "duplicate":
             actions += self.coordinate(now)
         return reply, self._loopback(actions, now)

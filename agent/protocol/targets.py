@@ -1,12 +1,16 @@
 """Targets: the coordinator's bounded queue, and every agent's record of each target's life.
 
 A submission is checked (finite, lat/lon in range, in the operating area, no
-clash with an id in use) and queued within bounds — at most
-:data:`MAX_OPEN` open targets, :data:`MAX_PER_SOURCE` from one source — or
-refused with the reason. Other agents learn targets from the coordinator's
-``accepted`` statuses, which pass the same checks. When the swarm ends, every
-open target is given up (:meth:`Targets.give_up_all`), so none is left
-without a final status.
+clash with an id in use) and queued within bounds — at most :data:`MAX_OPEN`
+open targets, :data:`MAX_PER_SOURCE` from one sender — or refused with the
+reason; queued targets are planned fairly (:meth:`Targets.next_pending`).
+The sender is the ground station the submission's key names (authenticated
+by Zenoh's access control), never the ``source`` the message carries: that
+is the submitter's own label, and a flooder varying it would otherwise fill
+the queue past every per-sender limit. Other agents learn targets from the
+coordinator's ``accepted`` statuses, which pass the same checks. When the
+swarm ends, every open target is given up (:meth:`Targets.give_up_all`), so
+none is left without a final status.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ MAX_OPEN = 256
 """At most this many accepted targets may wait for coverage at once; more are refused."""
 
 MAX_PER_SOURCE = 64
-"""At most this many of them may come from one source (a ground station's name)."""
+"""At most this many of them may come from one sender (a ground station's key name)."""
 
 MAX_ATTEMPTS = 5
 """A target whose rounds failed by themselves this often (not by a hold) is given up: an
@@ -40,16 +44,34 @@ FINAL = ("covered", "given_up", "refused")
 class Targets(TopologyChanges):
     """Accepting, learning and ending targets."""
 
-    def open_targets(self, source: str | None = None) -> int:
-        """Accepted targets without a final status (from ``source``, if given)."""
+    def open_targets(self, sender: str | None = None) -> int:
+        """Accepted targets without a final status (submitted by ``sender``, if given)."""
         return sum(
             1
             for t in self.targets.values()
-            if t.id not in self.final and (source is None or t.source == source)
+            if t.id not in self.final and (sender is None or t.sender == sender)
         )
 
-    def submit(self, sub: TargetSubmit, now: float) -> tuple[SubmitReply, list[Action]]:
-        """A target submission (the coordinator's queryable); answers accepted or refused."""
+    def next_pending(self) -> int:
+        """Take the next target to plan: the oldest queued one of the sender with the fewest
+        open targets, so a flood from one ground station delays nobody else's target."""
+        load: dict[str, int] = {}
+        for t in self.targets.values():
+            if t.id not in self.final:
+                load[t.sender] = load.get(t.sender, 0) + 1
+
+        def sender(tid: int) -> str:
+            t = self.targets.get(tid)
+            return t.sender if t is not None else ""
+
+        best = min(range(len(self.pending)), key=lambda i: load.get(sender(self.pending[i]), 0))
+        return self.pending.pop(best)
+
+    def submit(
+        self, sub: TargetSubmit, now: float, sender: str
+    ) -> tuple[SubmitReply, list[Action]]:
+        """A target submission from ``sender`` (the key's ground station, ``gcs/<name>``),
+        at the coordinator's queryable; answers accepted or refused."""
         if not self.is_coordinator:
             return SubmitReply(
                 accepted=False, reason=f"not the coordinator (UAV {self.coordinator} is)"
@@ -73,8 +95,8 @@ class Targets(TopologyChanges):
         why = self.target_problem(tid, p)
         if why is None and self.open_targets() >= MAX_OPEN:
             why = f"the queue is full ({MAX_OPEN} targets open)"
-        if why is None and self.open_targets(sub.source) >= MAX_PER_SOURCE:
-            why = f"source {sub.source!r} has {MAX_PER_SOURCE} targets open already"
+        if why is None and self.open_targets(sender) >= MAX_PER_SOURCE:
+            why = f"{sender} has {MAX_PER_SOURCE} targets open already"
         if why is not None:
             return self._refuse(now, tid, p, why)
         if tid is None:
@@ -82,7 +104,7 @@ class Targets(TopologyChanges):
                 self.next_target_id += 1
             tid = self.next_target_id
         self.seq = max([self.seq] + [t.seq for t in self.targets.values()]) + 1
-        self.targets[tid] = Target(tid, p[0], p[1], self.seq, sub.source)
+        self.targets[tid] = Target(tid, p[0], p[1], self.seq, sub.source, sender)
         self.pending.append(tid)
         status = TargetStatus(target_id=tid, status="accepted", t=now, x=p[0], y=p[1])
         out: list[Action] = [Publish(status), Log("info", f"target {tid} accepted as #{self.seq}")]

@@ -122,13 +122,18 @@ class Committed:
 
 @dataclass(slots=True)
 class Target:
-    """An accepted target: where, its place in the order, who sent it, how often planned."""
+    """An accepted target: where, its place in the order, who sent it, how often planned.
+
+    ``sender`` is the ground station whose key the submission came on (what the
+    per-sender limit counts); ``source`` only the label the submission carried.
+    """
 
     id: int
     x: float
     y: float
     seq: int
     source: str = ""
+    sender: str = ""
     attempts: int = 0
 
 

@@ -27,6 +27,7 @@ from agent.messages import (
     encode,
 )
 from agent.protocol import Launch, Motion, Phase, Publish, Release, Stop, SwarmProtocol
+from agent.protocol.targets import MAX_OPEN, MAX_PER_SOURCE
 from planner import Topology
 from tests.agent.harness import Harness, swarm_config
 
@@ -96,7 +97,8 @@ def test_row_target_at_lat_1e308_is_refused_and_nothing_dies() -> None:
     p = h.protos[0]
     with pytest.raises(RemoteProtocolError, match="not a latitude"):  # refused on receipt
         decode(b'{"type": "submit", "v": 1, "lat": 1e308, "lon": 0.0}')
-    reply, actions = p.submit(TargetSubmit(lat=89.9, lon=179.9), h.now)  # finite, far away
+    far = TargetSubmit(lat=89.9, lon=179.9)  # finite, far away
+    reply, actions = p.submit(far, h.now, "gcs/ops")
     assert not reply.accepted and "outside" in reply.reason
     all_encodable(actions)
     covered_soon(h, 120.0, 40.0)
@@ -193,18 +195,28 @@ def test_row_forged_leaving_strands_nobody() -> None:
 
 
 def test_row_a_flood_of_submissions_is_bounded_and_a_real_target_gets_through() -> None:
-    """Before: all 10,000 accepted; a legitimate target behind them waited for ever."""
+    """Before: all 10,000 accepted; a legitimate target behind them waited for ever.
+
+    The flood comes from one ground station that writes a new ``source`` on
+    every submission: the limit counts the key's sender, so the label buys it
+    nothing, and the real target is accepted and covered behind the flood.
+    """
     h = line()
     p = h.protos[0]
     refused = accepted = 0
     for i in range(10_000):
         x, y = -400.0 + (i % 80) * 10.0, -400.0 + (i // 80 % 80) * 10.0
-        reply, _ = p.submit(TargetSubmit(x=x, y=y, source="gcs/flood"), h.now)
+        sub = TargetSubmit(x=x, y=y, source=f"gcs/flood-{i}")
+        reply, _ = p.submit(sub, h.now, "gcs/flood")
         accepted += reply.accepted
         refused += not reply.accepted
-    assert accepted <= 64 and refused >= 10_000 - 64
-    reply, _ = p.submit(TargetSubmit(x=120.0, y=10.0, source="gcs/ops"), h.now)
+    assert accepted == MAX_PER_SOURCE and refused == 10_000 - MAX_PER_SOURCE
+    assert p.open_targets() == MAX_PER_SOURCE < MAX_OPEN
+    h.broadcast_states()
+    reply, actions = p.submit(TargetSubmit(x=120.0, y=10.0, source="gcs/flood-0"), h.now, "gcs/ops")
     assert reply.accepted, reply.reason
+    h.handle(0, actions)
+    h.run_until(lambda: "covered" in statuses(h, reply.target_id), 150)
 
 
 def test_row_a_hold_requeues_the_rounds_target() -> None:

@@ -291,7 +291,7 @@ class Harness:
 
         sub = decode(encode(TargetSubmit(target_id=target_id, x=float(x), y=float(y))))
         assert isinstance(sub, TargetSubmit)
-        reply, actions = self.protos[self.coordinator].submit(sub, self.now)
+        reply, actions = self.protos[self.coordinator].submit(sub, self.now, "gcs/test")
         self.handle(self.coordinator, actions)
         return reply
 
