@@ -10,6 +10,7 @@ and the formation must lie in the operating area. See ``config/demo.toml``.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import stat
@@ -19,6 +20,7 @@ from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+import shapely
 from shapely.geometry import Point as ShapelyPoint
 from shapely.geometry import Polygon
 
@@ -276,12 +278,23 @@ class SwarmConfig:
 
     def in_area(self, p: Point) -> bool:
         """True if ``p`` lies in the operating area (boundary included)."""
-        return bool(Polygon(self.area).covers(ShapelyPoint(p)))
+        corners = tuple((float(x), float(y)) for x, y in self.area)
+        # (a point intersects a polygon exactly where the polygon covers it)
+        return bool(shapely.intersects_xy(_area_shape(corners), float(p[0]), float(p[1])))
 
     def altitude_of(self, uav_id: int) -> float:
         """Flight altitude of one UAV above the origin: its layer's."""
         index = [u.id for u in self.uavs].index(uav_id)
         return self.altitude_m + self.altitude_step_m * (index % max(1, self.layers))
+
+
+@functools.lru_cache(maxsize=32)
+def _area_shape(corners: tuple[Point, ...]) -> Polygon:
+    """The area's polygon, built and prepared once: every received state and decision asks
+    whether a point lies in it (a new polygon each time was most of a check's cost)."""
+    poly = Polygon(corners)
+    shapely.prepare(poly)
+    return poly
 
 
 def default_of(cls: type, name: str) -> Any:

@@ -24,6 +24,7 @@ from agent.messages import (
     Alarm,
     Command,
     Decision,
+    Event,
     HelpReply,
     HelpRequest,
     JoinRequest,
@@ -35,6 +36,7 @@ from agent.messages import (
     TargetStatus,
     TargetSubmit,
     Tp3Done,
+    encode,
 )
 from agent.protocol import Phase
 from planner import Topology
@@ -165,7 +167,7 @@ def messages(draw: st.DrawFn, now: float) -> Message | None:
 
 OPS = st.lists(
     st.tuples(
-        st.sampled_from([0, 0, 0, 1, 1, 1, 2, 3, 4, 5, 6, 6]),
+        st.sampled_from([0, 0, 0, 1, 1, 1, 2, 3, 4, 5, 6, 6, 7]),
         st.integers(0, 2**31),
         st.integers(1, 60),
     ),
@@ -207,9 +209,10 @@ def apply(h: Harness, op: int, seed: int, data: Any) -> None:
             sub = TargetSubmit(
                 x=data.draw(COORD),
                 y=data.draw(COORD),
-                source=data.draw(st.sampled_from(["gcs/a", "gcs/b"])),
+                source=data.draw(st.sampled_from(["gcs/a", "gcs/b", "label"])),
             )
-            _, actions = h.protos[h.coordinator].submit(sub, h.now)
+            sender = data.draw(st.sampled_from(["gcs/a", "gcs/b"]))
+            _, actions = h.protos[h.coordinator].submit(sub, h.now, sender)
             h.handle(h.coordinator, actions)
         elif op == 2:
             h.handle(u, h.protos[u].link_lost(h.now))
@@ -220,11 +223,77 @@ def apply(h: Harness, op: int, seed: int, data: Any) -> None:
             h.handle(u, h.protos[u].edge_alarm((u + 1) % 4, length, h.now))
         elif op == 6:
             h.inject(data.draw(near_decision(h)), data.draw(st.sampled_from([None, 0, 2])))
+        elif op == 7:  # the operator holds the swarm (only a resume ends that hold)
+            for p in h.protos.values():
+                h.handle(p.me, h.deliver(p.me, Command(cmd="hold"), "gcs/ops"))
         else:
             for p in h.protos.values():
                 h.handle(p.me, h.deliver(p.me, Command(cmd="resume"), "gcs/ops"))
     except RemoteProtocolError:
         pass
+
+
+def plan_problem(h: Harness, d: Decision) -> str | None:
+    """What is wrong with a decision an agent published: a destination outside the area,
+    or a Ẽ edge over r_c - margin at its start or its destination."""
+    cfg = h.cfg
+    starts, dests = ({u: (x, y) for u, x, y in pts} for pts in (d.starts, d.dests))
+    for u, p in dests.items():
+        if not cfg.in_area(p):
+            return f"UAV {u}'s destination {p} lies outside the area"
+    edges = d.edges if d.version > 0 else cfg.topology.edges
+    bound = cfg.r_c - cfg.margin_m + 1e-6
+    for a, b in edges:
+        for where, at in (("start", starts), ("destination", dests)):
+            if a in at and b in at and math.dist(at[a], at[b]) > bound:
+                length = math.dist(at[a], at[b])
+                return f"edge ({a}, {b}) is {length:.2f} m at the {where}, over r_c - margin"
+    return None
+
+
+def working(p: Any) -> bool:
+    """A member that flies the swarm's plans (not held, leaving, link-lost or landing)."""
+    return bool(p.phase in (Phase.READY, Phase.MOVING))
+
+
+def wait_for_work(h: Harness, accepted: set[int | None], since: int) -> None:
+    """Run on until every accepted target has a final status and every member works, or
+    every member that does not work has said why (an event of its own since ``since``)."""
+
+    ended: set[int | None] = set()
+    seen = 0
+
+    def final() -> set[int | None]:
+        nonlocal seen
+        ended.update(
+            m.target_id
+            for m in h.published[seen:]
+            if isinstance(m, TargetStatus) and m.status in ("covered", "given_up", "refused")
+        )
+        seen = len(h.published)
+        return ended
+
+    def done() -> bool:
+        return accepted <= final() and all(working(p) for p in members(h))
+
+    end = h.now + 240.0
+    while not done() and h.now < end:
+        h.step()
+    said = {m.uav for m in h.published[since:] if isinstance(m, Event) and m.level != "info"}
+    idle = [p.me for p in members(h) if not working(p)]
+    unexplained = [u for u in idle if u not in said]
+    assert not unexplained, f"UAV(s) {unexplained} not working ({idle}), and no event says why"
+    if not idle:
+        assert accepted <= final(), f"targets without a final status: {accepted - final()}"
+
+
+def members(h: Harness) -> list[Any]:
+    """The agents still in the swarm: members, not released, not landed, not departed."""
+    return [
+        p
+        for u, p in h.protos.items()
+        if p.member and not p.released and u not in h.landed and u not in h.departed
+    ]
 
 
 @settings(
@@ -242,36 +311,22 @@ def test_no_input_crashes_misleads_or_strands_the_swarm(
         apply(h, op, seed, data)
         for _ in range(steps):
             h.step()
-    # the inputs stop; the faults clear; the operator resumes once
+    # the inputs stop; the faults clear; the operator resumes once, as the rules ask
     for u, p in h.protos.items():
         if not p.link_ok:
             h.handle(u, p.link_restored(h.now))
     for _ in range(300):
         h.step()
+    since = len(h.published)
     for p in h.protos.values():
         h.handle(p.me, h.deliver(p.me, Command(cmd="resume"), "gcs/ops"))
     accepted = {
         m.target_id for m in h.published if isinstance(m, TargetStatus) and m.status == "accepted"
     }
-
-    def settled() -> bool:
-        final = {
-            m.target_id
-            for m in h.published
-            if isinstance(m, TargetStatus) and m.status in ("covered", "given_up", "refused")
-        }
-        live = [p for p in h.protos.values() if p.member and not p.released]
-        working = live and all(p.phase in (Phase.READY, Phase.MOVING) for p in live)
-        return accepted <= final or (not working and h.now > end - 1)
-
-    end = h.now + 240.0
-    while not settled() and h.now < end:
-        h.step()
-    live = [p for p in h.protos.values() if p.member and not p.released]
-    if live and all(p.phase in (Phase.READY, Phase.MOVING) for p in live):
-        final = {
-            m.target_id
-            for m in h.published
-            if isinstance(m, TargetStatus) and m.status in ("covered", "given_up", "refused")
-        }
-        assert accepted <= final, f"targets without a final status: {accepted - final}"
+    wait_for_work(h, accepted, since)
+    seen: set[bytes] = set()
+    for m in h.published:
+        if isinstance(m, Decision) and (key := encode(m)) not in seen:
+            seen.add(key)
+            why = plan_problem(h, m)
+            assert why is None, f"decision r={m.r} ({m.outcome}): {why}"
