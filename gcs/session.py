@@ -1,8 +1,9 @@
 """The ground station's view of a swarm: its configuration file, read loosely, and a Zenoh session.
 
-The ground station speaks only the documented wire contract: the key
-expressions (:mod:`agent.keys`), the message schemas (:mod:`agent.messages`)
-and the local frame (:mod:`agent.geo`). It reads the swarm's TOML for what it
+The ground station speaks the documented wire contract: the key expressions
+(:mod:`agent.keys`), the message schemas (:mod:`agent.messages`, with
+:mod:`agent.errors`) and the check that a message came on its sender's key
+(:func:`agent.wire.check_sender`). It reads the swarm's TOML for what it
 needs to reach and draw the swarm — name, origin, ranges, area, topology, the
 agents' Zenoh endpoints, the ``[zenoh]`` settings — and validates nothing else
 but those settings, which it reads as the agents do

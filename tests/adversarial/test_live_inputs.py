@@ -135,11 +135,12 @@ def test_live_latitude_1e308_is_refused_by_the_cli_and_by_the_coordinator(swarm:
 def test_live_state_at_1_7e308_needs_bounds_on_receipt(swarm: Swarm) -> None:
     """Row 3: a UAV state at (1.7e308, 1.7e308) made its neighbour exit (Alarm(length=inf)).
 
-    The safety monitor now ignores it, but the coordinator can still plan
-    from it (a recovery from a "last position" at 1.7e308 overflowed in
-    ``planner.management.recover``). Passes once the protocol calls
-    ``agent.messages.Bounds.check`` on every received message (the proto
-    branch): the state is refused on receipt.
+    The node checks every received message against the swarm's bounds
+    (``agent.messages.Bounds.check``, called in ``Node._handle``) before the
+    protocol sees it: the state is refused on receipt, so neither the safety
+    monitor nor a recovery (which once overflowed in
+    ``planner.management.recover`` from a "last position" at 1.7e308) ever
+    uses it.
     """
     sw = swarm
     victim = 4
@@ -155,8 +156,9 @@ def test_live_state_at_1_7e308_needs_bounds_on_receipt(swarm: Swarm) -> None:
 def test_live_decision_to_1e308_needs_bounds_on_receipt(swarm: Swarm) -> None:
     """Row 4: a decision with destinations at 1e308 killed every setpoint thread.
 
-    Passes once the protocol calls ``agent.messages.Bounds.check`` on every
-    received message (the proto branch): the decision is refused on receipt.
+    The node's bounds check (``agent.messages.Bounds.check``) refuses the
+    decision on receipt; the setpoint thread never sees a destination it
+    cannot encode.
     """
     sw = swarm
     sw.pump(0.5)
@@ -183,8 +185,9 @@ def test_live_decision_to_1e308_needs_bounds_on_receipt(swarm: Swarm) -> None:
 def test_live_accepted_target_outside_the_area_needs_bounds_on_receipt(swarm: Swarm) -> None:
     """Row 7: a target status `accepted` at (650, 0), outside the area, was planned and flown.
 
-    Passes once the protocol calls ``agent.messages.Bounds.check`` on every
-    received message (the proto branch): the status is refused on receipt.
+    The node's bounds check (``agent.messages.Bounds.check``) refuses the
+    status on receipt, and the protocol plans an ``accepted`` target only if
+    it passes a submission's checks (``Targets.on_target_status``).
     """
     sw = swarm
     forged = TargetStatus(target_id=9001, status="accepted", t=time.time(), x=650.0, y=0.0)
@@ -202,9 +205,10 @@ def test_live_accepted_target_outside_the_area_needs_bounds_on_receipt(swarm: Sw
 def test_live_decision_flying_neighbours_apart_stops_within_r_c(swarm: Swarm) -> None:
     """Row 6: a decision flying neighbours apart: alarms at 69 m, ground truth reached 80.1 m.
 
-    Passes once the node gives the safety monitor ``a_max`` and the reported
-    velocities (it predicts the braking), or once agents check decisions
-    before flying them (the proto branch): either way no edge passes r_c.
+    Each agent checks a decision before flying it (``agent.protocol.decisions``:
+    every edge within r_c - margin at the destination) and refuses this one;
+    had one flown, the safety monitor predicts each edge over the braking
+    distance from the reported velocities and ``a_max``. No edge passes r_c.
     """
     sw = swarm
     sw.pump(0.5)
