@@ -191,8 +191,6 @@ class Timing:
     """A UAV that hears no state from an Ẽ-neighbour for this long holds by itself."""
     fault_clear_s: float = 2.0
     """A hold caused by a fault ends by itself once the fault has been clear this long."""
-    mode_grace_s: float = 0.5
-    """The autopilot may be out of the setpoint mode this long (a report in flight)."""
     depart_timeout_s: float = 600.0
     """After leaving the swarm, the agent waits this long at most for its UAV to land."""
     alone_timeout_s: float = 30.0

@@ -189,34 +189,22 @@ class Inputs(Inbox):
         """The autopilot has been silent for ``autopilot_fail_s``: leave the swarm."""
         return self._loopback(self.leave(now, "autopilot"), now)
 
-    def setpoint_mode(self, now: float, ok: bool) -> list[Action]:
-        """Whether the autopilot is in the mode that follows our setpoints (once in formation)."""
-        flying = self.st.motion in (Motion.READY, Motion.MOVING, Motion.HOLD)
-        ours = self.departed is None and self.st.membership is not Membership.LEFT
-        if ok or not flying or not ours:
-            self.mode_lost_since = None
-            return []
-        if self.mode_lost_since is None:
-            self.mode_lost_since = now
-        if now - self.mode_lost_since <= self.cfg.timing.mode_grace_s:
-            return []
-        return self.mode_lost(now)
-
-    def mode_lost(self, now: float) -> list[Action]:
-        """The autopilot left the setpoint mode by itself (a failsafe): a take-over."""
-        alarm = Alarm(t=now, uav=self.me, kind="mode_lost")
-        return self._loopback([Publish(alarm)], now) + self.taken_over(now, "failsafe")
-
     def taken_over(self, now: float, reason: str, detail: str = "") -> list[Action]:
         """The operator or a failsafe has the vehicle: leave the swarm, command nothing more.
 
-        ``reason`` is the flight layer's (``operator``, ``failsafe``, ``battery``,
-        ``disarmed``, ``altitude_loss``, ``autopilot``); the leave carries it.
+        ``reason`` is the flight layer's (:class:`agent.takeover.TakeoverWatch`:
+        ``operator``, ``failsafe``, ``battery``, ``disarmed``, ``altitude_loss``,
+        ``autopilot``); the leave carries it. In flight, an alarm ``mode_lost``
+        first: the vehicle follows our setpoints no more, so its neighbours hold
+        at once rather than when its ``leaving`` state reaches them.
         """
         if self.released:
             return []
         self.released = True
         out: list[Action] = [Release(reason)]
+        flying = self.st.motion in (Motion.READY, Motion.MOVING, Motion.HOLD)
+        if flying and self.st.membership is Membership.MEMBER:
+            out.append(Publish(Alarm(t=now, uav=self.me, kind="mode_lost")))
         text = f"UAV {self.me} taken over ({reason}{': ' + detail if detail else ''})"
         out += self.event(now, "taken_over", text[:300], "warning")
         if self.st.membership is Membership.MEMBER:

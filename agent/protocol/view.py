@@ -264,7 +264,6 @@ class SwarmView:
         self.fault_at = -math.inf  # the latest fault that holds us (alarm, silence, refusal)
         self.formed_at: float | None = None  # when the UAV first stood in formation
         self.link_lost_since: float | None = None
-        self.mode_lost_since: float | None = None
         self.silence_alarmed: dict[int, float] = {}
         self.last_peer_heard = now
         self.departed: tuple[float, bool] | None = None  # since when, and whether flying home

@@ -349,12 +349,23 @@ def test_taken_over_leaves_and_commands_the_vehicle_no_more() -> None:
     assert (note.uav, note.reason) == (4, "operator")
 
 
-def test_mode_loss_is_a_take_over_after_the_grace() -> None:
+def test_a_take_over_in_flight_alarms_the_neighbours_at_once() -> None:
+    """Mode loss is the flight layer's verdict (``TakeoverWatch``, no grace: out of the
+    setpoint mode, the vehicle follows no setpoint); the protocol alarms ``mode_lost``, and
+    its neighbours hold on the alarm itself, before its ``leaving`` state reaches them."""
     h = line()
-    p = h.protos[3]
-    assert p.setpoint_mode(h.now, False) == []
-    out = p.setpoint_mode(h.now + h.cfg.timing.mode_grace_s + 0.1, False)
-    assert any(isinstance(a, Release) for a in out) and p.released
+    h.drop_if = lambda dst, msg: isinstance(msg, (State, Leaving)) and msg.uav == 3
+    out = h.protos[3].taken_over(h.now, "failsafe", "mode changed to AUTO.RTL")
+    alarms = [a.msg for a in out if isinstance(a, Publish) and isinstance(a.msg, Alarm)]
+    assert [a.kind for a in alarms] == ["mode_lost"] and h.protos[3].released
+    h.handle(3, out)
+    h.run_until(lambda: h.protos[2].phase is Phase.HOLD, 0.1)
+    assert any("mode lost alarm from UAV 3" in e.text for e in events(h, "hold") if e.uav == 2)
+    standby = SwarmProtocol(h.cfg, 1, now=h.now)  # on the ground: no edge, no alarm
+    assert not any(
+        isinstance(a, Publish) and isinstance(a.msg, Alarm)
+        for a in standby.taken_over(h.now, "operator")
+    )
 
 
 def test_standby_waits_for_takeoff_and_autostart_does_not() -> None:

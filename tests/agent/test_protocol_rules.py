@@ -137,7 +137,7 @@ def test_only_the_coordinator_takes_targets() -> None:
     h = line()
     from agent.messages import TargetSubmit
 
-    reply, _ = h.protos[2].submit(TargetSubmit(x=1.0, y=1.0), h.now)
+    reply, _ = h.protos[2].submit(TargetSubmit(x=1.0, y=1.0), h.now, "gcs/ops")
     assert not reply.accepted and "UAV 0 is" in reply.reason
 
 
@@ -221,7 +221,7 @@ def test_the_next_lowest_id_takes_over_as_coordinator() -> None:
     for u in (1, 2, 3):
         h.handle(u, h.protos[u].peer_lost(0, h.now))
     assert all(h.protos[u].coordinator == 1 for u in (1, 2, 3))
-    reply, actions = h.protos[1].submit(TargetSubmit(x=100.0, y=0.0), h.now)
+    reply, actions = h.protos[1].submit(TargetSubmit(x=100.0, y=0.0), h.now, "gcs/ops")
     assert reply.accepted  # kept, not lost: planned once the swarm is whole again
     h.handle(1, actions)
     assert any(isinstance(a, Hold) for a in h.holds[1])

@@ -97,7 +97,7 @@ class _Agent(threading.Thread):
             if item[0] == "lost":
                 return self.proto.peer_lost(item[1], now)
             if item[0] == "submit":
-                reply, actions = self.proto.submit(item[1], now)
+                reply, actions = self.proto.submit(item[1], now, item[3])
                 item[2](reply)
                 return actions
             if item[0] == "bad":
