@@ -90,6 +90,9 @@ class Flight:
         """The geofence's state: ``enabled``, or why not (a refusal is never fatal)."""
         self._halt = threading.Event()
         self._released = False
+        self._fault_lock = threading.Lock()
+        self._stream_fault: tuple[str, int] | None = None
+        """The first setpoint failure not yet reported, and how many since (the stream's)."""
         self._streamer = threading.Thread(target=self._stream_loop, name="setpoints", daemon=True)
         link.add_listener(self._on_message)
 
@@ -106,8 +109,18 @@ class Flight:
             except Exception as e:  # a bad leg value must not end the stream: hold instead
                 log.error("UAV %d: setpoint failed (%r); holding where it is", self.me, e)
                 self.leg, self.hold_at = None, self.local()
+                with self._fault_lock:
+                    first, n = self._stream_fault or (f"{type(e).__name__}: {e}", 0)
+                    self._stream_fault = (first, n + 1)
             next_t = max(next_t + period, self.clock())
             self._halt.wait(max(0.0, next_t - self.clock()))
+
+    def stream_fault(self) -> tuple[str, int] | None:
+        """The first setpoint failure since the last call and how many there were, or None:
+        the loop publishes it as an event (the stream thread can only log)."""
+        with self._fault_lock:
+            fault, self._stream_fault = self._stream_fault, None
+        return fault
 
     def stream(self, now: float) -> None:
         """Send the setpoint for ``now`` (the stream thread calls it at ``setpoint_hz``)."""

@@ -300,11 +300,23 @@ class Node:
         if flight.fence.startswith("refused") and not self._fence_told:
             self._fence_told = True  # a refused geofence is reported, never fatal
             out += proto.event(now, "fence", f"UAV {self.me}: geofence {flight.fence}", "warning")
+        out += self._stream_fault(proto, flight, now)
         reason = flight.taken_over()  # the operator or a failsafe has the vehicle
         if reason:
             detail = flight.watch.detail if flight.watch is not None else reason
             out += proto.taken_over(now, reason, detail)
         return out
+
+    def _stream_fault(self, proto: SwarmProtocol, flight: Flight, now: float) -> list[Action]:
+        """The setpoint thread fell back to holding since the last look: an event (the
+        thread itself can only log; the ground station must hear of it)."""
+        fault = flight.stream_fault()
+        if fault is None:
+            return []
+        why, n = fault
+        more = f" ({n} failures)" if n > 1 else ""
+        text = f"UAV {self.me}: setpoint failed ({why[:200]}){more}; holding where it is"
+        return proto.event(now, "setpoint_failed", text, "error")
 
     def _watch(
         self, proto: SwarmProtocol, flight: Flight, safety: SafetyMonitor, now: float
