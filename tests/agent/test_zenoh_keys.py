@@ -14,14 +14,38 @@ from typing import Any
 
 import pytest
 
+from agent.keys import Keys
 from agent.messages import Command, HelpRequest, JoinRequest, State, encode
 from agent.zenoh_bus import STATE_RING, ZenohBus
 from gcs.local import free_port_base
+from tests.conditions import wait_until
 from tests.security.helpers import CHAIN, POSITIONS, Inbox, raw_session
 
 from .harness import swarm_config
 
 pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
+
+PROBE = State(uav=1, t=1.0, phase="ready")
+"""A valid state of UAV 1 on its own key: what :func:`reached` puts until the bus has one."""
+
+
+def reached(bus: ZenohBus, peer: Any) -> None:
+    """Until a put from ``peer`` reaches ``bus`` (one right after opening can be lost)."""
+
+    def arrived() -> bool:
+        peer.put(bus.keys.state(1), encode(PROBE))
+        return bool(bus.take_states())
+
+    wait_until(arrived, 10.0, 0.1, "a put from the peer reaching the bus")
+
+
+def marker(box: Inbox, peer: Any, keys: Keys, t: float) -> None:
+    """Put a join request of UAV 2 stamped ``t`` last and wait for it: the bus handles one
+    session's puts in order, so everything put before it has been delivered (or refused)."""
+    mark = JoinRequest(t=t, uav=2, x=0.0, y=0.0)
+    peer.put(keys.plan(2), encode(mark))
+    box.wait(lambda items: any(i[0] == "msg" and i[1] == mark for i in items), 10, "the marker")
+    box.pump(0.01)  # states put before it wait in the ring: taken (and refused) now
 
 
 def test_items_carry_the_sender_and_contradictions_are_refused() -> None:
@@ -33,7 +57,7 @@ def test_items_carry_the_sender_and_contradictions_are_refused() -> None:
     peer = raw_session([cfg.uav(0).zenoh_listen])
     try:
         k = bus.keys
-        time.sleep(0.5)  # a put right after opening can be lost; repeated below anyway
+        reached(bus, peer)
         bid = JoinRequest(t=1.0, uav=2, x=0.0, y=0.0)
         help_ = HelpRequest(r=1, req=1, src=1, dst=0, aim_x=0, aim_y=0, src_x=0, src_y=0)
         hold = Command(cmd="hold", t=time.time(), nonce="abc")
@@ -43,17 +67,14 @@ def test_items_carry_the_sender_and_contradictions_are_refused() -> None:
             peer.put(k.plan(2), encode(bid))
             peer.put(k.inbox(0, 1), encode(help_))
             peer.put(k.command("ops"), encode(hold))  # three puts, one nonce: taken once
-            time.sleep(0.1)
-        box.wait(lambda items: len([i for i in items if i[0] == "msg"]) >= 3, 10, "messages")
-        box.wait(lambda items: len([i for i in items if i[0] == "bad"]) >= 2, 10, "refusals")
-        box.pump(0.3)
-        msgs = box.msgs()
+        marker(box, peer, k, 99.0)
+        msgs = [(m, s) for m, s in box.msgs() if not (isinstance(m, JoinRequest) and m.t == 99.0)]
         assert (bid, 2) in msgs and (help_, 1) in msgs and (hold, "gcs/ops") in msgs
         assert msgs.count((hold, "gcs/ops")) == 1
         assert all(m != bid or s == 2 for m, s in msgs)
         assert any("join names UAV 2 but came from UAV 1" in b for b in box.bad())
         assert any("state names UAV 2 but came from UAV 1" in b for b in box.bad())
-        assert box.states == [] and bus.take_states() == []
+        assert all(s == PROBE for s in box.states + bus.take_states())  # never UAV 2's
     finally:
         peer.close()
         bus.close()
@@ -69,7 +90,7 @@ def test_a_flood_of_bad_messages_is_reported_in_summary() -> None:
     try:
         k = bus.keys
         forged = encode(State(uav=2, t=time.time(), phase="ready"))
-        time.sleep(0.5)
+        reached(bus, peer)
         for _ in range(300):
             peer.put(k.state(1), forged)
         box.wait(lambda items: len([i for i in items if i[0] == "bad"]) >= 5, 10, "refusals")
@@ -97,26 +118,21 @@ def test_states_wait_in_a_bounded_ring_and_the_newest_of_each_uav_is_taken() -> 
     peer = raw_session([cfg.uav(0).zenoh_listen])
     try:
         k = bus.keys
-        probe = encode(State(uav=1, t=1.0, phase="ready"))
-        deadline = time.time() + 10
-        while not bus.take_states():  # until the subscription has reached the peer
-            assert time.time() < deadline, "no state arrived"
-            peer.put(k.state(1), probe)
-            time.sleep(0.1)
-        time.sleep(0.3)
-        bus.take_states()
+        box = Inbox(q)  # (no bus: this test takes the states itself)
+        reached(bus, peer)
+        bus.take_states()  # (a late probe may still come: older than the flood, it loses)
         before = bus.states_heard().get(1, 0)
         n = STATE_RING + 200
         for i in range(n):
             peer.put(k.state(1), encode(State(uav=1, t=10.0 + i, phase="ready")))
         peer.put(k.summary(1), encode(State(uav=1, t=5.0, phase="ready")))  # older, last
         peer.put(k.summary(2), encode(State(uav=2, t=7.0, phase="ready")))
-        time.sleep(1.5)
+        marker(box, peer, k, 98.0)  # the flood is in the ring
         got = {s.uav: s.t for s in bus.take_states()}
         assert got == {1: 10.0 + n - 1, 2: 7.0}
         decoded = bus.states_heard()[1] - before
         assert STATE_RING // 2 <= decoded <= STATE_RING + 1, decoded  # the ring's, + summary
-        assert not [i for i in list(q.queue) if i[0] == "msg" and isinstance(i[1], State)]
+        assert not [i for i in box.items if i[0] == "msg" and isinstance(i[1], State)]
     finally:
         peer.close()
         bus.close()
