@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 
 import pytest
@@ -46,6 +47,18 @@ def test_the_area_is_uploaded_enabled_and_removed_on_the_ground() -> None:
     finally:
         link.close()
         peer.close()
+
+
+def restoring() -> bool:
+    """The parameter restore a release starts is still running."""
+    return any(t.name == "param-restore" and t.is_alive() for t in threading.enumerate())
+
+
+def marked(peer: Peer) -> bool:
+    """The peer has received the marker heartbeat (custom mode 4242)."""
+    return any(
+        m.get_type() == "HEARTBEAT" and m.custom_mode == 4242 for _, m, _ in list(peer.received)
+    )
 
 
 def fence_steps(peer: Peer) -> list[tuple[str, float]]:
@@ -125,7 +138,12 @@ def test_a_vehicle_taken_over_keeps_the_fence_with_the_agents_parameters() -> No
         peer.armed = True
         flight.release()
         flight.close()
-        time.sleep(0.3)  # the restore runs on a thread: let it send anything it would
+        # the restore also runs on a thread: once it has ended, a marker sent after it
+        # arrives after anything it sent (one socket, in order)
+        wait_until(lambda: not restoring(), 5, what="the parameter restore ended")
+        mark = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, 8, 0, 4242, 0, 3)
+        link.send(mark)  # (a heartbeat: still sent after a release)
+        wait_until(lambda: marked(peer), 5, what="the marker at the peer")
         assert peer.fence_enabled and peer.fence and peer.params["FENCE_TYPE"] == 5
         assert fence_steps(peer) == [("FENCE_TYPE", 5.0), ("DO_FENCE_ENABLE", 1.0)]
     finally:

@@ -24,6 +24,7 @@ from agent.logs import AgentFilter, bind_agent, configure, inherit_agent_threads
 from experiments.swarmfiles import write_swarm_files
 from gcs.local import free_port_base
 from tests.agent.swarm_proc import small_swarm
+from tests.conditions import wait_until
 
 pytestmark = pytest.mark.live
 
@@ -220,6 +221,13 @@ def test_text_and_json_lines_name_each_threads_agent(tmp_path: Path) -> None:
         root.setLevel(level)
 
 
+def listening(endpoint: str) -> bool:
+    """A TCP connection to a Zenoh endpoint (``tcp/HOST:PORT``) is accepted."""
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    with socket.socket() as s:
+        return s.connect_ex((host, int(port))) == 0
+
+
 def test_sigterm_stops_every_hosted_agent_and_their_lines_name_them(tmp_path: Path) -> None:
     """Three agents in one ``tpmp agent --ids`` process (no autopilot answers): SIGTERM ends all."""
     files = write_swarm_files(
@@ -237,11 +245,16 @@ def test_sigterm_stops_every_hosted_agent_and_their_lines_name_them(tmp_path: Pa
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     try:
-        deadline = time.time() + 60
-        while "hosting 3 agents: UAVs 0-2" not in (log.read_text() if log.exists() else ""):
-            assert p.poll() is None and time.time() < deadline, log.read_text()
-            time.sleep(0.1)
-        time.sleep(1.0)
+        cfg = load(files.swarm)
+
+        def up() -> bool:  # hosting, and every agent's bus open (listening): in its loop
+            assert p.poll() is None, log.read_text() if log.exists() else "no log"
+            text = log.read_text() if log.exists() else ""
+            return "hosting 3 agents: UAVs 0-2" in text and all(
+                listening(cfg.uav(u).zenoh_listen) for u in range(3)
+            )
+
+        wait_until(up, 60, 0.1, "three hosted agents listening")
         os.killpg(p.pid, signal.SIGTERM)
         assert p.wait(timeout=20) == 0
     finally:
