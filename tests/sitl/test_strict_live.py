@@ -73,10 +73,8 @@ def test_reboot_forgets_stream_requests_and_restarts_boot_time() -> None:
         c = Client(base)
         try:
             c.wait_fix()
-            time.sleep(1.0)
-            c.drain()
-            boot_ms = c.wait("GLOBAL_POSITION_INT").time_boot_ms
-            assert boot_ms > 8000
+            c.drain()  # booted past the EKF's 8 s: the reboot must bring the time back under
+            c.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 8000, timeout_s=5)
             assert c.command(246, 1) == ACCEPTED  # PREFLIGHT_REBOOT_SHUTDOWN
             wait_until(lambda: not fleet.booted(0), 2)
             c.drain()
@@ -146,8 +144,16 @@ def test_watchdog_reboot_in_flight_holds_and_forgets_the_streams() -> None:
             c.guided()
             c.arm()
             assert c.command(22, 0, 0, 0, 0, 0, 0, 6) == ACCEPTED
-            c.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 5500, timeout_s=20)
-            time.sleep(2.0)
+            # settled at the 6 m take-off altitude (the hold through the reboot is checked
+            # there), and up for longer than the reboot (4 s) and the silences observed below
+            # (1.4 s of wall time, 5.6 s simulated) take, so a restarted boot time shows
+            c.wait(
+                "GLOBAL_POSITION_INT",
+                lambda m: abs(m.relative_alt - 6000) < 300
+                and abs(m.vz) < 20
+                and m.time_boot_ms > 15_000,
+                timeout_s=20,
+            )
             c.drain()
             before_ms = c.wait("GLOBAL_POSITION_INT").time_boot_ms
             t_reboot = fleet.sim_time()
