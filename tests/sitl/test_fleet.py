@@ -81,8 +81,9 @@ def test_killed_vehicle_heartbeat_stops_others_continue() -> None:
         c0, c1 = Client(base), Client(base + 1)
         try:
             fleet.inject(0, Fault.KILL)
-            c0.drain()
-            time.sleep(0.1)
+            # The mock sends synchronously, under the lock inject takes: once inject returns,
+            # all it sent before is in our socket, and one drain discards it. The wait after
+            # is the absence observed: 2 s of wall time, 4 heartbeats at speedup 2.
             c0.drain()
             with pytest.raises(AssertionError):
                 c0.wait("HEARTBEAT", timeout_s=2.0)
@@ -103,7 +104,8 @@ def test_link_loss_silences_the_vehicle_for_its_duration() -> None:
         truth = Client(base + 1, request_streams=False)
         try:
             fleet.inject(0, "link-loss", duration_s=4.0)  # sim seconds: 2 s of wall time
-            time.sleep(0.1)
+            # (sent synchronously under the lock inject takes: one drain empties the socket;
+            # the 1.2 s wait below, inside the 2 s gap, is the silence observed)
             c.drain()
             truth.drain()
             c.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
@@ -255,8 +257,9 @@ def test_cli_serves_a_fleet_and_injects_faults_from_outside() -> None:
             assert status["vehicles"][0]["lat_deg"] == pytest.approx(-35.36)
             done = _tpmp("sitl", "fault", "--control-port", str(control), "--vehicle", "2", "kill")
             assert done.returncode == 0, done.stderr
-            c.drain()
-            time.sleep(0.2)
+            # answered in the mock's loop after the fault, which sends synchronously: what it
+            # sent before is in our socket, one drain discards it; then 2 s (4 heartbeats at
+            # speedup 2) of silence observed
             c.drain()
             with pytest.raises(AssertionError):
                 c.wait("HEARTBEAT", timeout_s=2.0)
@@ -274,8 +277,7 @@ def test_cli_serves_a_fleet_and_injects_faults_from_outside() -> None:
                     "1000",
                 )
                 assert done.returncode == 0, done.stderr
-                time.sleep(0.2)
-                c1.drain()
+                c1.drain()  # (as above: the answer came after the fault; 1.5 s of silence)
                 with pytest.raises(AssertionError):
                     c1.wait("HEARTBEAT", timeout_s=1.5)
                 done = _tpmp("sitl", "clear", "--control-port", str(control), "--vehicle", "1")
