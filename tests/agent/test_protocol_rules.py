@@ -181,11 +181,10 @@ def test_a_midway_plan_first_brakes_the_running_one_to_rest() -> None:
     first = h.decisions[-1]
     while h.now < first.t_dep + 3.0:  # cruising
         h.step()
-    h.submit(450.0, -60.0)
+    second = h.submit(450.0, -60.0)  # while cruising to the first: a midway plan
     h.run_until(lambda: len(h.decisions) > 1, timeout_s=10)
-    fold = h.decisions[-1]
-    if fold.outcome != "committed":
-        pytest.skip(f"the second target was {fold.outcome}: no fold to look at")  # pragma: no cover
+    fold = h.decisions[-1]  # (a fixed seed, a fake clock: the same outcome every run)
+    assert (fold.outcome, fold.target_id) == ("committed", second.target_id), fold
     assert fold.t_brake > 0 and fold.t_dep > fold.t_brake
     h.run_until(lambda: all(p.committed.r == fold.r for p in h.protos.values()), 2)
     legs = {u: p.leg for u, p in h.protos.items()}
