@@ -10,6 +10,7 @@ and the formation must lie in the operating area. See ``config/demo.toml``.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import stat
@@ -19,6 +20,7 @@ from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+import shapely
 from shapely.geometry import Point as ShapelyPoint
 from shapely.geometry import Polygon
 
@@ -189,8 +191,6 @@ class Timing:
     """A UAV that hears no state from an Ẽ-neighbour for this long holds by itself."""
     fault_clear_s: float = 2.0
     """A hold caused by a fault ends by itself once the fault has been clear this long."""
-    mode_grace_s: float = 0.5
-    """The autopilot may be out of the setpoint mode this long (a report in flight)."""
     depart_timeout_s: float = 600.0
     """After leaving the swarm, the agent waits this long at most for its UAV to land."""
     alone_timeout_s: float = 30.0
@@ -276,12 +276,23 @@ class SwarmConfig:
 
     def in_area(self, p: Point) -> bool:
         """True if ``p`` lies in the operating area (boundary included)."""
-        return bool(Polygon(self.area).covers(ShapelyPoint(p)))
+        corners = tuple((float(x), float(y)) for x, y in self.area)
+        # (a point intersects a polygon exactly where the polygon covers it)
+        return bool(shapely.intersects_xy(_area_shape(corners), float(p[0]), float(p[1])))
 
     def altitude_of(self, uav_id: int) -> float:
         """Flight altitude of one UAV above the origin: its layer's."""
         index = [u.id for u in self.uavs].index(uav_id)
         return self.altitude_m + self.altitude_step_m * (index % max(1, self.layers))
+
+
+@functools.lru_cache(maxsize=32)
+def _area_shape(corners: tuple[Point, ...]) -> Polygon:
+    """The area's polygon, built and prepared once: every received state and decision asks
+    whether a point lies in it (a new polygon each time was most of a check's cost)."""
+    poly = Polygon(corners)
+    shapely.prepare(poly)
+    return poly
 
 
 def default_of(cls: type, name: str) -> Any:

@@ -476,7 +476,6 @@ class Alarm(_Msg, tag="alarm", frozen=True):
         "edge",
         "neighbour_lost",
         "link_lost",
-        "mode_lost",
         "neighbour_silent",
         "bad_plan",
         "taken_over",

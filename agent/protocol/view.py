@@ -122,13 +122,18 @@ class Committed:
 
 @dataclass(slots=True)
 class Target:
-    """An accepted target: where, its place in the order, who sent it, how often planned."""
+    """An accepted target: where, its place in the order, who sent it, how often planned.
+
+    ``sender`` is the ground station whose key the submission came on (what the
+    per-sender limit counts); ``source`` only the label the submission carried.
+    """
 
     id: int
     x: float
     y: float
     seq: int
     source: str = ""
+    sender: str = ""
     attempts: int = 0
 
 
@@ -260,7 +265,6 @@ class SwarmView:
         self.fault_at = -math.inf  # the latest fault that holds us (alarm, silence, refusal)
         self.formed_at: float | None = None  # when the UAV first stood in formation
         self.link_lost_since: float | None = None
-        self.mode_lost_since: float | None = None
         self.silence_alarmed: dict[int, float] = {}
         self.last_peer_heard = now
         self.departed: tuple[float, bool] | None = None  # since when, and whether flying home

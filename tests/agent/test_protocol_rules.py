@@ -137,7 +137,7 @@ def test_only_the_coordinator_takes_targets() -> None:
     h = line()
     from agent.messages import TargetSubmit
 
-    reply, _ = h.protos[2].submit(TargetSubmit(x=1.0, y=1.0), h.now)
+    reply, _ = h.protos[2].submit(TargetSubmit(x=1.0, y=1.0), h.now, "gcs/ops")
     assert not reply.accepted and "UAV 0 is" in reply.reason
 
 
@@ -181,11 +181,10 @@ def test_a_midway_plan_first_brakes_the_running_one_to_rest() -> None:
     first = h.decisions[-1]
     while h.now < first.t_dep + 3.0:  # cruising
         h.step()
-    h.submit(450.0, -60.0)
+    second = h.submit(450.0, -60.0)  # while cruising to the first: a midway plan
     h.run_until(lambda: len(h.decisions) > 1, timeout_s=10)
-    fold = h.decisions[-1]
-    if fold.outcome != "committed":
-        pytest.skip(f"the second target was {fold.outcome}: no fold to look at")  # pragma: no cover
+    fold = h.decisions[-1]  # (a fixed seed, a fake clock: the same outcome every run)
+    assert (fold.outcome, fold.target_id) == ("committed", second.target_id), fold
     assert fold.t_brake > 0 and fold.t_dep > fold.t_brake
     h.run_until(lambda: all(p.committed.r == fold.r for p in h.protos.values()), 2)
     legs = {u: p.leg for u, p in h.protos.items()}
@@ -221,7 +220,7 @@ def test_the_next_lowest_id_takes_over_as_coordinator() -> None:
     for u in (1, 2, 3):
         h.handle(u, h.protos[u].peer_lost(0, h.now))
     assert all(h.protos[u].coordinator == 1 for u in (1, 2, 3))
-    reply, actions = h.protos[1].submit(TargetSubmit(x=100.0, y=0.0), h.now)
+    reply, actions = h.protos[1].submit(TargetSubmit(x=100.0, y=0.0), h.now, "gcs/ops")
     assert reply.accepted  # kept, not lost: planned once the swarm is whole again
     h.handle(1, actions)
     assert any(isinstance(a, Hold) for a in h.holds[1])
