@@ -233,21 +233,30 @@ def apply(h: Harness, op: int, seed: int, data: Any) -> None:
         pass
 
 
-def plan_problem(h: Harness, d: Decision) -> str | None:
-    """What is wrong with a decision an agent published: a destination outside the area,
-    or a Ẽ edge over r_c - margin at its start or its destination."""
+def plan_problem(h: Harness, d: Decision, before: Topology) -> str | None:
+    """What is wrong with a decision an agent published: a destination outside the area, an
+    edge in force at its start (``before``'s) or one of its Ẽ at the destination too long.
+
+    At the destination the bound is r_c - margin, what TP3 and Alg. 5 plan with. At the
+    start it is the bound a fault hold resumes under (r_c - margin plus the arrival
+    tolerance, at most r_c - guard: ``docs/interpretations.md``): a swarm rebased where it
+    stands after a hold stands at its last plan only within the autopilots' tracking.
+    """
     cfg = h.cfg
     starts, dests = ({u: (x, y) for u, x, y in pts} for pts in (d.starts, d.dests))
     for u, p in dests.items():
         if not cfg.in_area(p):
             return f"UAV {u}'s destination {p} lies outside the area"
-    edges = d.edges if d.version > 0 else cfg.topology.edges
-    bound = cfg.r_c - cfg.margin_m + 1e-6
-    for a, b in edges:
-        for where, at in (("start", starts), ("destination", dests)):
-            if a in at and b in at and math.dist(at[a], at[b]) > bound:
+    after = d.edges if d.version > 0 else before.edges
+    r_plan, r_settle = cfg.r_c - cfg.margin_m, cfg.r_c - cfg.guard_m
+    for where, at, edges, bound in (
+        ("start", starts, before.edges, min(r_plan + cfg.timing.arrival_tolerance_m, r_settle)),
+        ("destination", dests, after, r_plan),
+    ):
+        for a, b in edges:
+            if a in at and b in at and math.dist(at[a], at[b]) > bound + 1e-6:
                 length = math.dist(at[a], at[b])
-                return f"edge ({a}, {b}) is {length:.2f} m at the {where}, over r_c - margin"
+                return f"edge ({a}, {b}) is {length:.2f} m at the {where}, over {bound:g} m"
     return None
 
 
@@ -297,7 +306,7 @@ def members(h: Harness) -> list[Any]:
 
 
 @settings(
-    max_examples=int(__import__("os").environ.get("TPMP_FUZZ_EXAMPLES", "25")),
+    max_examples=int(__import__("os").environ.get("TPMP_FUZZ_EXAMPLES", "100")),
     deadline=None,
     derandomize=True,  # CI runs the same examples each time; TPMP_FUZZ_EXAMPLES widens the search
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
@@ -325,8 +334,11 @@ def test_no_input_crashes_misleads_or_strands_the_swarm(
     }
     wait_for_work(h, accepted, since)
     seen: set[bytes] = set()
-    for m in h.published:
+    topo = h.cfg.topology
+    for m in h.published:  # in the order published: each starts from the topology before it
         if isinstance(m, Decision) and (key := encode(m)) not in seen:
             seen.add(key)
-            why = plan_problem(h, m)
+            why = plan_problem(h, m, topo)
             assert why is None, f"decision r={m.r} ({m.outcome}): {why}"
+            if m.version > 0:
+                topo = Topology(m.members, m.edges)
