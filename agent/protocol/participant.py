@@ -181,6 +181,14 @@ class Participant(Coordinator):
             m.t_brake,
             blend,
         )
+        if c.running(now):
+            # no target falls between two plans: one the replaced plan was still to cover,
+            # that this decision neither plans nor keeps waiting, is planned again, first
+            kept = {w[0] for w in (*m.plan_targets, *m.waiting)}
+            for tid in c.plan_targets:
+                lost = tid not in kept and tid not in self.final and tid in self.targets
+                if lost and tid not in self.covered_reported and tid not in self.pending:
+                    self.pending.insert(0, tid)
         self.next_round = max(self.next_round, m.r + 1)
         self.applied_at = now
         moved = (starts, dests) != (c.starts, c.dests)

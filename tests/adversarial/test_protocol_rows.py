@@ -390,3 +390,19 @@ def test_a_uav_without_a_swarm_returns_to_launch() -> None:
     h.drop_if = lambda dst, msg: dst == 3
     h.run_until(lambda: 3 in h.departed, h.cfg.timing.alone_timeout_s + 5)
     assert h.departed[3].fly_home
+
+
+def test_a_plan_replaced_before_its_end_loses_none_of_its_targets() -> None:
+    """Found by the fuzz test: a decision that replaced a plan before its departure, planning
+    nothing (here one delivered with no sender, as the bus never does), dropped the plan's
+    target; the swarm flew on with the target accepted for good. Now it is planned again."""
+    h = line()
+    reply = h.submit(60.0, 10.0)  # within a UAV's reach: a plan that moves nobody
+    h.run_until(lambda: any(d.target_id == reply.target_id for d in h.decisions), 5)
+    d = next(d for d in h.decisions if d.target_id == reply.target_id)
+    assert h.now < d.t_dep and d.plan_targets
+    forged = forged_decision(h, r=d.r + 1, target_id=-1, t_dep=h.now + 0.05, t_move=0.0)
+    for u, p in h.protos.items():
+        h.handle(u, p.receive(forged, h.now))
+    assert all(p.committed.r == forged.r for p in h.protos.values())
+    h.run_until(lambda: "covered" in statuses(h, reply.target_id), 60)
