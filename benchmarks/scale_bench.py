@@ -21,7 +21,7 @@ many of K came up if not all did), then measures a hovering window:
   vehicle received from the agent's component (``tpmp sitl``'s control
   port, ``received`` counts) over the window, as a rate per vehicle (median
   and minimum, and how many vehicles got under 18 Hz of the configured 20);
-  and the ``mode_lost`` alarms raised in the window (PX4's offboard loss).
+  and the ``taken_over`` alarms raised in the window (PX4's offboard loss, say).
 
 No assertions: figures only (docs/results.md holds the recorded ones).
 """
@@ -115,7 +115,7 @@ def bench(k: int, per_process: int, window_s: float, seed: int, router: bool) ->
         hub0 = _cpu_s(hub) if hub is not None else 0.0
         sitl0, t0 = _cpu_s(sitl.pid), time.time()
         msgs = sent_b = recv_m = recv_b = 0
-        mode_lost = 0
+        taken_over = 0
         while time.time() < t0 + window_s:
             for _, key, msg, raw in s.drain(0.1):
                 if "/alive/" in key:
@@ -125,8 +125,8 @@ def bench(k: int, per_process: int, window_s: float, seed: int, router: bool) ->
                 sent_b += len(raw)
                 recv_m += n
                 recv_b += n * len(raw)
-                if isinstance(msg, Alarm) and msg.kind == "mode_lost":
-                    mode_lost += 1
+                if isinstance(msg, Alarm) and msg.kind == "taken_over":
+                    taken_over += 1
         span = time.time() - t0
         cpu = sum(_cpu_s(p) - c for p, c in zip(pids, cpu0, strict=True)) / span
         rss = sum(_rss_mb(p) for p in pids)
@@ -157,7 +157,7 @@ def bench(k: int, per_process: int, window_s: float, seed: int, router: bool) ->
         sp_median_hz=statistics.median(rates) if rates else float("nan"),
         sp_min_hz=min(rates, default=float("nan")),
         sp_under_18=sum(1 for r in rates if r < 18.0),
-        mode_lost=mode_lost,
+        taken_over=taken_over,
     )
     return out
 
@@ -182,7 +182,7 @@ def main() -> None:
         f"{'K':>4} {'per proc':>8} {'procs':>5} {'up':>4} {'start s':>7} {'CPU/agent':>9} "
         f"{'RSS MB':>6} {'mock CPU':>8} {'router':>6} {'tx msg/s':>8} {'tx B/s':>8} "
         f"{'rx msg/s':>8} {'rx B/s':>8} {'sp med Hz':>9} {'sp min Hz':>9} {'<18 Hz':>6} "
-        f"{'mode lost':>9}"
+        f"{'taken over':>10}"
     )
     for k in args.k:
         for pp in args.per_process:
@@ -198,7 +198,7 @@ def main() -> None:
                 f"{100 * r['router_cpu']:>5.0f}% "
                 f"{r['sent_msgs']:>8.1f} {r['sent_bytes']:>8.0f} {r['recv_msgs']:>8.1f} "
                 f"{r['recv_bytes']:>8.0f} {r['sp_median_hz']:>9.1f} {r['sp_min_hz']:>9.1f} "
-                f"{r['sp_under_18']:>6} {r['mode_lost']:>9}",
+                f"{r['sp_under_18']:>6} {r['taken_over']:>10}",
                 flush=True,
             )
 
