@@ -29,8 +29,8 @@ from agent.protocol.actions import (
 )
 from agent.protocol.core import SwarmProtocol
 from agent.protocol.inbox import Sender
+from agent.protocol.records import Snapshot
 from agent.protocol.states import HoldCause, Membership, Motion, Phase, RoundPhase
-from agent.protocol.view import Snapshot
 
 __all__ = [
     "Action",

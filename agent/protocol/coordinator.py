@@ -30,9 +30,9 @@ from agent.messages import (
 )
 from agent.protocol.actions import Action, Hold, Publish
 from agent.protocol.motions import next_leg
+from agent.protocol.records import Round, Target, pack, xy
 from agent.protocol.rounds import MAX_ATTEMPTS, PLAN_HEADROOM, PLAN_TRIES, Rounds
 from agent.protocol.states import HoldCause, Input, Membership, Motion, RoundPhase
-from agent.protocol.view import Round, Target, pack, xy
 from planner import anchors, coverage, elect_root
 
 __all__ = ["MAX_ATTEMPTS", "PLAN_HEADROOM", "PLAN_TRIES", "Coordinator"]

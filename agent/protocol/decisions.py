@@ -23,7 +23,8 @@ from shapely.geometry import Polygon
 
 from agent.config import SwarmConfig
 from agent.messages import MAX_STAGES, XY, Decision, Stage
-from agent.protocol.view import SwarmView, pack, xy
+from agent.protocol.records import pack, xy
+from agent.protocol.view import SwarmView
 from planner import Point, Topology, TopologyError
 from planner.blend import (
     A_HEADROOM,

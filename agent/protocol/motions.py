@@ -29,8 +29,8 @@ from typing import Protocol
 from agent.config import SwarmConfig
 from agent.messages import MAX_STAGES, Decision, RoundStart
 from agent.protocol.decisions import blend_problem, build, grown, legs_problem, stages
+from agent.protocol.records import Committed
 from agent.protocol.topology import TopologyChanges
-from agent.protocol.view import Committed
 from planner import PlannerError, Point, Topology
 from planner.blend import Blend, Course, transition
 from planner.obstacles import route

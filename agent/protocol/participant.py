@@ -28,8 +28,8 @@ from agent.messages import (
 from agent.protocol.actions import Action, Fly, Publish, Send
 from agent.protocol.coordinator import Coordinator
 from agent.protocol.decisions import blend_of, problem
+from agent.protocol.records import Committed, Part, Target, xy
 from agent.protocol.states import Membership
-from agent.protocol.view import Committed, Part, Target, xy
 from agent.tpub import TpubRunner
 from planner import Point, coverage
 from planner.ulmc import Profile

@@ -20,9 +20,9 @@ from agent.messages import TargetStatus
 from agent.protocol.actions import Action, Compute, Log, Publish
 from agent.protocol.decisions import Outcome, build
 from agent.protocol.motions import Move, MoveJob, Pending, RouteLegs, first_leg, switch
+from agent.protocol.records import xy
 from agent.protocol.states import Motion
 from agent.protocol.targets import MAX_ATTEMPTS, Targets
-from agent.protocol.view import xy
 from planner import Point
 from planner.blend import Blend
 

@@ -21,8 +21,8 @@ from agent.errors import RemoteProtocolError
 from agent.geo import to_local
 from agent.messages import Decision, SubmitReply, TargetStatus, TargetSubmit
 from agent.protocol.actions import Action, Log, Publish
+from agent.protocol.records import Target
 from agent.protocol.topology import TopologyChanges
-from agent.protocol.view import Target
 from planner import Point
 
 __all__ = ["FINAL", "MAX_ATTEMPTS", "MAX_OPEN", "MAX_PER_SOURCE", "Targets"]

@@ -19,8 +19,8 @@ from agent.messages import Decision, JoinRequest, Leaving, Reconfigure
 from agent.protocol.actions import Action, Depart, Fly, Hold, Leg, Publish
 from agent.protocol.backing import Backing
 from agent.protocol.decisions import build, legs_problem, problem
+from agent.protocol.records import xy
 from agent.protocol.states import HoldCause, Input, Membership, Motion
-from agent.protocol.view import xy
 from planner import (
     PlannerError,
     Point,

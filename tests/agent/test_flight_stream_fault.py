@@ -24,6 +24,8 @@ from tests.conditions import wait_until
 
 from .link_peer import Peer
 
+pytestmark = [pytest.mark.live, pytest.mark.timeout(60)]
+
 
 def test_a_failing_setpoint_holds_where_it_is_and_the_loop_publishes_an_event(
     monkeypatch: pytest.MonkeyPatch,

@@ -19,7 +19,7 @@ import pytest
 from agent.messages import Decision, Event, TargetStatus
 from agent.protocol.decisions import blend_of, fence, legs_problem, problem
 from agent.protocol.motions import ROUTE_CLEARANCE_M
-from agent.protocol.view import xy
+from agent.protocol.records import xy
 from planner import Topology
 from planner.tp3 import Obstacle
 
