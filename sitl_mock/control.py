@@ -74,7 +74,7 @@ class ControlServer:
         op = req["op"]
         if op == "status":
             vehicles = [self._status(i) for i in range(self.fleet.count)]
-            late = {"ticks": self.fleet.late_ticks, "worst_s": round(self.fleet.latest_late_s, 3)}
+            late = {"ticks": self.fleet.late_ticks, "worst_s": round(self.fleet.worst_late_s, 3)}
             return {"ok": True, "vehicles": vehicles, "late": late}
         index = int(req["vehicle"])
         if not 0 <= index < self.fleet.count:

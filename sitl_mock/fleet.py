@@ -98,7 +98,7 @@ class Fleet:
         self._stop = threading.Event()
         self.late_ticks = 0
         """Runner ticks more than :data:`LATE_TICK_S` past due (the process was starved)."""
-        self.latest_late_s = 0.0
+        self.worst_late_s = 0.0
         """The worst lateness of a runner tick so far, s."""
         self._thread: threading.Thread | None = None
         self._selector = selectors.DefaultSelector()
@@ -380,7 +380,7 @@ class Fleet:
         if late_s <= LATE_TICK_S:
             return
         self.late_ticks += 1
-        self.latest_late_s = max(self.latest_late_s, late_s)
+        self.worst_late_s = max(self.worst_late_s, late_s)
         n = self.late_ticks
         if n & (n - 1) == 0:  # the 1st, 2nd, 4th, 8th ...
             log.warning(
@@ -388,7 +388,7 @@ class Fleet:
                 "telemetry waited with it; the machine is overloaded",
                 late_s,
                 n,
-                self.latest_late_s,
+                self.worst_late_s,
                 len(self._slots),
             )
 

@@ -226,8 +226,9 @@ class Inbox(Participant):
         out = []
         for u, (m, at) in list(self.leave_claims.items()):
             st = self.states.get(u)
-            after = st is not None and (st.t >= m.t - 1.0 or self.heard.get(u, -math.inf) > at)
-            if after and st is not None and st.phase in ("leaving", "left"):
+            if st is None or st.phase not in ("leaving", "left"):
+                continue
+            if st.t >= m.t - 1.0 or self.heard.get(u, -math.inf) > at:
                 del self.leave_claims[u]
                 out.append(m)
         return out

@@ -408,10 +408,10 @@ def test_a_late_runner_is_counted_and_reported() -> None:
     with Fleet(cfg, clock=lambda: time.monotonic() + jump[0]) as fleet:
         wait_until(lambda: fleet.state(0) is not None, 5.0)
         jump[0] = 0.5
-        wait_until(lambda: fleet.latest_late_s >= 0.45, 5.0)
+        wait_until(lambda: fleet.worst_late_s >= 0.45, 5.0)
         assert fleet.late_ticks >= 1
         status = _status(base + 1)
         assert status is not None and status["late"] == {
             "ticks": fleet.late_ticks,
-            "worst_s": round(fleet.latest_late_s, 3),
+            "worst_s": round(fleet.worst_late_s, 3),
         }
