@@ -79,7 +79,7 @@ def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int], now: float) ->
     (``State.halt_t``, same ``epoch``) is given that halt, the one it flies
     (the monitor still measures its report against it).
     """
-    c = proto.committed
+    c = proto.view.committed
     out: dict[int, Leg] = {}
     for n in neighbors:
         if n in c.dests and n in c.starts and (c.blend is None or n in c.blend.ids):
@@ -87,11 +87,11 @@ def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int], now: float) ->
                 leg = c.leg(n)
             except (KeyError, InfeasibleError):  # (a replaced plan that did not name it)
                 continue
-            st = proto.states.get(n)
+            st = proto.view.states.get(n)
             halt_t = st.halt_t if st is not None and st.epoch == c.r else None
             if halt_t is not None and leg.blending_at(halt_t):
                 leg = leg.braked(halt_t)  # (a halt of this plan's blend, not of one before it)
-            if leg.blending_at(now) or proto.leg.blending_at(now):
+            if leg.blending_at(now) or proto.view.leg.blending_at(now):
                 out[n] = leg
     return out
 
@@ -205,7 +205,7 @@ class Node:
                 if summary:
                     next_summary = now + cfg.timing.summary_period_s
                 self._guard(now, "state", self._publish_state, bus, proto, link, now, summary)
-            key = (proto.version, proto.topology_at(now) is proto.topo)
+            key = (proto.view.version, proto.topology_at(now) is proto.view.topo)
             if now >= next_routes or key != routes_key:
                 next_routes, routes_key = now + ROUTES_PERIOD_S, key
                 self._guard(now, "routes", self._publish_routes, bus, proto, now)
@@ -278,12 +278,12 @@ class Node:
         """The autopilot's reports, as the protocol's typed inputs."""
         out: list[Action] = []
         tel = link.telemetry
-        motion = proto.st.motion
-        if motion is Motion.STARTING and flight.failed is not None and proto.launched:
+        motion = proto.view.st.motion
+        if motion is Motion.LAUNCHING and flight.failed is not None:
             return proto.launch_failed(now, flight.failed)
-        if motion is Motion.STARTING and not proto.launched and flight.connected.is_set():
+        if motion is Motion.STARTING and flight.connected.is_set():
             out += proto.connected(now)
-        if motion is Motion.STARTING and proto.launched and flight.ready.is_set():
+        if motion is Motion.LAUNCHING and flight.ready.is_set():
             out += proto.formed(now)
             log.info("UAV %d in formation, ready", self.me)
         fix = flight.fix()  # position and velocity of one report, and when it came
@@ -320,12 +320,12 @@ class Node:
     ) -> list[Action]:
         """The safety monitor on the edges in force; its alarms go to the protocol."""
         fix = flight.fix()
-        if fix is None or proto.st.motion not in _WATCHED:
+        if fix is None or proto.view.st.motion not in _WATCHED:
             return []
         here, own_v, own_t = fix
-        lead, left = proto.leg.lead(now) or (None, None)
+        lead, left = proto.view.leg.lead(now) or (None, None)
         neighbors = list(proto.guarded_neighbors(now))
-        states = proto.states  # the monitor judges the neighbours' reports only
+        states = proto.view.states  # the monitor judges the neighbours' reports only
         reports = {
             u: ((s.x, s.y), s.t, (s.vx, s.vy))
             for u in neighbors
@@ -340,7 +340,7 @@ class Node:
             own_velocity=own_v,
             profile_speed_m_s=lead,
             profile_left_m=left,
-            own_plan=proto.leg,
+            own_plan=proto.view.leg,
             plans=watched_plans(proto, neighbors, now),
             own_t=own_t,
         ):
@@ -349,7 +349,7 @@ class Node:
         return out
 
     def _serve(self, bus: ZenohBus, proto: SwarmProtocol, now: float) -> None:
-        bus.serve_submissions(proto.is_coordinator)
+        bus.serve_submissions(proto.view.is_coordinator)
         bus.follow(proto.full_rate_peers(now))  # subscriptions follow the topology in force
 
     @staticmethod
@@ -357,10 +357,10 @@ class Node:
         """Whether the neighbours get a state per position report: while this UAV or the
         swarm's plan moves, and while a hold halts it (up to 14 s on a blend, over which
         the neighbours' monitors judge edges that still change by the reports' age)."""
-        m = proto.st.motion
+        m = proto.view.st.motion
         return m is Motion.MOVING or (
             m in (Motion.READY, Motion.HOLD)
-            and (proto.committed.running(now) or now < proto.leg.t_end)
+            and (proto.view.committed.running(now) or now < proto.view.leg.t_end)
         )
 
     def _pushing(self, proto: SwarmProtocol, now: float) -> bool:
@@ -371,7 +371,12 @@ class Node:
             tpl is not None
             and self._fresh_states(proto, now)
             and (tpl.phase, tpl.epoch, tpl.version, tpl.coordinator)
-            == (proto.phase.value, proto.committed.r, proto.version, proto.is_coordinator)
+            == (
+                proto.view.phase.value,
+                proto.view.committed.r,
+                proto.view.version,
+                proto.view.is_coordinator,
+            )
         )
 
     def _on_report(self, msg: Any, flight: Flight, link: MavlinkLink) -> None:
@@ -404,8 +409,8 @@ class Node:
             armed=t.armed,
             battery=t.battery if math.isfinite(t.battery) else -1.0,
             alt=t.alt_rel if math.isfinite(t.alt_rel) else 0.0,
-            vx=proto.velocity[0],
-            vy=proto.velocity[1],
+            vx=proto.view.velocity[0],
+            vy=proto.view.velocity[1],
             clock_offset_s=link.clock_offset_s,
         )
         moving = self._fresh_states(proto, now)

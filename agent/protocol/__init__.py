@@ -1,13 +1,15 @@
 """One agent's swarm protocol, sans-IO: :class:`SwarmProtocol` and the values it trades in.
 
 Modules: :mod:`.states` (the state enums and the one transition table),
-:mod:`.actions` (what the protocol asks its adapters to do), :mod:`.view`
-(the shared view of the swarm and its snapshot), :mod:`.decisions` (the
-decision builder and the check before flying), :mod:`.topology` (§5),
-:mod:`.coordinator` (and how its rounds end, :mod:`.rounds`; the motions it
+:mod:`.actions` (what the protocol asks its adapters to do), :mod:`.records`
+(plain records and the :class:`Snapshot`), :mod:`.view` (the shared view of
+the swarm), :mod:`.decisions` (the decision builder), :mod:`.checks` (the check
+before flying), and the parts composed over the view: :mod:`.backing`,
+:mod:`.targets`, :mod:`.topology` (§5), :mod:`.membership` (this UAV's own
+leave and join), :mod:`.rounds` and :mod:`.coordinator` (the motions it
 plans, :mod:`.motions`), :mod:`.participant`, :mod:`.inbox` (messages and
-commands), :mod:`.inputs` (the flight layer's reports) and :mod:`.core`
-(the timers, and the class itself).
+commands), :mod:`.inputs` (the flight layer's reports); :mod:`.core` holds the
+facade and the timers.
 """
 
 from __future__ import annotations

@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 
-from agent.config import SwarmConfig
 from agent.messages import State
 from agent.protocol.states import Membership
 from agent.protocol.view import SwarmView
@@ -22,11 +21,11 @@ from agent.protocol.view import SwarmView
 __all__ = ["Backing"]
 
 
-class Backing(SwarmView):
+class Backing:
     """The backing this UAV gives, the backing a coordinator holds, and who moved on."""
 
-    def __init__(self, config: SwarmConfig, me: int, *, now: float, join: bool) -> None:
-        super().__init__(config, me, now=now, join=join)
+    def __init__(self, view: SwarmView) -> None:
+        self.view = view
         self.backs = -1
         """Whom this UAV backs for the recovery from ``version`` (-1: nobody; :meth:`back`)."""
         self._backs_version = 0
@@ -37,7 +36,7 @@ class Backing(SwarmView):
 
     def voters(self) -> int:
         """Members of Ẽ whose backing counts: all but those that announced their leave."""
-        return sum(1 for u in self.topo.ids if u not in self.gone or u in self.lost)
+        return sum(1 for u in self.view.topo.ids if u not in self.view.gone or u in self.view.lost)
 
     def back(self, now: float) -> None:
         """Bring ``backs`` up to date: set once per topology version, kept, released late.
@@ -58,27 +57,27 @@ class Backing(SwarmView):
         coordinator we lost for that long just after it decided
         (``docs/interpretations.md``, "One backing per version").
         """
-        if self._backs_version != self.version:
-            self.backs, self._backs_version, self._backing_idle_since = -1, self.version, None
+        if self._backs_version != self.view.version:
+            self.backs, self._backs_version, self._backing_idle_since = -1, self.view.version, None
             self._unbacked_until = -math.inf
             self.backed_here.clear()
         if self.backs >= 0:
-            if self.gone and self.coordinator == self.backs:
+            if self.view.gone and self.view.coordinator == self.backs:
                 self._backing_idle_since = None
             elif self._backing_idle_since is None:
                 self._backing_idle_since = now
-            elif now - self._backing_idle_since > self.cfg.timing.leave_timeout_s:
+            elif now - self._backing_idle_since > self.view.cfg.timing.leave_timeout_s:
                 self.backs, self._backing_idle_since = -1, None
-                self._unbacked_until = now + 2 * self.cfg.timing.neighbor_timeout_s
+                self._unbacked_until = now + 2 * self.view.cfg.timing.neighbor_timeout_s
         if (
             self.backs < 0
             and now >= self._unbacked_until
-            and self.gone
-            and self.st.membership is Membership.MEMBER
-            and self.me not in self.gone
-            and self.quorum()
+            and self.view.gone
+            and self.view.st.membership is Membership.MEMBER
+            and self.view.me not in self.view.gone
+            and self.view.quorum()
         ):
-            self.backs = self.coordinator
+            self.backs = self.view.coordinator
             self.backed_here.add(self.backs)
 
     def backed(self, now: float) -> bool:
@@ -88,12 +87,14 @@ class Backing(SwarmView):
         A fresh state is one heard within ``neighbor_timeout_s``, at our topology
         version. This implies :meth:`quorum`: a partition's minority decides nothing.
         """
-        if self.backs != self.me:
+        if self.backs != self.view.me:
             return False
         n = 1 + sum(
             1
             for u, st in self._fresh(now)
-            if u not in self.gone and st.backs == self.me and st.version == self.version
+            if u not in self.view.gone
+            and st.backs == self.view.me
+            and st.version == self.view.version
         )
         return 2 * n > self.voters()
 
@@ -104,8 +105,8 @@ class Backing(SwarmView):
         us): until it reaches us we resume nothing, or we would decide under a
         topology the swarm has left.
         """
-        v = self.version
-        return [u for u, st in self.states.items() if st.version > v and u in self.topo]
+        v = self.view.version
+        return [u for u, st in self.view.states.items() if st.version > v and u in self.view.topo]
 
     def moved_on(self, version: int, now: float) -> bool:
         """True if more than half of :meth:`voters` report, fresh, topology ``version`` or later.
@@ -118,8 +119,12 @@ class Backing(SwarmView):
 
     def _fresh(self, now: float) -> Iterator[tuple[int, State]]:
         """The other members of Ẽ and their latest states, heard within ``neighbor_timeout_s``."""
-        fresh = self.cfg.timing.neighbor_timeout_s
-        for u in self.topo.ids:
-            st = self.states.get(u)
-            if u != self.me and st is not None and now - self.heard.get(u, -math.inf) <= fresh:
+        fresh = self.view.cfg.timing.neighbor_timeout_s
+        for u in self.view.topo.ids:
+            st = self.view.states.get(u)
+            if (
+                u != self.view.me
+                and st is not None
+                and now - self.view.heard.get(u, -math.inf) <= fresh
+            ):
                 yield u, st

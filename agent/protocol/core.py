@@ -11,15 +11,16 @@ computed) → TP3 (``HelpRequest`` / ``HelpReply`` between Ẽ-neighbours,
 ``Tp3Done`` with every destination) → ``Decision`` (the coordinator computed
 the ULMC bids; ``docs/protocol.md``). Nothing is applied before
 the decision, a decision carries the whole resulting state, and every UAV
-checks it before flying it (:func:`.decisions.problem`).
+checks it before flying it (:func:`.checks.problem`).
 
-The parts live in their own modules over one shared view
-(:class:`.view.SwarmView`): :mod:`.backing` (who may decide a recovery),
-:mod:`.topology` (§5), :mod:`.coordinator` (its
-rounds' ends in :mod:`.rounds`),
-:mod:`.participant`, :mod:`.inbox` (messages and commands) and
-:mod:`.inputs` (the flight layer's reports). The agent's state is the two
-enums of :mod:`.states`, changed only through its transition table.
+The parts are objects composed over one shared view
+(:class:`.view.SwarmView`), each given the view and the parts below it only:
+:mod:`.backing` (who may decide a recovery), :mod:`.targets`,
+:mod:`.topology` (§5) and :mod:`.membership` (our own leave and join),
+:mod:`.rounds` and :mod:`.coordinator`, :mod:`.participant`, :mod:`.inbox`
+(messages and commands) and :mod:`.inputs` (the flight layer's reports).
+:class:`SwarmProtocol` is the facade that owns them. The agent's state is the
+two enums of :mod:`.states`, changed only through its transition table.
 
 :meth:`SwarmProtocol.tick` owns every timer that decides something:
 start-up listening, autopilot loss, battery, neighbour silence, fault
@@ -34,8 +35,17 @@ import math
 from agent.config import SwarmConfig
 from agent.messages import Alarm, SubmitReply, TargetSubmit
 from agent.protocol.actions import Action, Depart, Launch, Publish, Send, Stop
+from agent.protocol.backing import Backing
+from agent.protocol.coordinator import Coordinator
+from agent.protocol.inbox import Inbox
 from agent.protocol.inputs import Inputs
+from agent.protocol.membership import OwnMembership
+from agent.protocol.participant import Participant
+from agent.protocol.rounds import Rounds
 from agent.protocol.states import HoldCause, Input, Membership, Motion
+from agent.protocol.targets import Targets
+from agent.protocol.topology import TopologyChanges
+from agent.protocol.view import SwarmView
 
 __all__ = ["SwarmProtocol"]
 
@@ -45,7 +55,7 @@ _UNSETTLED = ("link_lost", "leaving", "left", "starting", "standby", "landing")
 """Reported phases that keep a fault hold from ending by itself."""
 
 
-class SwarmProtocol(Inputs):
+class SwarmProtocol:
     """One agent's protocol state machine.
 
     Parameters
@@ -60,18 +70,60 @@ class SwarmProtocol(Inputs):
     """
 
     def __init__(self, config: SwarmConfig, me: int, *, now: float, join: bool = False) -> None:
-        super().__init__(config, me, now=now, join=join)
+        self.view = SwarmView(config, me, now=now, join=join)
+        """The shared state, for the adapters to read (never to write)."""
+        v = self.view
+        self.backing = Backing(v)
+        self.queue = Targets(v)
+        self.changes = TopologyChanges(v, self.backing, self.queue)
+        self.own = OwnMembership(v, self.changes)
+        self.rounds = Rounds(v, self.queue)
+        self.coord = Coordinator(v, self.backing, self.queue, self.changes, self.rounds)
+        self.participant = Participant(v, self.coord, self.changes)
+        self.inbox = Inbox(
+            v,
+            self.backing,
+            self.queue,
+            self.changes,
+            self.own,
+            self.rounds,
+            self.coord,
+            self.participant,
+        )
+        self.inputs = Inputs(v, self.backing, self.changes, self.own, self.coord, self.inbox)
         self._stopped = False
+        # what the adapters call, each input to the part that takes it
+        self.receive = self.inbox.receive
+        self.peer_alive = self.inputs.peer_alive
+        self.peer_lost = self.inputs.peer_lost
+        self.connected = self.inputs.connected
+        self.formed = self.inputs.formed
+        self.launch_failed = self.inputs.launch_failed
+        self.telemetry = self.inputs.telemetry
+        self.link_lost = self.inputs.link_lost
+        self.link_restored = self.inputs.link_restored
+        self.autopilot_link = self.inputs.autopilot_link
+        self.clock = self.inputs.clock
+        self.taken_over = self.inputs.taken_over
+        self.edge_alarm = self.inputs.edge_alarm
+        self.state = self.inputs.state
+        self.routes = v.routes
+        self.guarded_neighbors = v.guarded_neighbors
+        self.full_rate_peers = v.full_rate_peers
+        self.topology_at = v.topology_at
+        self.event = v.event
+        self.snapshot = v.snapshot
+        self.silence_alarmed: dict[int, float] = {}
 
     def submit(
         self, sub: TargetSubmit, now: float, sender: str
     ) -> tuple[SubmitReply, list[Action]]:
         """A target submission from ground station ``sender`` (the coordinator's queryable);
         answers accepted or refused."""
-        reply, actions = super().submit(sub, now, sender)
+        reply, actions = self.queue.submit(sub, now, sender)
         if reply.accepted and reply.reason != "duplicate":
-            actions += self.coordinate(now)
-        return reply, self._loopback(actions, now)
+            actions += self.coord.coordinate(now)
+        return reply, self.inbox._loopback(actions, now)
 
     def computed(self, token: int, result: object, now: float) -> list[Action]:
         """A :class:`~agent.protocol.actions.Compute` job's result, with ``now`` read after it.
@@ -80,21 +132,23 @@ class SwarmProtocol(Inputs):
         open round asks for (a stale or unknown token: the round ended, or the
         motion was planned again) is logged and ignored.
         """
-        return self._loopback(self.coord_computed(token, result, now), now)
+        return self.inbox._loopback(self.rounds.coord_computed(token, result, now), now)
 
     # -- time ------------------------------------------------------------------------------
 
     def tick(self, now: float) -> list[Action]:
         """Advance time: timers, retransmissions, timeouts, the coordinator's work."""
-        self.back(now)  # the recovery backing's release timer (also kept by state, coordinate)
+        self.backing.back(
+            now
+        )  # the recovery backing's release timer (also kept by state, coordinate)
         out = self._timers(now)
-        out += self.leaving_tick(now) + self.joining_tick(now)
-        out += self.sense(now)  # before the coordinator's covered reports of this tick
-        if self.is_coordinator:
-            out += self.coord_tick(now)
-        if now - self._last_retransmit >= self.cfg.timing.retransmit_s:
-            self._last_retransmit = now
-            p = self.part
+        out += self.own.leaving_tick(now) + self.own.joining_tick(now)
+        out += self.inputs.sense(now)  # before the coordinator's covered reports of this tick
+        if self.view.is_coordinator:
+            out += self.coord.coord_tick(now)
+        if now - self.view.last_retransmit >= self.view.cfg.timing.retransmit_s:
+            self.view.last_retransmit = now
+            p = self.view.part
             if p is not None:
                 req = p.runner.pending_request()
                 if req is not None:
@@ -102,51 +156,60 @@ class SwarmProtocol(Inputs):
                 if p.runner.done is not None:
                     out.append(Publish(p.runner.done))  # until the decision: it decides on it
         self._sync_motion(now)
-        return self._loopback(out, now)
+        return self.inbox._loopback(out, now)
 
     def _sync_motion(self, now: float) -> None:
         """READY while standing, MOVING while a leg runs."""
-        running = now < self.leg.t_end and (
-            self.leg.start != self.leg.dest or self.leg.before is not None or self.leg.blending
+        running = now < self.view.leg.t_end and (
+            self.view.leg.start != self.view.leg.dest
+            or self.view.leg.before is not None
+            or self.view.leg.blending
         )
-        if self.st.motion is Motion.READY and running:
-            self.st.apply(Input.PLAN_STARTED)
-        elif self.st.motion is Motion.MOVING and not running:
-            self.st.apply(Input.PLAN_ENDED)
+        if self.view.st.motion is Motion.READY and running:
+            self.view.st.apply(Input.PLAN_STARTED)
+        elif self.view.st.motion is Motion.MOVING and not running:
+            self.view.st.apply(Input.PLAN_ENDED)
 
     def _timers(self, now: float) -> list[Action]:
-        tm = self.cfg.timing
+        tm = self.view.cfg.timing
         out: list[Action] = []
         if self._stopped:
             return out
         if (
-            self.st.motion is Motion.STARTING
-            and not self.launched
-            and (self.cfg.autostart or self.joining)
-            and self.autopilot_ready  # Flight.launch needs Flight.connect done
-            and self.link_ok  # a gap before launch: launched once the link is back
-            and now - self.created >= tm.startup_listen_s
+            self.view.st.motion is Motion.STANDBY  # connected: Flight.launch needs it
+            and (self.view.cfg.autostart or self.view.joining)
+            and self.view.link_ok  # a gap before launch: launched once the link is back
+            and now - self.view.created >= tm.startup_listen_s
         ):
-            if self.clock_off is not None:
-                return self.clock_refusal(now, "not launching")  # stays put; retried next tick
-            self.launched = True
-            self.st.apply(Input.LAUNCH)
+            if self.view.clock_off is not None:
+                return self.view.clock_refusal(now, "not launching")  # stays put; retried next tick
+            self.view.st.apply(Input.LAUNCH)
             out.append(Launch())
-        if self.link_lost_since is not None and now - self.link_lost_since > tm.autopilot_fail_s:
-            out += self.leave(now, "autopilot")
-        low = self.cfg.battery_leave > 0 and 0 <= self.battery <= self.cfg.battery_leave
-        if low and self.st.motion in _FLYING:
-            out += self.leave(now, "battery")
-        if self.st.membership is Membership.MEMBER and self.st.motion in _FLYING:
+        if (
+            self.inputs.link_lost_since is not None
+            and now - self.inputs.link_lost_since > tm.autopilot_fail_s
+        ):
+            out += self.own.leave(now, "autopilot")
+        low = (
+            self.view.cfg.battery_leave > 0
+            and 0 <= self.inputs.battery <= self.view.cfg.battery_leave
+        )
+        if low and self.view.st.motion in _FLYING:
+            out += self.own.leave(now, "battery")
+        if self.view.st.membership is Membership.MEMBER and self.view.st.motion in _FLYING:
             out += self._neighbour_silence(now)
-            if self.st.motion is Motion.HOLD and self.st.cause is HoldCause.FAULT:
+            if self.view.st.motion is Motion.HOLD and self.view.st.cause is HoldCause.FAULT:
                 out += self._fault_cleared(now)
-        in_air = self.st.motion in _FLYING and self.st.membership is not Membership.LEFT
-        if in_air and len(self.configured) > 1 and now - self.last_peer_heard > tm.alone_timeout_s:
+        in_air = self.view.st.motion in _FLYING and self.view.st.membership is not Membership.LEFT
+        if (
+            in_air
+            and len(self.view.configured) > 1
+            and now - self.inbox.last_peer_heard > tm.alone_timeout_s
+        ):
             out += self._alone(now)
-        if self.departed is not None:
-            since, home = self.departed
-            landed = not self.armed or not self.link_ok
+        if self.inbox.departed is not None:
+            since, home = self.inbox.departed
+            landed = not self.inputs.armed or not self.view.link_ok
             if landed or now - since > tm.depart_timeout_s:
                 self._stopped = True
                 out.append(Stop(0 if home else 3, "departed"))
@@ -161,56 +224,60 @@ class SwarmProtocol(Inputs):
         changes nothing, and a coordinator busy computing a change is silent
         for a moment.
         """
-        if self.formed_at is None:
+        if self.view.formed_at is None:
             return []
         out: list[Action] = []
-        timeout = self.cfg.timing.neighbor_timeout_s
+        timeout = self.view.cfg.timing.neighbor_timeout_s
         flying = (
-            self.st.motion is Motion.MOVING or now < self.t_switch or self.committed.running(now)
+            self.view.st.motion is Motion.MOVING
+            or now < self.view.t_switch
+            or self.view.committed.running(now)
         )
-        for v in self.guarded_neighbors(now):
-            last = max(self.heard.get(v, -math.inf), self.formed_at, self.applied_at)
+        for v in self.view.guarded_neighbors(now):
+            last = max(
+                self.view.heard.get(v, -math.inf), self.view.formed_at, self.participant.applied_at
+            )
             if now - last <= timeout:
                 continue
-            self.fault_at = now
+            self.view.fault_at = now
             if not flying or now - self.silence_alarmed.get(v, -math.inf) < 1.0:
                 continue
             self.silence_alarmed[v] = now
-            out.append(Publish(Alarm(t=now, uav=self.me, kind="neighbour_silent", peer=v)))
-            out += self.hold(now, f"no state from neighbour {v} for {now - last:.1f} s")
+            out.append(Publish(Alarm(t=now, uav=self.view.me, kind="neighbour_silent", peer=v)))
+            out += self.coord.hold(now, f"no state from neighbour {v} for {now - last:.1f} s")
         return out
 
     def _fault_cleared(self, now: float) -> list[Action]:
         """A fault hold ends by itself once everyone is heard, settled, at rest and in range."""
-        tm = self.cfg.timing
-        if self.gone or not self.link_ok or now - self.fault_at < tm.fault_clear_s:
+        tm = self.view.cfg.timing
+        if self.view.gone or not self.view.link_ok or now - self.view.fault_at < tm.fault_clear_s:
             return []
-        if self.ahead():
+        if self.backing.ahead():
             return []  # the swarm flies a later topology: its decision comes first
-        for u in self.topo.ids:
-            if u == self.me:
+        for u in self.view.topo.ids:
+            if u == self.view.me:
                 continue
-            st = self.states.get(u)
-            heard = self.heard.get(u, -math.inf)
-            if st is None or now - heard > self.stale_after_s(u, now) or not st.link_ok:
+            st = self.view.states.get(u)
+            heard = self.view.heard.get(u, -math.inf)
+            if st is None or now - heard > self.view.stale_after_s(u, now) or not st.link_ok:
                 return []
             if st.phase in _UNSETTLED:
                 return []
             if math.hypot(st.vx, st.vy) > tm.rest_speed_m_s:
                 return []  # still halting (see below)
-        if math.hypot(*self.velocity) > tm.rest_speed_m_s:
+        if math.hypot(*self.view.velocity) > tm.rest_speed_m_s:
             # the resumption plan starts everyone where they are, at rest: flown while the
             # swarm still halts, every autopilot stops dead and overshoots by v^2 / 2a
             return []
-        return self.resume(now, auto=True)
+        return self.inbox.resume(now, auto=True)
 
     def _alone(self, now: float) -> list[Action]:
         """No peer heard for ``alone_timeout_s``: there is no swarm left to fly with; go home."""
-        why = f"no peer heard for {self.cfg.timing.alone_timeout_s:g} s; returning to launch"
-        out = self.event(now, "alone", why, "error")
-        if self.st.membership is Membership.MEMBER:
-            self.leave_reason = "alone"
-            self.st.apply(Input.LEAVE)
-        self.st.apply(Input.LEAVE_DONE)
-        self.gone[self.me] = self.position
+        why = f"no peer heard for {self.view.cfg.timing.alone_timeout_s:g} s; returning to launch"
+        out = self.view.event(now, "alone", why, "error")
+        if self.view.st.membership is Membership.MEMBER:
+            self.view.leave_reason = "alone"
+            self.view.st.apply(Input.LEAVE)
+        self.view.st.apply(Input.LEAVE_DONE)
+        self.view.gone[self.view.me] = self.view.position
         return [*out, Depart(why, fly_home=True)]

@@ -30,9 +30,16 @@ from agent.messages import (
     encode,
 )
 from agent.protocol.actions import Action, Depart, Fly, Hold, Land, Launch, Log, Publish, Send, Stop
+from agent.protocol.backing import Backing
+from agent.protocol.coordinator import Coordinator
 from agent.protocol.decisions import build
+from agent.protocol.membership import OwnMembership
 from agent.protocol.participant import Participant
+from agent.protocol.rounds import Rounds
 from agent.protocol.states import HoldCause, Input, Membership, Motion
+from agent.protocol.targets import Targets
+from agent.protocol.topology import TopologyChanges
+from agent.protocol.view import SwarmView
 from planner import Point
 
 __all__ = ["Inbox", "Sender"]
@@ -61,8 +68,30 @@ def author(msg: Message) -> int | None:
     return None
 
 
-class Inbox(Participant):
+class Inbox:
     """Every message's way in, and the commands of the ground station."""
+
+    def __init__(
+        self,
+        view: SwarmView,
+        backing: Backing,
+        queue: Targets,
+        changes: TopologyChanges,
+        own: OwnMembership,
+        rounds: Rounds,
+        coord: Coordinator,
+        participant: Participant,
+    ) -> None:
+        self.view = view
+        self.backing = backing
+        self.queue = queue
+        self.changes = changes
+        self.own = own
+        self.rounds = rounds
+        self.coord = coord
+        self.participant = participant
+        self.last_peer_heard = view.created
+        self.departed: tuple[float, bool] | None = None  # since when, and whether flying home
 
     def receive(self, msg: Message, now: float, sender: Sender = None) -> list[Action]:
         """Handle one message from the bus.
@@ -75,11 +104,11 @@ class Inbox(Participant):
         """
         why = self._sender_problem(msg, sender, now)
         if why is not None:
-            return self._loopback(self.event(now, "refused", why, "warning"), now)
+            return self._loopback(self.view.event(now, "refused", why, "warning"), now)
         return self._loopback(self._dispatch(msg, now, sender), now)
 
     def _sender_problem(self, msg: Message, sender: Sender, now: float) -> str | None:
-        if sender is None or sender == self.me:
+        if sender is None or sender == self.view.me:
             return None
         kind = type(msg).__name__
         if isinstance(msg, (Command, Reconfigure)):
@@ -87,10 +116,10 @@ class Inbox(Participant):
             return None if ok else f"{kind} from {sender!r}, which is not a ground station"
         if (
             isinstance(msg, _FROM_COORDINATOR)
-            and sender != self.coordinator
+            and sender != self.view.coordinator
             and not (isinstance(msg, Decision) and self._change_of_another(msg, sender, now))
         ):
-            return f"{kind} from {sender!r}, not the coordinator (UAV {self.coordinator})"
+            return f"{kind} from {sender!r}, not the coordinator (UAV {self.view.coordinator})"
         claimed = author(msg)
         if claimed is not None and claimed != sender:
             return f"{kind} names UAV {claimed} but comes from {sender!r}"
@@ -104,11 +133,11 @@ class Inbox(Participant):
         ours (it decided on our backing), or from a member of it when a majority
         of Ẽ already reports that version (it took us out, say).
         """
-        if not isinstance(sender, int) or m.version <= self.version or sender not in m.members:
+        if not isinstance(sender, int) or m.version <= self.view.version or sender not in m.members:
             return False
-        if self._backs_version == self.version and sender in self.backed_here:
+        if self.backing._backs_version == self.view.version and sender in self.backing.backed_here:
             return True
-        return self.moved_on(m.version, now)
+        return self.backing.moved_on(m.version, now)
 
     def _loopback(self, actions: list[Action], now: float) -> list[Action]:
         """Our own round messages concern us too; then only what may go out goes out."""
@@ -122,29 +151,30 @@ class Inbox(Participant):
                 except (ValueError, TypeError, OverflowError) as e:
                     out.append(Log("error", f"not sent, cannot encode {type(a.msg).__name__}: {e}"))
                     continue
-            if self.released and isinstance(a, (Fly, Hold, Land, Launch)):
+            released = self.view.st.motion is Motion.RELEASED
+            if released and isinstance(a, (Fly, Hold, Land, Launch)):
                 continue  # the operator has the vehicle: we command nothing
-            if self.released and isinstance(a, Depart) and a.fly_home:
+            if released and isinstance(a, Depart) and a.fly_home:
                 a = Depart(a.reason, fly_home=False)
             if isinstance(a, (Hold, Land)):
-                self.leg = self.leg.braked(now)  # where the airframe will stop
+                self.view.leg = self.view.leg.braked(now)  # where the airframe will stop
             if isinstance(a, Depart) and self.departed is None:
                 self.departed = (now, a.fly_home)
                 out += self._last_one_out(now)
             out.append(a)
             if isinstance(a, Publish) and isinstance(a.msg, _LOOPBACK):
-                queue.extend(self._dispatch(a.msg, now, self.me))
+                queue.extend(self._dispatch(a.msg, now, self.view.me))
         return out
 
     def _last_one_out(self, now: float) -> list[Action]:
         """Departing with no member left behind: every open target gets its final status."""
-        others = [u for u in self.topo.ids if u != self.me and u in self.alive]
-        if any(u not in self.gone for u in others):
+        others = [u for u in self.view.topo.ids if u != self.view.me and u in self.view.alive]
+        if any(u not in self.view.gone for u in others):
             return []
-        return self.give_up_all(now, "the swarm has ended")
+        return self.queue.give_up_all(now, "the swarm has ended")
 
     def _known(self, uav: int, what: str) -> None:
-        if uav not in self.known:
+        if uav not in self.view.known:
             raise RemoteProtocolError(f"{what} names unknown UAV {uav}")
 
     def _dispatch(self, msg: Message, now: float, sender: Sender) -> list[Action]:
@@ -154,67 +184,71 @@ class Inbox(Participant):
         if isinstance(msg, State):
             return self._on_state(msg, now)
         if isinstance(msg, TargetStatus):
-            return self.on_target_status(msg, now)
+            return self.queue.on_target_status(msg, now)
         if isinstance(msg, RoundStart):
-            return self.on_round_start(msg, now)
+            return self.participant.on_round_start(msg, now)
         if isinstance(msg, HelpRequest):
-            return self.on_help(msg, now)
+            return self.participant.on_help(msg, now)
         if isinstance(msg, HelpReply):
-            return self.on_help_reply(msg, now)
+            return self.participant.on_help_reply(msg, now)
         if isinstance(msg, Tp3Done):
-            return self.on_tp3_done(msg, now)
+            return self.participant.on_tp3_done(msg, now)
         if isinstance(msg, Decision):
-            return self.on_decision(msg, now)
+            return self.participant.on_decision(msg, now)
         if isinstance(msg, Command):
             return self._on_command(msg, now)
         if isinstance(msg, Alarm):
             return self._on_alarm(msg, now)
         if isinstance(msg, Leaving):
-            return self.on_leaving(msg, now)
+            return self.own.on_leaving(msg, now)
         if isinstance(msg, JoinRequest):
-            if self.is_coordinator and msg.uav in self.alive and self.plausible(msg.x, msg.y):
-                self.join_requests[msg.uav] = (msg.x, msg.y)
+            if (
+                self.view.is_coordinator
+                and msg.uav in self.view.alive
+                and self.view.plausible(msg.x, msg.y)
+            ):
+                self.view.join_requests[msg.uav] = (msg.x, msg.y)
             return []
         if isinstance(msg, Reconfigure):
-            return self.on_reconfigure(msg, now)
+            return self.changes.on_reconfigure(msg, now)
         return []  # Event, Routes, SubmitReply, TargetSubmit: nothing for us to do
 
     def _on_alarm(self, msg: Alarm, now: float) -> list[Action]:
         """A member's alarm holds us; moving, we pass it on, so nobody flies on alone."""
         if (
-            msg.uav == self.me
+            msg.uav == self.view.me
             or msg.kind not in _FAULT_ALARMS
-            or msg.uav not in self.topo
-            or msg.uav in self.gone
+            or msg.uav not in self.view.topo
+            or msg.uav in self.view.gone
         ):
             return []
-        if msg.kind == "neighbour_silent" and msg.t < self.applied_at:
+        if msg.kind == "neighbour_silent" and msg.t < self.participant.applied_at:
             return []  # a silence from before the decision we fly: it repeats if it lasts
-        moving = self.st.motion is Motion.MOVING or now < self.t_switch
-        out = self.hold(now, f"{msg.kind.replace('_', ' ')} alarm from UAV {msg.uav}")
+        moving = self.view.st.motion is Motion.MOVING or now < self.view.t_switch
+        out = self.coord.hold(now, f"{msg.kind.replace('_', ' ')} alarm from UAV {msg.uav}")
         if out and moving:
-            out.append(Publish(Alarm(t=now, uav=self.me, kind=msg.kind, peer=msg.uav)))
+            out.append(Publish(Alarm(t=now, uav=self.view.me, kind=msg.kind, peer=msg.uav)))
         return out
 
     def _on_state(self, msg: State, now: float) -> list[Action]:
-        if msg.uav == self.me:
-            if any(abs(msg.t - t) < 1e-9 for t in self._own_states):
+        if msg.uav == self.view.me:
+            if any(abs(msg.t - t) < 1e-9 for t in self.view._own_states):
                 return []  # our own, echoed by the bus
-            return self._duplicate(now, f"another agent publishes the state of UAV {self.me}")
-        if not (self.plausible(msg.x, msg.y) and self.plausible(msg.dest_x, msg.dest_y)):
+            return self._duplicate(now, f"another agent publishes the state of UAV {self.view.me}")
+        if not (self.view.plausible(msg.x, msg.y) and self.view.plausible(msg.dest_x, msg.dest_y)):
             raise RemoteProtocolError(f"state of UAV {msg.uav} at an implausible position")
-        if math.hypot(msg.vx, msg.vy) > 10 * self.cfg.v_max:
+        if math.hypot(msg.vx, msg.vy) > 10 * self.view.cfg.v_max:
             raise RemoteProtocolError(f"state of UAV {msg.uav} at an implausible speed")
-        self.states[msg.uav] = msg
-        self.heard[msg.uav] = now
-        self.alive.add(msg.uav)
+        self.view.states[msg.uav] = msg
+        self.view.heard[msg.uav] = now
+        self.view.alive.add(msg.uav)
         self.last_peer_heard = now
         out: list[Action] = []
-        if (msg.epoch > 0 or msg.version > 0) and msg.uav in self.configured:
+        if (msg.epoch > 0 or msg.version > 0) and msg.uav in self.view.configured:
             out += self._duplicate(now, "the swarm is already flying")
         for m in self.confirmed_leaves():
             out += self._member_gone(m.uav, (m.x, m.y), now, f"leaves ({m.reason})")
-        if self.lost.get(msg.uav) and msg.uav in self.gone and msg.uav in self.topo:
+        if self.view.lost.get(msg.uav) and msg.uav in self.view.gone and msg.uav in self.view.topo:
             out += self._member_back(msg, now)
         return out
 
@@ -224,12 +258,12 @@ class Inbox(Participant):
         (Without its autopilot a UAV stamps its state with its last fix, older than its leave.)
         """
         out = []
-        for u, (m, at) in list(self.leave_claims.items()):
-            st = self.states.get(u)
+        for u, (m, at) in list(self.view.leave_claims.items()):
+            st = self.view.states.get(u)
             if st is None or st.phase not in ("leaving", "left"):
                 continue
-            if st.t >= m.t - 1.0 or self.heard.get(u, -math.inf) > at:
-                del self.leave_claims[u]
+            if st.t >= m.t - 1.0 or self.view.heard.get(u, -math.inf) > at:
+                del self.view.leave_claims[u]
                 out.append(m)
         return out
 
@@ -241,56 +275,56 @@ class Inbox(Participant):
         Its token must be back first: a state delivered late, from before the
         loss, brings back nobody.
         """
-        if msg.phase not in ("ready", "moving", "hold") or msg.version < self.version:
+        if msg.phase not in ("ready", "moving", "hold") or msg.version < self.view.version:
             return []  # a restarted agent (starting, joining) or one behind: still gone
-        del self.gone[msg.uav]
-        del self.lost[msg.uav]
-        return self.event(now, "member_back", f"UAV {msg.uav} is heard again: a member still")
-
-    @property
-    def before_launch(self) -> bool:
-        """On the ground, not launched yet (starting or standby): on no edge in flight."""
-        return self.st.motion in (Motion.STARTING, Motion.STANDBY) and not self.launched
+        del self.view.gone[msg.uav]
+        del self.view.lost[msg.uav]
+        return self.view.event(now, "member_back", f"UAV {msg.uav} is heard again: a member still")
 
     def _duplicate(self, now: float, why: str) -> list[Action]:
         """A swarm that already holds our id: refuse to start (before launching only)."""
-        if not self.before_launch or self.st.membership is not Membership.MEMBER:
+        if not self.view.st.before_launch or self.view.st.membership is not Membership.MEMBER:
             return []
-        text = f"{why}: UAV {self.me} is already a member; use --join"
-        self.st.apply(Input.LAND)
-        return [*self.event(now, "duplicate_id", text, "error"), Stop(2, text)]
+        text = f"{why}: UAV {self.view.me} is already a member; use --join"
+        self.view.st.apply(Input.LAND)
+        return [*self.view.event(now, "duplicate_id", text, "error"), Stop(2, text)]
 
     def _member_gone(self, uav: int, last: Point, now: float, how: str) -> list[Action]:
         """A member is out (failed or leaving): hold everyone, keep its targets, recover."""
-        self.gone[uav] = last
-        self.lost.pop(uav, None)  # peer_lost marks it again when only the token vanished
-        if not self.member:
+        self.view.gone[uav] = last
+        self.view.lost.pop(uav, None)  # peer_lost marks it again when only the token vanished
+        if not self.view.member:
             return []
-        return self.hold(now, f"UAV {uav} {how}; recovering the topology")
+        return self.coord.hold(now, f"UAV {uav} {how}; recovering the topology")
 
     # -- commands ---------------------------------------------------------------------------
 
     def _on_command(self, m: Command, now: float) -> list[Action]:
-        if m.uav is not None and m.uav != self.me:
+        if m.uav is not None and m.uav != self.view.me:
             self._known(m.uav, "command")
             return []
         if m.cmd == "hold":
-            return self.hold(now, "hold commanded", HoldCause.OPERATOR)
+            return self.coord.hold(now, "hold commanded", HoldCause.OPERATOR)
         if m.cmd == "resume":
             return self.resume(now)
         if m.cmd == "leave":
-            return self.leave(now, "commanded")
+            return self.own.leave(now, "commanded")
         if m.cmd == "takeoff":
-            if self.st.motion is not Motion.STANDBY:
-                return self.event(now, "command", f"takeoff ignored in {self.phase.value}")
-            if self.clock_off is not None:
-                self.clock_said = -math.inf  # the operator asked: always answered
-                return self.clock_refusal(now, "takeoff refused")
-            if not self.link_ok:
-                return self.event(now, "command", "takeoff refused: the autopilot link is lost")
-            self.st.apply(Input.LAUNCH)
-            self.launched = True
-            return [Launch(), *self.event(now, "takeoff", f"UAV {self.me} launching")]
+            if self.view.st.motion is not Motion.STANDBY:
+                return self.view.event(
+                    now, "command", f"takeoff ignored in {self.view.phase.value}"
+                )
+            if self.view.cfg.autostart or self.view.joining:
+                return self.view.event(now, "command", "takeoff ignored: this UAV launches itself")
+            if self.view.clock_off is not None:
+                self.view.clock_said = -math.inf  # the operator asked: always answered
+                return self.view.clock_refusal(now, "takeoff refused")
+            if not self.view.link_ok:
+                return self.view.event(
+                    now, "command", "takeoff refused: the autopilot link is lost"
+                )
+            self.view.st.apply(Input.LAUNCH)
+            return [Launch(), *self.view.event(now, "takeoff", f"UAV {self.view.me} launching")]
         return self._land(m, now)
 
     def _land(self, m: Command, now: float) -> list[Action]:
@@ -298,16 +332,16 @@ class Inbox(Participant):
         home = m.cmd == "rtl"
         what = "returning to launch" if home else "landing"
         out: list[Action] = []
-        if m.uav is not None and self.st.membership is Membership.MEMBER:
-            self.leave_reason = "land"  # announced at once, and no hold: the operator's move
-            out += self.event(now, "leaving", f"UAV {self.me} leaves the swarm ({what})")
-            out += self.leaving_tick(now)
-        elif m.uav is None and self.is_coordinator:
-            if self.round is not None:
-                out += self.abort(now, f"the swarm is {what}")
-            out += self.give_up_all(now, f"the swarm is {what}")
-        if self.st.can(Input.LAND):
-            self.st.apply(Input.LAND)
+        if m.uav is not None and self.view.st.membership is Membership.MEMBER:
+            self.view.leave_reason = "land"  # announced at once, and no hold: the operator's move
+            out += self.view.event(now, "leaving", f"UAV {self.view.me} leaves the swarm ({what})")
+            out += self.own.leaving_tick(now)
+        elif m.uav is None and self.view.is_coordinator:
+            if self.view.round is not None:
+                out += self.rounds.abort(now, f"the swarm is {what}")
+            out += self.queue.give_up_all(now, f"the swarm is {what}")
+        if self.view.st.can(Input.LAND):
+            self.view.st.apply(Input.LAND)
         return [*out, Land(f"{what} commanded", home)]
 
     def resume(self, now: float, *, auto: bool = False) -> list[Action]:
@@ -318,42 +352,53 @@ class Inbox(Participant):
         member heard just now, with its autopilot, and every edge back where
         a plan leaves it (:attr:`r_settled`).
         """
-        if self.st.motion is not Motion.HOLD or self.st.membership is not Membership.MEMBER:
-            if self.st.motion is Motion.LINK_LOST and not auto:
-                return self.event(now, "resume_refused", "the autopilot link is lost", "warning")
+        if (
+            self.view.st.motion is not Motion.HOLD
+            or self.view.st.membership is not Membership.MEMBER
+        ):
+            if self.view.st.motion is Motion.LINK_LOST and not auto:
+                return self.view.event(
+                    now, "resume_refused", "the autopilot link is lost", "warning"
+                )
             return []
-        if ahead := self.ahead():  # we missed a decision: a plan of ours would split the swarm
+        if (
+            ahead := self.backing.ahead()
+        ):  # we missed a decision: a plan of ours would split the swarm
             if auto:
                 return []
             why = f"UAV(s) {ahead} fly a later topology version; waiting for its decision"
-            return self.event(now, "resume_refused", why, "warning")
-        here = {u: (s.x, s.y) for u, s in self.states.items() if u in self.topo}
-        here[self.me] = self.position
-        in_force = [e for e in self.topology_at(now).edges if set(e) <= set(here)]
+            return self.view.event(now, "resume_refused", why, "warning")
+        here = {u: (s.x, s.y) for u, s in self.view.states.items() if u in self.view.topo}
+        here[self.view.me] = self.view.position
+        in_force = [e for e in self.view.topology_at(now).edges if set(e) <= set(here)]
         # a change's move cut short goes on along its legs, which keep every edge it starts from
-        limit = self.r_settled if auto and not self.interrupted else self.cfg.r_c
-        if set(here) != set(self.topo.ids) or any(
+        limit = self.view.r_settled if auto and not self.view.interrupted else self.view.cfg.r_c
+        if set(here) != set(self.view.topo.ids) or any(
             math.dist(here[a], here[b]) > limit + 1e-6 for a, b in in_force
         ):
             if auto:
                 return []
-            return self.event(
+            return self.view.event(
                 now, "resume_refused", "not every UAV is heard, or an edge is over r_c", "warning"
             )
-        self.st.apply(Input.RESUME)
-        out = self.event(now, "resumed", "the fault has cleared" if auto else "resume commanded")
-        if not self.is_coordinator:
+        self.view.st.apply(Input.RESUME)
+        out = self.view.event(
+            now, "resumed", "the fault has cleared" if auto else "resume commanded"
+        )
+        if not self.view.is_coordinator:
             return out
-        if self.interrupted:
-            return out + self.coord_complete(now, here)  # the change's move goes on from here
-        self.round = None
+        if self.view.interrupted:
+            return out + self.changes.coord_complete(
+                now, here
+            )  # the change's move goes on from here
+        self.view.round = None
         d = build(
-            self,
-            self.new_round(),
+            self.view,
+            self.view.new_round(),
             "committed",
             -1,
             move=(here, here, now, 0.0),
             plan_targets={},
-            waiting=self.requeued(),
+            waiting=self.view.requeued(),
         )
-        return out + self.close(d, now)
+        return out + self.queue.close(d, now)

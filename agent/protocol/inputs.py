@@ -11,85 +11,103 @@ from __future__ import annotations
 
 import math
 
-from agent.errors import LocalProtocolError
 from agent.messages import (
     Alarm,
     InView,
     State,
 )
 from agent.protocol.actions import Action, Depart, Hold, Publish, Release, Stop
+from agent.protocol.backing import Backing
+from agent.protocol.coordinator import Coordinator
 from agent.protocol.inbox import Inbox
-from agent.protocol.states import Input, Membership, Motion, Phase
-from agent.protocol.topology import LEAVE_REASONS
+from agent.protocol.membership import LEAVE_REASONS, OwnMembership
+from agent.protocol.states import Input, Membership, Motion
+from agent.protocol.topology import TopologyChanges
+from agent.protocol.view import SwarmView
 from planner import coverage
 from planner.blend import Halt
 
 __all__ = ["Inputs"]
 
 
-class Inputs(Inbox):
+class Inputs:
     """What the flight layer, the safety monitor and the liveliness tokens report."""
+
+    def __init__(
+        self,
+        view: SwarmView,
+        backing: Backing,
+        changes: TopologyChanges,
+        own: OwnMembership,
+        coord: Coordinator,
+        inbox: Inbox,
+    ) -> None:
+        self.view = view
+        self.backing = backing
+        self.changes = changes
+        self.own = own
+        self.coord = coord
+        self.inbox = inbox
+        self.in_view_sent: set[int] = set()  # open targets this UAV has reported in view
+        self.battery = -1.0
+        self.armed = True
+        self.link_lost_since: float | None = None
 
     # -- peers --------------------------------------------------------------------------
 
     def peer_alive(self, uav: int, now: float) -> list[Action]:
         """A peer's liveliness token appeared."""
-        if uav not in self.known:
-            return self.event(now, "unknown_uav", f"liveliness from unknown UAV {uav}", "warning")
-        self.alive.add(uav)
-        if uav in self.lost:
-            self.lost[uav] = True  # its next state may bring it back (_member_back)
+        if uav not in self.view.known:
+            return self.view.event(
+                now, "unknown_uav", f"liveliness from unknown UAV {uav}", "warning"
+            )
+        self.view.alive.add(uav)
+        if uav in self.view.lost:
+            self.view.lost[uav] = True  # its next state may bring it back (_member_back)
         return []
 
     def peer_lost(self, uav: int, now: float) -> list[Action]:
         """A peer's liveliness token vanished: a member failed; everyone holds, then recovers."""
-        if uav not in self.alive or uav == self.me:
+        if uav not in self.view.alive or uav == self.view.me:
             return []
-        self.alive.discard(uav)
-        self.join_requests.pop(uav, None)  # a joiner that died asks no more
-        self.leave_claims.pop(uav, None)
-        last = self.states.pop(uav, None)
-        self.heard.pop(uav, None)
-        if uav in self.gone or uav not in self.topo:
+        self.view.alive.discard(uav)
+        self.view.join_requests.pop(uav, None)  # a joiner that died asks no more
+        self.view.leave_claims.pop(uav, None)
+        last = self.view.states.pop(uav, None)
+        self.view.heard.pop(uav, None)
+        if uav in self.view.gone or uav not in self.view.topo:
             return []
-        here = (last.x, last.y) if last is not None else self.committed.position(uav, now)
+        here = (last.x, last.y) if last is not None else self.view.committed.position(uav, now)
         out: list[Action] = []
-        if self.member and uav in self.topology_at(now).neighbors(self.me):
-            out.append(Publish(Alarm(t=now, uav=self.me, kind="neighbour_lost", peer=uav)))
-        out += self._member_gone(uav, here, now, "lost")
-        self.lost[uav] = False  # its token has gone, and not come back yet
-        return self._loopback(out, now)
+        if self.view.member and uav in self.view.topology_at(now).neighbors(self.view.me):
+            out.append(Publish(Alarm(t=now, uav=self.view.me, kind="neighbour_lost", peer=uav)))
+        out += self.inbox._member_gone(uav, here, now, "lost")
+        self.view.lost[uav] = False  # its token has gone, and not come back yet
+        return self.inbox._loopback(out, now)
 
     # -- the flight layer's reports ---------------------------------------------------------
 
-    def set_phase(self, phase: Phase, now: float) -> list[Action]:
-        """The flight layer reports a phase: ``READY`` (in formation) or ``LANDING``."""
-        if phase is Phase.READY:
-            return self.formed(now)
-        if phase is Phase.LANDING:
-            self.st.apply(Input.LAND)
-            return []
-        raise LocalProtocolError(f"the flight layer cannot report {phase.value}")
-
     def connected(self, now: float) -> list[Action]:
-        """The autopilot is connected with a fix: launch, or wait for ``takeoff`` (standby)."""
-        if self.st.motion is not Motion.STARTING or self.launched:
+        """The autopilot is connected with a fix: standby, until ``takeoff`` or (``autostart``,
+        joining) the end of the start-up listening (:meth:`.core.SwarmProtocol.tick`)."""
+        if self.view.st.motion is not Motion.STARTING:
             return []
-        self.autopilot_ready = True
-        if self.cfg.autostart or self.joining:
-            return []  # launched from tick once the start-up listening is over
-        self.st.apply(Input.CONNECTED)
-        return self.event(now, "standby", f"UAV {self.me} connected; waiting for takeoff")
+        self.view.st.apply(Input.CONNECTED)
+        if self.view.cfg.autostart or self.view.joining:
+            return []
+        return self.view.event(now, "standby", f"UAV {self.view.me} connected; waiting for takeoff")
 
     def formed(self, now: float) -> list[Action]:
         """The UAV stands at its formation (or waiting) position: it takes part from now."""
-        self.st.apply(Input.FORMED)
-        self.formed_at = now
+        self.view.st.apply(Input.FORMED)
+        self.view.formed_at = now
         return []
 
     def launch_failed(self, now: float, why: str) -> list[Action]:
         """Arming, take-off or the flight to the formation failed: the agent stops."""
-        return self._loopback([*self.event(now, "startup_failed", why, "error"), Stop(1, why)], now)
+        return self.inbox._loopback(
+            [*self.view.event(now, "startup_failed", why, "error"), Stop(1, why)], now
+        )
 
     def telemetry(
         self,
@@ -104,8 +122,8 @@ class Inputs(Inbox):
     ) -> None:
         """Own position (local metres), velocity (m/s, ENU), battery fraction, armed."""
         if math.isfinite(x) and math.isfinite(y):
-            self.position = (x, y)
-        self.velocity = (vx, vy) if math.isfinite(vx) and math.isfinite(vy) else (0.0, 0.0)
+            self.view.position = (x, y)
+        self.view.velocity = (vx, vy) if math.isfinite(vx) and math.isfinite(vy) else (0.0, 0.0)
         self.battery = battery if math.isfinite(battery) else -1.0
         self.armed = armed
 
@@ -121,22 +139,22 @@ class Inputs(Inbox):
         never in view later than covered. A target forgotten here once it
         has a final status: memory stays bounded by the open targets.
         """
-        flying = self.st.motion in (Motion.READY, Motion.MOVING, Motion.HOLD)
+        flying = self.view.st.motion in (Motion.READY, Motion.MOVING, Motion.HOLD)
         if self.in_view_sent:
-            self.in_view_sent = {t for t in self.in_view_sent if t not in self.final}
-        if not flying or self.released or not self.link_ok or self.departed is not None:
+            self.in_view_sent = {t for t in self.in_view_sent if t not in self.view.final}
+        if not flying or not self.view.link_ok or self.inbox.departed is not None:
             return []
-        if self.st.membership is Membership.LEFT:
+        if self.view.st.membership is Membership.LEFT:
             return []
-        reach = self.cfg.r_s + self.cfg.timing.arrival_tolerance_m
-        x, y = self.position
+        reach = self.view.cfg.r_s + self.view.cfg.timing.arrival_tolerance_m
+        x, y = self.view.position
         out: list[Action] = []
-        for t in self.targets.values():
-            if t.id in self.final or t.id in self.in_view_sent:
+        for t in self.view.targets.values():
+            if t.id in self.view.final or t.id in self.in_view_sent:
                 continue
             if math.hypot(t.x - x, t.y - y) <= reach:
                 self.in_view_sent.add(t.id)
-                out.append(Publish(InView(target_id=t.id, uav=self.me, t=now, x=x, y=y)))
+                out.append(Publish(InView(target_id=t.id, uav=self.view.me, t=now, x=x, y=y)))
         return out
 
     def link_lost(self, now: float, silent_s: float = 0.0, why: str = "") -> list[Action]:
@@ -147,29 +165,31 @@ class Inputs(Inbox):
         swarm (an event) and does not launch until the link is back, but raises no alarm
         (a swarm-wide hold for a grounded UAV's gap would stop everyone for nothing).
         """
-        self.link_ok = False
+        self.view.link_ok = False
         self.link_lost_since = now - max(0.0, silent_s)
         if not why:
             why = f"no position report for {silent_s:.1f} s" if silent_s > 0 else "no heartbeat"
-        if self.before_launch:
+        if self.view.st.before_launch:
             text = f"autopilot link lost ({why}) before launch; not launching until it is back"
-            return self.event(now, "link_lost", text, "warning")
-        if self.st.can(Input.LINK_LOST):
-            self.st.apply(Input.LINK_LOST)
-        out: list[Action] = [Publish(Alarm(t=now, uav=self.me, kind="link_lost"))]
+            return self.view.event(now, "link_lost", text, "warning")
+        if self.view.st.can(Input.LINK_LOST):
+            self.view.st.apply(Input.LINK_LOST)
+        out: list[Action] = [Publish(Alarm(t=now, uav=self.view.me, kind="link_lost"))]
         out += [Hold("autopilot link lost")]
-        out += self.event(now, "link_lost", f"autopilot link lost ({why}); not planning", "error")
-        return self._loopback(out, now)
+        out += self.view.event(
+            now, "link_lost", f"autopilot link lost ({why}); not planning", "error"
+        )
+        return self.inbox._loopback(out, now)
 
     def link_restored(self, now: float) -> list[Action]:
         """The autopilot answers again: hold (a fault hold), until the swarm resumes."""
-        self.link_ok = True
+        self.view.link_ok = True
         self.link_lost_since = None
-        self.fault_at = now
-        if self.st.motion is Motion.LINK_LOST:
-            self.st.apply(Input.LINK_RESTORED)
-        text = "autopilot link restored" + ("" if self.before_launch else "; holding")
-        return self.event(now, "link_restored", text)
+        self.view.fault_at = now
+        if self.view.st.motion is Motion.LINK_LOST:
+            self.view.st.apply(Input.LINK_RESTORED)
+        text = "autopilot link restored" + ("" if self.view.st.before_launch else "; holding")
+        return self.view.event(now, "link_restored", text)
 
     def autopilot_link(
         self, now: float, silent_s: float, heartbeat: bool, heard: bool = True
@@ -183,8 +203,8 @@ class Inputs(Inbox):
         """
         if not heard:
             return []
-        ok = heartbeat and silent_s <= self.cfg.link.position_silence_s
-        if ok == self.link_ok:
+        ok = heartbeat and silent_s <= self.view.cfg.link.position_silence_s
+        if ok == self.view.link_ok:
             return []
         if ok:
             return self.link_restored(now)
@@ -198,17 +218,13 @@ class Inputs(Inbox):
         refused like a bad plan): the common start and arrival assume one clock.
         """
         if ok:
-            was, self.clock_off = self.clock_off, None
+            was, self.view.clock_off = self.view.clock_off, None
             if was is None:
                 return []
-            self.clock_said = -math.inf
-            return self.event(now, "clock_ok", f"UAV {self.me}: {why}")
-        self.clock_off = why
+            self.view.clock_said = -math.inf
+            return self.view.event(now, "clock_ok", f"UAV {self.view.me}: {why}")
+        self.view.clock_off = why
         return []
-
-    def autopilot_failed(self, now: float) -> list[Action]:
-        """The autopilot has been silent for ``autopilot_fail_s``: leave the swarm."""
-        return self._loopback(self.leave(now, "autopilot"), now)
 
     def taken_over(self, now: float, reason: str, detail: str = "") -> list[Action]:
         """The operator or a failsafe has the vehicle: leave the swarm, command nothing more.
@@ -220,27 +236,28 @@ class Inputs(Inbox):
         ``leaving`` state reaches them (the leave's recovery then starts from rest); on
         the ground it is on no edge.
         """
-        if self.released:
+        if self.view.st.motion is Motion.RELEASED:
             return []
-        self.released = True
+        launched = not self.view.st.before_launch
+        self.view.st.apply(Input.RELEASE)
         out: list[Action] = [Release(reason)]
-        if not self.before_launch and self.st.membership is Membership.MEMBER:
-            out.append(Publish(Alarm(t=now, uav=self.me, kind="taken_over")))
-        text = f"UAV {self.me} taken over ({reason}{': ' + detail if detail else ''})"
-        out += self.event(now, "taken_over", text[:300], "warning")
-        if self.st.membership is Membership.MEMBER:
-            out += self.leave(now, reason if reason in LEAVE_REASONS else "operator")
-        elif self.st.membership is Membership.JOINING:
-            self.st.apply(Input.LEAVE_DONE)
+        if launched and self.view.st.membership is Membership.MEMBER:
+            out.append(Publish(Alarm(t=now, uav=self.view.me, kind="taken_over")))
+        text = f"UAV {self.view.me} taken over ({reason}{': ' + detail if detail else ''})"
+        out += self.view.event(now, "taken_over", text[:300], "warning")
+        if self.view.st.membership is Membership.MEMBER:
+            out += self.own.leave(now, reason if reason in LEAVE_REASONS else "operator")
+        elif self.view.st.membership is Membership.JOINING:
+            self.view.st.apply(Input.LEAVE_DONE)
             out.append(Depart(f"taken over ({reason})", fly_home=False))
-        return self._loopback(out, now)
+        return self.inbox._loopback(out, now)
 
     def edge_alarm(self, peer: int, length: float, now: float) -> list[Action]:
         """The safety monitor saw an edge past the guard band: alarm the swarm and hold."""
         size = length if math.isfinite(length) and length < 1e9 else 1e9
-        alarm = Alarm(t=now, uav=self.me, kind="edge", peer=peer, length=size)
-        held = self.hold(now, f"edge ({self.me}, {peer}) is {size:.1f} m")
-        return self._loopback([Publish(alarm), *held], now)
+        alarm = Alarm(t=now, uav=self.view.me, kind="edge", peer=peer, length=size)
+        held = self.coord.hold(now, f"edge ({self.view.me}, {peer}) is {size:.1f} m")
+        return self.inbox._loopback([Publish(alarm), *held], now)
 
     # -- this UAV's state message -------------------------------------------------------------
 
@@ -258,24 +275,26 @@ class Inputs(Inbox):
     ) -> State:
         """This UAV's state message; the flight layer adds mode, armed, battery, altitude, speed
         and the clock's offset from the autopilot's GPS time."""
-        self.back(now)
-        dest = self.committed.dests.get(self.me, self._join_aim or self.leg.dest)
-        cov = coverage({self.me: self.position}, self.target_points(), self.cfg.r_s)[self.me]
+        self.backing.back(now)
+        dest = self.view.committed.dests.get(self.view.me, self.view.join_aim or self.view.leg.dest)
+        cov = coverage(
+            {self.view.me: self.view.position}, self.view.target_points(), self.view.cfg.r_s
+        )[self.view.me]
         msg = State(
-            uav=self.me,
+            uav=self.view.me,
             t=now,
-            phase=self.phase.value,
-            x=self.position[0],
-            y=self.position[1],
+            phase=self.view.phase.value,
+            x=self.view.position[0],
+            y=self.view.position[1],
             dest_x=dest[0],
             dest_y=dest[1],
-            epoch=self.committed.r,
-            version=self.version,
+            epoch=self.view.committed.r,
+            version=self.view.version,
             covered=sorted(cov),
-            link_ok=self.link_ok,
+            link_ok=self.view.link_ok,
             clock_offset_s=clock_offset_s,
-            coordinator=self.is_coordinator,
-            backs=self.backs,
+            coordinator=self.view.is_coordinator,
+            backs=self.backing.backs,
             mode=mode,
             armed=armed,
             battery=battery,
@@ -284,11 +303,11 @@ class Inputs(Inbox):
             vy=vy,
             halt_t=self.halt_t,
         )
-        self._own_states.append(now)
+        self.view._own_states.append(now)
         return msg
 
     @property
     def halt_t(self) -> float | None:
         """When this UAV's leg began halting a blended motion (a hold), else None."""
-        m = self.leg.motion
+        m = self.view.leg.motion
         return m.t_brake if isinstance(m, Halt) else None

@@ -1,8 +1,8 @@
 """The motion into a new plan: a blend or braking (:func:`switch`), and routes around obstacles.
 
 No motion is decided whose legs, or whose blend, enter an obstacle circle or
-leave the fence (issue 15 §2; :func:`.decisions.legs_problem`,
-:func:`.decisions.blend_problem`). A blend that would is replaced by braking
+leave the fence (issue 15 §2; :func:`.checks.legs_problem`,
+:func:`.checks.blend_problem`). A blend that would is replaced by braking
 along the running leg, as `tpmp plan` does. A plan from
 rest whose straight legs are not clear becomes a route
 (:func:`planner.obstacles.route`: configurations joined by clear legs that
@@ -28,9 +28,11 @@ from typing import Protocol
 
 from agent.config import SwarmConfig
 from agent.messages import MAX_STAGES, Decision, RoundStart
-from agent.protocol.decisions import blend_problem, build, grown, legs_problem, stages
+from agent.protocol.checks import blend_problem, grown, legs_problem
+from agent.protocol.decisions import build, stages
 from agent.protocol.records import Committed
 from agent.protocol.topology import TopologyChanges
+from agent.protocol.view import SwarmView
 from planner import PlannerError, Point, Topology
 from planner.blend import Blend, Course, transition
 from planner.obstacles import route
@@ -170,7 +172,7 @@ def route_legs(
 
 
 def first_leg(
-    view: TopologyChanges,
+    view: SwarmView,
     start: RoundStart,
     starts: dict[int, Point],
     legs: tuple[dict[int, Point], ...],
@@ -195,20 +197,21 @@ def first_leg(
 
 
 def next_leg(
-    view: TopologyChanges, rt: RouteLegs, now: float
+    changes: TopologyChanges, rt: RouteLegs, now: float
 ) -> tuple[Decision, RouteLegs | None] | None:
     """The decision flying route ``rt``'s next leg from where the last one ended, and the rest.
 
     None when the route has nothing left to do (its target is no longer
     waiting). The last leg's decision is ``committed`` with the target.
     """
+    view = changes.view
     c = view.committed
     w = next((w for w in c.waiting if w[0] == rt.target_id), None)
     if w is None or rt.target_id in view.final or not rt.legs:
         return None
     nxt, rest = rt.legs[0], rt.legs[1:]
     starts = {u: c.position(u, now) for u in view.topo.ids}
-    _, t_dep, t_move = view.move_times(now, starts, nxt)
+    _, t_dep, t_move = changes.move_times(now, starts, nxt)
     d = build(
         view,
         view.new_round(),

@@ -23,6 +23,7 @@ from agent.protocol.motions import Move, MoveJob, Pending, RouteLegs, first_leg,
 from agent.protocol.records import xy
 from agent.protocol.states import Motion
 from agent.protocol.targets import MAX_ATTEMPTS, Targets
+from agent.protocol.view import SwarmView
 from planner import Point
 from planner.blend import Blend
 
@@ -37,18 +38,21 @@ PLAN_HEADROOM = 1.5
 room for the next job to run as long, and some."""
 
 
-class Rounds(Targets):
+class Rounds:
     """The coordinator's end of every round: bids, the planned motion, the decision."""
 
-    route: RouteLegs | None = None
-    """The route being flown, leg by leg (None: none)."""
-
-    plan_s: float = 0.0
-    """How long planning a motion took lately (s, this agent's clock): from the call that
-    asked to the one that got the result, the latest, or half the one before if longer."""
-
-    plan_token: int = 0
-    """The latest planning job's token (:class:`~.actions.Compute`)."""
+    def __init__(self, view: SwarmView, queue: Targets) -> None:
+        self.view = view
+        self.queue = queue
+        self.route: RouteLegs | None = None
+        """The route being flown, leg by leg (None: none)."""
+        self.plan_s = 0.0
+        """How long planning a motion took lately (s, this agent's clock): from the call that
+        asked to the one that got the result, the latest, or half the one before if longer."""
+        self.plan_token = 0
+        """The latest planning job's token (:class:`~.actions.Compute`)."""
+        self.braked_transitions = 0
+        """Plans this coordinator decided that brake the swarm to rest first (no blend fitted)."""
 
     def unready(self, now: float) -> list[int]:
         """Members that could not take part in a round now, as their latest state says.
@@ -61,19 +65,19 @@ class Rounds(Targets):
         computes every bid itself, so these states stand in for the bids' word
         that each UAV is there, planning from the same plan.
         """
-        fresh = self.cfg.timing.neighbor_timeout_s
-        r = self.committed.r
+        fresh = self.view.cfg.timing.neighbor_timeout_s
+        r = self.view.committed.r
         return [
             uav
-            for uav in self.topo.ids
-            if uav != self.me
+            for uav in self.view.topo.ids
+            if uav != self.view.me
             and not (
-                (s := self.states.get(uav)) is not None
+                (s := self.view.states.get(uav)) is not None
                 and s.phase in ("ready", "moving")
                 and s.link_ok
                 and s.epoch >= r
-                and s.version == self.version
-                and now - self.heard.get(uav, -math.inf) <= fresh
+                and s.version == self.view.version
+                and now - self.view.heard.get(uav, -math.inf) <= fresh
             )
         ]
 
@@ -95,24 +99,24 @@ class Rounds(Targets):
         No UAV departs before the running plan does (unless that plan first
         brakes to rest: the new one then replaces it from the same stop).
         """
-        c, rd = self.committed, self.round
+        c, rd = self.view.committed, self.view.round
         assert rd is not None
-        skew = [self.states[u].t - self.heard[u] for u in dests if u in self.states]
-        ahead = min(max([0.0, *skew]), 2.0 * self.cfg.link.clock_limit_s)
+        skew = [self.view.states[u].t - self.view.heard[u] for u in dests if u in self.view.states]
+        ahead = min(max([0.0, *skew]), 2.0 * self.view.cfg.link.clock_limit_s)
         far = max(
             max(math.dist(c.starts[u], d), math.dist(c.dests[u], d)) for u, d in dests.items()
         )
         covered = {
             tid
             for tid, x, y in rd.start.plan_targets
-            if any(math.dist((x, y), d) <= self.cfg.r_cover for d in dests.values())
+            if any(math.dist((x, y), d) <= self.view.cfg.r_cover for d in dests.values())
         }
         t_go = now + ahead + lead_s
         if c.before is None or c.t_brake <= 0:
             # never before the running plan departs (the motion a blend starts from): with a
             # lead that shrinks as planning speeds up, a bid may fall before the last one
             t_go = max(t_go, c.t_dep)
-        return t_go, far / self.cfg.v_max, covered
+        return t_go, far / self.view.cfg.v_max, covered
 
     def _decide(self, dests: dict[int, Point], now: float, tries: int = 0) -> list[Action]:
         """Close the round on TP3's destinations, once the motion into them is planned.
@@ -124,26 +128,26 @@ class Rounds(Targets):
         (:attr:`plan_s`, with :data:`PLAN_HEADROOM`) on top of
         ``departure_lead_s``.
         """
-        rd = self.round
+        rd = self.view.round
         assert rd is not None
         s = rd.start
-        lead = self.cfg.timing.departure_lead_s + PLAN_HEADROOM * self.plan_s
+        lead = self.view.cfg.timing.departure_lead_s + PLAN_HEADROOM * self.plan_s
         t_go, t_move, covered = self._ulmc_bids(dests, now, lead)
         if s.kind == "midway":
             lost = [tid for tid, _, _ in s.plan_targets if tid not in covered]
             if lost:
                 return self._decide_deferred(now, f"target {lost[0]} would no longer be covered")
         self.plan_token += 1
-        rd.planning = Pending(self.plan_token, dict(dests), now, tries + 1, self.committed.r)
+        rd.planning = Pending(self.plan_token, dict(dests), now, tries + 1, self.view.committed.r)
         job = MoveJob(
-            self.cfg,
-            self.topo,
-            replace(self.committed),
+            self.view.cfg,
+            self.view.topo,
+            replace(self.view.committed),
             dict(dests),
             t_go,
             t_move,
             now,
-            blend=self.cfg.blend,
+            blend=self.view.cfg.blend,
             route=s.kind != "midway",
         )
         return [Compute(self.plan_token, job)]
@@ -160,7 +164,7 @@ class Rounds(Targets):
         :data:`PLAN_TRIES` jobs; then the swarm brakes into the plan instead
         (cheap, planned here), never flies a late blend.
         """
-        rd = self.round
+        rd = self.view.round
         job = rd.planning if rd is not None else None
         if rd is None or job is None or job.token != token:
             return [Log("warning", f"planning result {token} ignored: no round asks for it")]
@@ -169,24 +173,27 @@ class Rounds(Targets):
         if not isinstance(result, Move):
             what = f"{type(result).__name__}: {result}"
             return [Log("error", f"planning failed: {what}"), *self.abort(now, "planning failed")]
-        if not self.is_coordinator:
-            self.round = None
+        if not self.view.is_coordinator:
+            self.view.round = None
             return [Log("warning", f"round {rd.start.r} dropped: no longer the coordinator")]
-        if self.committed.r != job.after or self.st.motion not in (Motion.READY, Motion.MOVING):
+        if self.view.committed.r != job.after or self.view.st.motion not in (
+            Motion.READY,
+            Motion.MOVING,
+        ):
             return self.abort(now, "the swarm changed while its motion was planned", counts=False)
         unready = self.unready(now)
         if unready:
             return self.abort(now, f"UAV(s) {unready} not in formation, or not heard")
-        t_go, t_move, _ = self._ulmc_bids(job.dests, now, self.cfg.timing.departure_lead_s)
+        t_go, t_move, _ = self._ulmc_bids(job.dests, now, self.view.cfg.timing.departure_lead_s)
         if result.t_go >= t_go - 1e-9:
             return self._apply_move(result, now)
         late = f"round {rd.start.r}: planning took {now - job.asked:.2f} s"
         if job.tries < PLAN_TRIES:
             return [Log("info", f"{late}; planned again"), *self._decide(job.dests, now, job.tries)]
         brake = MoveJob(
-            self.cfg,
-            self.topo,
-            replace(self.committed),
+            self.view.cfg,
+            self.view.topo,
+            replace(self.view.committed),
             dict(job.dests),
             t_go,
             t_move,
@@ -198,10 +205,10 @@ class Rounds(Targets):
 
     def _apply_move(self, move: Move, now: float) -> list[Action]:
         """Close the round on a planned motion: the common profile (Alg. 3), or Alg. 4's wait."""
-        rd = self.round
+        rd = self.view.round
         assert rd is not None
         s = rd.start
-        c = self.committed
+        c = self.view.committed
         if move.failed and move.blocked is None:
             return self._decide_deferred(now, f"no transition into the new plan: {move.failed}")
         if move.blocked is not None:
@@ -217,7 +224,7 @@ class Rounds(Targets):
         plan_targets = dict(xy(s.plan_targets)) if s.kind == "midway" else {}
         plan_targets[s.target_id] = (s.tx, s.ty)
         d = build(
-            self,
+            self.view,
             s.r,
             "committed",
             s.target_id,
@@ -227,11 +234,11 @@ class Rounds(Targets):
             waiting=[w for w in c.waiting if w[0] != s.target_id],
             blend=move.blend,
         )
-        out = self.close(d, now)
+        out = self.queue.close(d, now)
         if move.why and any(isinstance(a, Publish) and a.msg is d for a in out):
             self.braked_transitions += 1
             text = f"round {s.r}: the swarm brakes to rest first: {move.why}"
-            out += self.event(now, "braked_transition", text, "warning")
+            out += self.view.event(now, "braked_transition", text, "warning")
         return out
 
     def _decide_route(
@@ -243,32 +250,32 @@ class Rounds(Targets):
         why: str,
     ) -> list[Action]:
         """From rest, TP3's straight legs are not clear: fly the route's first leg."""
-        rd = self.round
+        rd = self.view.round
         assert rd is not None
-        d, rt = first_leg(self, rd.start, starts, legs, t_dep, why)
-        out = self.close(d, now)
+        d, rt = first_leg(self.view, rd.start, starts, legs, t_dep, why)
+        out = self.queue.close(d, now)
         if not any(isinstance(a, Publish) and a.msg is d for a in out):
             return out
         self.route = rt
         text = f"target {d.target_id}: a route of {rt.n} legs around the obstacles ({why})"
-        return [*out, *self.event(now, "routed", text)]
+        return [*out, *self.view.event(now, "routed", text)]
 
     def _switch(
         self, dests: dict[int, Point], t_go: float, now: float
     ) -> tuple[dict[int, Point], float, float, float, Blend | None, str]:
         """How the running plan becomes the one to ``dests`` from ``t_go`` (:func:`.switch`)."""
-        return switch(self, dests, t_go, now)
+        return switch(self.view, dests, t_go, now)
 
     def _decide_deferred(self, now: float, reason: str, aborted: bool = False) -> list[Action]:
         """Close the round; its target waits for the swarm to stop (Alg. 4) or for a change."""
-        rd = self.round
+        rd = self.view.round
         assert rd is not None
         s = rd.start
-        waiting = list(self.committed.waiting)
+        waiting = list(self.view.committed.waiting)
         if all(w[0] != s.target_id for w in waiting):
             waiting.append((s.target_id, s.tx, s.ty))  # a retried waiting target keeps its place
         d = build(
-            self,
+            self.view,
             s.r,
             "aborted" if aborted else "deferred",
             s.target_id,
@@ -278,29 +285,29 @@ class Rounds(Targets):
         st = TargetStatus(
             target_id=s.target_id, status="waiting", t=now, x=s.tx, y=s.ty, reason=reason
         )
-        return [*self.close(d, now), Publish(st)]
+        return [*self.queue.close(d, now), Publish(st)]
 
     def _decide_given_up(self, now: float, reason: str, aborted: bool = False) -> list[Action]:
-        rd = self.round
+        rd = self.view.round
         assert rd is not None
         s = rd.start
         outcome: Outcome = "aborted" if aborted else "given_up"
         d = build(
-            self,
+            self.view,
             s.r,
             outcome,
             s.target_id,
-            waiting=[w for w in self.committed.waiting if w[0] != s.target_id],
+            waiting=[w for w in self.view.committed.waiting if w[0] != s.target_id],
             reason=reason,
         )
-        self.final[s.target_id] = "given_up"
+        self.view.final[s.target_id] = "given_up"
         st = TargetStatus(
             target_id=s.target_id, status="given_up", t=now, x=s.tx, y=s.ty, reason=reason
         )
         return [
-            *self.close(d, now),
+            *self.queue.close(d, now),
             Publish(st),
-            *self.event(now, outcome, f"target {s.target_id}: {reason}", "warning"),
+            *self.view.event(now, outcome, f"target {s.target_id}: {reason}", "warning"),
         ]
 
     def abort(self, now: float, reason: str, *, counts: bool = True) -> list[Action]:
@@ -309,9 +316,9 @@ class Rounds(Targets):
         A round that failed by itself (``counts``: a missing bid, TP3 too slow)
         counts against its target, which is given up after :data:`MAX_ATTEMPTS`.
         """
-        rd = self.round
+        rd = self.view.round
         assert rd is not None
-        t = self.targets.get(rd.start.target_id)
+        t = self.view.targets.get(rd.start.target_id)
         if t is not None and counts:
             t.attempts += 1
         if t is not None and t.attempts >= MAX_ATTEMPTS:

@@ -4,7 +4,8 @@ Rules
 -----
 * An agent's state is two enums and nothing else: its **membership** of Ẽ
   (member, joining, leaving, left) and its **motion** (starting, standby,
-  ready, moving, hold, landing, link lost). No loose flag may say otherwise:
+  launching, ready, moving, hold, landing, link lost, released). No loose
+  flag may say otherwise:
   "held" *is* ``motion in HELD``, "member" *is* ``membership in IN_SWARM``.
 * Every change of either enum goes through :meth:`AgentState.apply` with one
   :class:`Input`; the pair ``(state, input)`` must be a key of
@@ -13,8 +14,13 @@ Rules
 * A hold remembers its cause. ``operator`` holds (a ``hold`` command) end only
   with a ``resume`` command; ``fault`` holds (alarm, silence, link, refused
   plan, lost member) also end by themselves once the fault has cleared.
-* ``starting`` covers connecting and launching: ``connected`` leads to
-  ``standby`` (waiting for ``takeoff``) and ``launch`` back to ``starting``.
+* ``starting`` is connecting; ``connected`` leads to ``standby`` (waiting for
+  the ground station's ``takeoff``, or, with ``autostart`` and for a joiner,
+  for the start-up listening to end) and ``launch`` to ``launching`` (arming,
+  take-off, the flight to the formation), which ``formed`` ends. Only
+  ``starting`` and ``standby`` are "before the launch": on no edge in flight.
+* ``released``: the operator or a failsafe took the vehicle; the agent
+  commands nothing more, and nothing leads out of it.
 * Once a UAV is ``left`` nothing brings it back: a new agent with ``--join``.
 * :data:`ROUND` lists the phases an open round waits in at the coordinator:
   TP3 alone, since the coordinator computes the KMA and ULMC bids itself.
@@ -57,13 +63,15 @@ class Membership(Enum):
 class Motion(Enum):
     """What the UAV's airframe is doing, as far as the protocol is concerned."""
 
-    STARTING = "starting"  # connecting, or arming, taking off and reaching the formation
-    STANDBY = "standby"  # connected, waiting for the ground station's takeoff
+    STARTING = "starting"  # connecting to the autopilot
+    STANDBY = "standby"  # connected, waiting for the launch (takeoff, or the start-up listening)
+    LAUNCHING = "launching"  # arming, taking off and flying to the formation
     READY = "ready"  # in formation, standing still, taking part in rounds
     MOVING = "moving"  # flying a committed leg
     HOLD = "hold"  # braked; no new rounds
     LANDING = "landing"  # landing or returning home on the operator's command
     LINK_LOST = "link_lost"  # the autopilot does not answer
+    RELEASED = "released"  # the operator or a failsafe has the vehicle; we command nothing
 
 
 class RoundPhase(Enum):
@@ -102,6 +110,7 @@ class Input(Enum):
     LEAVE_DONE = "leave_done"
     ADMITTED = "admitted"
     REMOVED = "removed"
+    RELEASE = "release"
 
 
 class Phase(Enum):
@@ -123,9 +132,8 @@ _FLYING = (Motion.READY, Motion.MOVING, Motion.HOLD)
 
 MOTION: dict[tuple[Motion, Input], Motion] = {
     (Motion.STARTING, Input.CONNECTED): Motion.STANDBY,
-    (Motion.STARTING, Input.LAUNCH): Motion.STARTING,
-    (Motion.STANDBY, Input.LAUNCH): Motion.STARTING,
-    (Motion.STARTING, Input.FORMED): Motion.READY,
+    (Motion.STANDBY, Input.LAUNCH): Motion.LAUNCHING,
+    (Motion.LAUNCHING, Input.FORMED): Motion.READY,
     (Motion.READY, Input.PLAN_STARTED): Motion.MOVING,
     (Motion.MOVING, Input.PLAN_ENDED): Motion.READY,
     (Motion.READY, Input.HOLD): Motion.HOLD,
@@ -135,9 +143,11 @@ MOTION: dict[tuple[Motion, Input], Motion] = {
     (Motion.LINK_LOST, Input.LINK_RESTORED): Motion.HOLD,
     (Motion.STARTING, Input.LAND): Motion.LANDING,
     (Motion.STANDBY, Input.LAND): Motion.LANDING,
+    (Motion.LAUNCHING, Input.LAND): Motion.LANDING,
     (Motion.LINK_LOST, Input.LAND): Motion.LANDING,
     **{(m, Input.LINK_LOST): Motion.LINK_LOST for m in _FLYING},
     **{(m, Input.LAND): Motion.LANDING for m in _FLYING},
+    **{(m, Input.RELEASE): Motion.RELEASED for m in Motion if m is not Motion.RELEASED},
 }
 """Every legal ``(motion, input) -> motion``."""
 
@@ -154,7 +164,7 @@ MEMBERSHIP: dict[tuple[Membership, Input], Membership] = {
 ROUND: tuple[RoundPhase, ...] = (RoundPhase.TP3,)
 """The round phases in their only order."""
 
-HELD = frozenset({Motion.HOLD, Motion.LINK_LOST, Motion.LANDING})
+HELD = frozenset({Motion.HOLD, Motion.LINK_LOST, Motion.LANDING, Motion.RELEASED})
 """Motions in which the UAV flies no committed leg."""
 
 IN_SWARM = frozenset({Membership.MEMBER, Membership.LEAVING})
@@ -213,4 +223,13 @@ class AgentState:
             return Phase.LEAVING
         if self.membership is Membership.JOINING and self.motion in (Motion.READY, Motion.MOVING):
             return Phase.JOINING
+        if self.motion is Motion.LAUNCHING:
+            return Phase.STARTING  # the wire's "starting" covers the launch
+        if self.motion is Motion.RELEASED:
+            return Phase.LEFT  # out of our hands (a released member is leaving, above)
         return Phase(self.motion.value)
+
+    @property
+    def before_launch(self) -> bool:
+        """On the ground, not launched yet (starting or standby): on no edge in flight."""
+        return self.motion in (Motion.STARTING, Motion.STANDBY)

@@ -21,8 +21,9 @@ from agent.errors import RemoteProtocolError
 from agent.geo import to_local
 from agent.messages import Decision, SubmitReply, TargetStatus, TargetSubmit
 from agent.protocol.actions import Action, Log, Publish
+from agent.protocol.checks import problem
 from agent.protocol.records import Target
-from agent.protocol.topology import TopologyChanges
+from agent.protocol.view import SwarmView
 from planner import Point
 
 __all__ = ["FINAL", "MAX_ATTEMPTS", "MAX_OPEN", "MAX_PER_SOURCE", "Targets"]
@@ -41,40 +42,48 @@ FINAL = ("covered", "given_up", "refused")
 """Target statuses that end a target's life."""
 
 
-class Targets(TopologyChanges):
-    """Accepting, learning and ending targets."""
+class Targets:
+    """Accepting, learning and ending targets, and closing rounds with their decisions."""
+
+    def __init__(self, view: SwarmView) -> None:
+        self.view = view
+        self.seq = 0
+        self.next_target_id = 1_000_000 + 1_000 * view.me
+        self.decide_after = -math.inf  # our own last decision failed our check: wait until then
 
     def open_targets(self, sender: str | None = None) -> int:
         """Accepted targets without a final status (submitted by ``sender``, if given)."""
         return sum(
             1
-            for t in self.targets.values()
-            if t.id not in self.final and (sender is None or t.sender == sender)
+            for t in self.view.targets.values()
+            if t.id not in self.view.final and (sender is None or t.sender == sender)
         )
 
     def next_pending(self) -> int:
         """Take the next target to plan: the oldest queued one of the sender with the fewest
         open targets, so a flood from one ground station delays nobody else's target."""
         load: dict[str, int] = {}
-        for t in self.targets.values():
-            if t.id not in self.final:
+        for t in self.view.targets.values():
+            if t.id not in self.view.final:
                 load[t.sender] = load.get(t.sender, 0) + 1
 
         def sender(tid: int) -> str:
-            t = self.targets.get(tid)
+            t = self.view.targets.get(tid)
             return t.sender if t is not None else ""
 
-        best = min(range(len(self.pending)), key=lambda i: load.get(sender(self.pending[i]), 0))
-        return self.pending.pop(best)
+        best = min(
+            range(len(self.view.pending)), key=lambda i: load.get(sender(self.view.pending[i]), 0)
+        )
+        return self.view.pending.pop(best)
 
     def submit(
         self, sub: TargetSubmit, now: float, sender: str
     ) -> tuple[SubmitReply, list[Action]]:
         """A target submission from ``sender`` (the key's ground station, ``gcs/<name>``),
         at the coordinator's queryable; answers accepted or refused."""
-        if not self.is_coordinator:
+        if not self.view.is_coordinator:
             return SubmitReply(
-                accepted=False, reason=f"not the coordinator (UAV {self.coordinator} is)"
+                accepted=False, reason=f"not the coordinator (UAV {self.view.coordinator} is)"
             ), []
         if sub.x is not None and sub.y is not None:
             p = (float(sub.x), float(sub.y))
@@ -84,15 +93,15 @@ class Targets(TopologyChanges):
             and abs(sub.lat) <= 90
             and abs(sub.lon) <= 180
         ):
-            p = to_local(self.cfg.origin, sub.lat, sub.lon)
+            p = to_local(self.view.cfg.origin, sub.lat, sub.lon)
         else:
             return self._refuse(now, sub.target_id, (math.nan, math.nan), "lat/lon out of range")
         tid = sub.target_id
-        if tid is not None and tid in self.targets:
-            t = self.targets[tid]
+        if tid is not None and tid in self.view.targets:
+            t = self.view.targets[tid]
             if math.dist((t.x, t.y), p) <= 1e-6:
                 return SubmitReply(accepted=True, target_id=tid, seq=t.seq, reason="duplicate"), []
-        why = self.target_problem(tid, p)
+        why = self.view.target_problem(tid, p)
         if why is None and self.open_targets() >= MAX_OPEN:
             why = f"the queue is full ({MAX_OPEN} targets open)"
         if why is None and self.open_targets(sender) >= MAX_PER_SOURCE:
@@ -100,14 +109,17 @@ class Targets(TopologyChanges):
         if why is not None:
             return self._refuse(now, tid, p, why)
         if tid is None:
-            while self.next_target_id in self.targets:
+            while self.next_target_id in self.view.targets:
                 self.next_target_id += 1
             tid = self.next_target_id
-        self.seq = max([self.seq] + [t.seq for t in self.targets.values()]) + 1
-        self.targets[tid] = Target(tid, p[0], p[1], self.seq, sub.source, sender)
-        self.pending.append(tid)
+        self.seq = max([self.seq] + [t.seq for t in self.view.targets.values()]) + 1
+        self.view.targets[tid] = Target(tid, p[0], p[1], self.seq, sub.source, sender)
+        self.view.pending.append(tid)
         status = TargetStatus(target_id=tid, status="accepted", t=now, x=p[0], y=p[1])
-        out: list[Action] = [Publish(status), Log("info", f"target {tid} accepted as #{self.seq}")]
+        out: list[Action] = [
+            Publish(status),
+            Log("info", f"target {tid} accepted as #{self.seq}"),
+        ]
         reply = SubmitReply(accepted=True, target_id=tid, seq=self.seq)
         return reply, out
 
@@ -117,7 +129,7 @@ class Targets(TopologyChanges):
         # a refusal never echoes a number it could not encode
         x, y = (p[0], p[1]) if math.isfinite(p[0]) and math.isfinite(p[1]) else (0.0, 0.0)
         st = TargetStatus(target_id=tid, status="refused", t=now, x=x, y=y, reason=reason)
-        out = [Publish(st), *self.event(now, "target_refused", reason, "warning")]
+        out = [Publish(st), *self.view.event(now, "target_refused", reason, "warning")]
         return SubmitReply(accepted=False, target_id=tid, reason=reason), out
 
     def on_target_status(self, msg: TargetStatus, now: float) -> list[Action]:
@@ -126,52 +138,65 @@ class Targets(TopologyChanges):
         if tid is None:
             return []
         if msg.status in FINAL:
-            self.final.setdefault(tid, msg.status)
+            self.view.final.setdefault(tid, msg.status)
             if msg.status == "covered":
-                self.covered_reported.add(tid)
-            if tid in self.pending:
-                self.pending.remove(tid)
+                self.view.covered_reported.add(tid)
+            if tid in self.view.pending:
+                self.view.pending.remove(tid)
             return []
-        if msg.status != "accepted" or tid in self.targets:
+        if msg.status != "accepted" or tid in self.view.targets:
             return []
-        why = self.target_problem(tid, (msg.x, msg.y))
+        why = self.view.target_problem(tid, (msg.x, msg.y))
         if why is None and self.open_targets() >= MAX_OPEN:
             why = "the queue is full"
         if why is not None:
             raise RemoteProtocolError(f"accepted target {tid} refused: {why}")
-        seq = max([0] + [t.seq for t in self.targets.values()]) + 1
-        self.targets[tid] = Target(tid, msg.x, msg.y, seq)
-        self.pending.append(tid)
+        seq = max([0] + [t.seq for t in self.view.targets.values()]) + 1
+        self.view.targets[tid] = Target(tid, msg.x, msg.y, seq)
+        self.view.pending.append(tid)
         return []
 
     def close(self, d: Decision, now: float) -> list[Action]:
         """Close the open round with ``d``; if our own check withholds it, its target is
         planned again (it had left the queue for the round), or given up once its rounds
         failed :data:`MAX_ATTEMPTS` times."""
-        out = super().close(d, now)
-        t = self.targets.get(d.target_id)
+        out = self._check(d, now)
+        t = self.view.targets.get(d.target_id)
         if any(isinstance(a, Publish) and a.msg is d for a in out) or t is None:
             return out
-        if t.id in self.final or any(w[0] == t.id for w in self.committed.waiting):
+        if t.id in self.view.final or any(w[0] == t.id for w in self.view.committed.waiting):
             return out  # ended already, or still waiting in the plan in force: retried from there
         t.attempts += 1
         if t.attempts < MAX_ATTEMPTS:
-            if t.id not in self.pending:
-                self.pending.insert(0, t.id)  # first again once the coordinator decides again
+            if t.id not in self.view.pending:
+                self.view.pending.insert(0, t.id)  # first again once the coordinator decides again
             return out
-        self.final[t.id] = "given_up"
+        self.view.final[t.id] = "given_up"
         why = f"decision withheld {t.attempts} times by our own check (decision_withheld events)"
         st = TargetStatus(target_id=t.id, status="given_up", t=now, x=t.x, y=t.y, reason=why)
-        return [*out, Publish(st), *self.event(now, "given_up", f"target {t.id}: {why}", "warning")]
+        return [
+            *out,
+            Publish(st),
+            *self.view.event(now, "given_up", f"target {t.id}: {why}", "warning"),
+        ]
+
+    def _check(self, d: Decision, now: float) -> list[Action]:
+        """Close the open round with ``d`` if it passes our own check before flying."""
+        self.view.round = None
+        why = problem(self.view, d, now)
+        if why is None:
+            return [Publish(d)]
+        self.decide_after = now + 5.0
+        return self.view.event(now, "decision_withheld", f"decision {d.r} not sent: {why}", "error")
 
     def give_up_all(self, now: float, reason: str) -> list[Action]:
         """The swarm ends: every accepted target without a final status gets one."""
         out: list[Action] = []
-        for t in sorted(self.targets.values(), key=lambda t: t.seq):
-            if t.id in self.final:
+        for t in sorted(self.view.targets.values(), key=lambda t: t.seq):
+            if t.id in self.view.final:
                 continue
-            self.final[t.id] = "given_up"
+            self.view.final[t.id] = "given_up"
             st = TargetStatus(target_id=t.id, status="given_up", t=now, x=t.x, y=t.y, reason=reason)
             out.append(Publish(st))
-        self.pending.clear()
+        self.view.pending.clear()
         return out

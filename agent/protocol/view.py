@@ -11,18 +11,15 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Iterator
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 from agent.config import SwarmConfig
-from agent.messages import XY, Decision, Event, Leaving, Routes, State
+from agent.messages import XY, Event, Leaving, Routes, State
 from agent.protocol.actions import Action, Leg, Log, Publish
 from agent.protocol.records import Committed, Part, Round, Snapshot, Target, pack
 from agent.protocol.states import AgentState, Membership, Phase
 from planner import Point, Topology
 from planner.ulmc import Profile
-
-if TYPE_CHECKING:
-    pass
 
 __all__ = ["SLACK_M", "Level", "SwarmView"]
 
@@ -61,17 +58,9 @@ class SwarmView:
         self.leave_reason: str | None = None
         # heard (and when, on our clock), not yet confirmed by the leaver
         self.leave_claims: dict[int, tuple[Leaving, float]] = {}
-        self._leave_announced: float | None = None
-        self._leave_msg: Leaving | None = None
-        self._join_aim: Point | None = None
-        self._joining_since: float | None = None
-        self._join_sent = -math.inf
         self.join_requests: dict[int, Point] = {}
-        self.reconfig: tuple[Topology, dict[int, Point] | None, str] | None = None
-        self.after_switch: dict[int, Point] | None = None
-        self.change_text = ""
-        self._change_refused_at = -math.inf
-        self._requests_seen: set[int] = set()
+        self.join_aim: Point | None = None
+        """Where this joining UAV flies to ask to join (None: not aiming; set when admitted)."""
         self.alive: set[int] = {me}
         self.states: dict[int, State] = {}
         self.heard: dict[int, float] = {}  # when each peer's state last arrived (our clock)
@@ -80,30 +69,19 @@ class SwarmView:
         self.committed = Committed(0, f, dict(f), 0.0, 0.0, still)
         self.targets: dict[int, Target] = {}
         self.pending: list[int] = []  # accepted targets without a round yet
-        self.fold_backlog: list[int] = []
         self.covered_reported: set[int] = set()
         self.final: dict[int, str] = {}  # targets with a final status: covered, given_up, refused
-        self.in_view_sent: set[int] = set()  # open targets this UAV has reported in view
         self.round: Round | None = None  # when coordinator
         self.part: Part | None = None
         home = config.formation[me]
         self.leg = Leg(home, home, still)
-        self.braked_transitions = 0
-        """Plans this coordinator decided that brake the swarm to rest first (no blend fitted)."""
-        self.seq = 0
+        self.last_retransmit = now
+        """When repeats were last due (the tick's retransmission timer, shared by every part)."""
         self.next_round = 1
-        self.next_target_id = 1_000_000 + 1_000 * me
-        self._last_retransmit = now
-        self._last_decision: Decision | None = None
-        self._decided_at = 0.0
-        self._decision_sent_at = 0.0
         _ = self.topo.hop_matrix  # computed now, not in the middle of the first round
         self.position: Point = home
         self.velocity: Point = (0.0, 0.0)
-        self.battery = -1.0
-        self.armed = True
         self.link_ok = True
-        self.released = False
         self.r_plan = config.r_c - config.margin_m
         self.r_settled = min(
             self.r_plan + config.timing.arrival_tolerance_m, config.r_c - config.guard_m
@@ -114,17 +92,8 @@ class SwarmView:
         self.created = now
         self.fault_at = -math.inf  # the latest fault that holds us (alarm, silence, refusal)
         self.formed_at: float | None = None  # when the UAV first stood in formation
-        self.link_lost_since: float | None = None
-        self.silence_alarmed: dict[int, float] = {}
-        self.last_peer_heard = now
-        self.departed: tuple[float, bool] | None = None  # since when, and whether flying home
-        self.launched = False
-        self.autopilot_ready = False
-        """The flight layer reported its autopilot connected with a fix (``connected``)."""
         self.clock_off: str | None = None  # why our clock is too far off the autopilot's GPS time
         self.clock_said = -math.inf  # when the clock_off event was last sent (at most every 10 s)
-        self.applied_at = -math.inf  # when we applied the decision we fly
-        self.decide_after = -math.inf  # our own last decision failed our check: wait until then
         self._own_states: collections.deque[float] = collections.deque(maxlen=64)
         lo_x = min(p[0] for p in config.area) - SLACK_M
         hi_x = max(p[0] for p in config.area) + SLACK_M

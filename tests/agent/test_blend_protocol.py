@@ -20,7 +20,8 @@ import pytest
 from agent.errors import RemoteProtocolError
 from agent.messages import Bounds, Decision, Stage, TargetStatus, decode, encode
 from agent.protocol import Leg, SwarmProtocol
-from agent.protocol.decisions import blend_of, problem
+from agent.protocol.checks import problem
+from agent.protocol.decisions import blend_of
 from planner import Topology
 from planner.blend import A_HEADROOM, HALT_CAP, Blend, Course, Halt, brake
 

@@ -17,7 +17,8 @@ import msgspec
 import pytest
 
 from agent.messages import Decision, Event, TargetStatus
-from agent.protocol.decisions import blend_of, fence, legs_problem, problem
+from agent.protocol.checks import fence, legs_problem, problem
+from agent.protocol.decisions import blend_of
 from agent.protocol.motions import ROUTE_CLEARANCE_M
 from agent.protocol.records import xy
 from planner import Topology

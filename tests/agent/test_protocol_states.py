@@ -91,4 +91,34 @@ def test_the_state_diagram_in_the_docs_is_up_to_date() -> None:
 
 def test_no_protocol_module_is_over_about_400_lines() -> None:
     for f in (ROOT / "agent" / "protocol").glob("*.py"):
-        assert len(f.read_text().splitlines()) <= 460, f.name
+        assert len(f.read_text().splitlines()) <= 410, f.name
+
+
+PARTS = ("backing", "targets", "topology", "membership", "rounds", "coordinator")
+PARTS += ("participant", "inbox", "inputs")
+"""The parts in the order they may call: each is given the view and parts before it only."""
+
+
+def test_the_parts_are_composed_over_the_view_and_call_downwards_only() -> None:
+    import importlib
+    import inspect
+
+    classes: dict[str, type] = {}
+    for name in PARTS:
+        mod = importlib.import_module(f"agent.protocol.{name}")
+        [cls] = [
+            c for c in vars(mod).values() if inspect.isclass(c) and c.__module__ == mod.__name__
+        ]
+        assert cls.__bases__ == (object,), f"{cls.__name__} inherits {cls.__bases__}"
+        classes[name] = cls
+    assert SwarmProtocol.__bases__ == (object,)
+    seen = {"SwarmView"}
+    for name in PARTS:
+        params = list(inspect.signature(classes[name].__init__).parameters.values())[1:]
+        assert params[0].annotation == "SwarmView", name
+        given = {p.annotation for p in params}
+        assert given <= seen, f"{name} is given {given - seen}, a part above it"
+        seen.add(classes[name].__name__)
+    p = two()
+    parts = [v for v in vars(p).values() if type(v) in classes.values()]
+    assert len(parts) == len(PARTS) and all(part.view is p.view for part in parts)

@@ -2,7 +2,7 @@
 again, and given up with a reason once its rounds failed ``MAX_ATTEMPTS`` times.
 
 The coordinator checks each decision as every receiver would
-(:func:`agent.protocol.decisions.problem`) before it publishes it. The midway
+(:func:`agent.protocol.checks.problem`) before it publishes it. The midway
 target's round had taken it off the queue, so a withheld decision used to
 leave it with no round and no final status for good. The check is made to
 refuse a chosen target's decisions here, as a fault it may meet (say, a
@@ -14,7 +14,7 @@ from __future__ import annotations
 import pytest
 
 from agent.messages import Decision, TargetStatus
-from agent.protocol import topology
+from agent.protocol import targets
 from agent.protocol.targets import MAX_ATTEMPTS
 from planner import Topology
 
@@ -28,16 +28,16 @@ def _swarm(monkeypatch: pytest.MonkeyPatch, refuse: int) -> tuple[Harness, list[
     cfg = swarm_config(topo, {i: (60.0 * i, 0.0) for i in range(5)}, margin=5.0, v_max=12.0)
     h = Harness(cfg, seed=1, fly=True)
     withheld: list[int] = []
-    check = topology.problem
+    check = targets.problem
 
     def problem(view: object, d: Decision, now: float) -> str | None:
-        mine = view is h.protos[h.coordinator]
+        mine = view is h.protos[h.coordinator].view
         if mine and d.target_id == 1 and d.outcome != "given_up" and len(withheld) < refuse:
             withheld.append(d.r)
             return "refused by the test"
         return check(view, d, now)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(topology, "problem", problem)
+    monkeypatch.setattr(targets, "problem", problem)
     return h, withheld
 
 
