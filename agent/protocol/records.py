@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
-from agent.messages import XY, Message, RoundStart
+from agent.messages import XY, Message, RoundStart, State, Tp3Done
 from agent.protocol.actions import Leg
 from agent.protocol.states import Membership, Motion, Phase, RoundPhase
 from agent.tpub import TpubRunner
@@ -148,7 +148,36 @@ class Part:
 
 @dataclass(frozen=True, slots=True)
 class Snapshot:
-    """One agent's protocol state, frozen: what tests and status views read."""
+    """One agent's protocol state, frozen: what tests and status views read.
+
+    The fields after ``leg`` (what tests read instead of the parts' internals):
+
+    - ``member``: part of Ẽ (leaving included, until the recovery); ``held``: no committed
+      leg is flown (hold, link lost, landing).
+    - ``position``, ``velocity``: the latest telemetry.
+    - ``alive``: the ids whose liveliness token is heard (this UAV's included);
+      ``heard``: ``(uav, when)`` each peer's state last arrived (our clock);
+      ``states``: each peer's latest state, by id.
+    - ``quorum``: the members heard outnumber those lost by their tokens alone;
+      ``backs``: whom this UAV backs for the recovery from ``version`` (-1: nobody).
+    - ``launched``: the launch was asked for; ``released``: the flight was handed
+      back (taken over); ``departed``: ``(since, fly_home)`` once this UAV departed;
+      ``autopilot_ready``: the flight layer reported its autopilot connected;
+      ``clock_off``: why the clock is too far off the autopilot's (None: it is fine).
+    - ``targets``: every accepted target as ``(id, x, y, seq)``, by id;
+      ``open_targets``: how many have no final status; ``in_view_sent``: the open
+      targets this UAV reported in view; ``join_requests``: the joiners asking.
+    - ``t_switch``: when a topology change's new edges take over (-inf: none pending).
+    - The coordinator's open round: ``round_r``, ``round_root`` (its KMA root) and
+      ``round_planning`` (the token of the motion planned off the call), None without
+      one; ``plan_s``: its latest planning time; ``braked_transitions``: the plans it
+      decided that brake the swarm to rest first.
+    - This UAV's part in a round: ``part_r``, ``part_dest`` (its TP3 destination so
+      far) and ``part_done`` (its ``Tp3Done``, once sent), None without one.
+    - The committed plan: ``starts``; ``t_dep``; ``plan_end`` (its common profile's
+      end); ``profile``; ``plan_motion`` (the blend, or the straight course) and
+      ``blend_end`` (when the blend's window closes, -inf without one).
+    """
 
     me: int
     membership: Membership
@@ -172,3 +201,36 @@ class Snapshot:
     link_ok: bool
     interrupted: bool
     leg: Leg
+    member: bool
+    held: bool
+    position: Point
+    velocity: Point
+    alive: tuple[int, ...]
+    heard: tuple[tuple[int, float], ...]
+    states: tuple[State, ...]
+    quorum: bool
+    backs: int
+    launched: bool
+    released: bool
+    departed: tuple[float, bool] | None
+    autopilot_ready: bool
+    clock_off: str | None
+    targets: tuple[tuple[int, float, float, int], ...]
+    open_targets: int
+    in_view_sent: tuple[int, ...]
+    join_requests: tuple[int, ...]
+    t_switch: float
+    round_r: int | None
+    round_root: int | None
+    round_planning: int | None
+    plan_s: float
+    braked_transitions: int
+    part_r: int | None
+    part_dest: Point | None
+    part_done: Tp3Done | None
+    starts: tuple[XY, ...]
+    t_dep: float
+    plan_end: float
+    profile: Profile | Braked
+    plan_motion: Flown
+    blend_end: float

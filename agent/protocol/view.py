@@ -308,4 +308,41 @@ class SwarmView:
             link_ok=self.link_ok,
             interrupted=self.interrupted,
             leg=self.leg,
+            member=self.member,
+            held=self.held,
+            position=self.position,
+            velocity=self.velocity,
+            alive=tuple(sorted(self.alive)),
+            heard=tuple(sorted(self.heard.items())),
+            states=tuple(st for _, st in sorted(self.states.items())),
+            quorum=self.quorum(),
+            backs=int(getattr(self, "backs", -1)),  # the Backing part's
+            launched=self.launched,
+            released=self.released,
+            departed=self.departed,
+            autopilot_ready=self.autopilot_ready,
+            clock_off=self.clock_off,
+            targets=tuple((t.id, t.x, t.y, t.seq) for _, t in sorted(self.targets.items())),
+            open_targets=sum(1 for t in self.targets if t not in self.final),
+            in_view_sent=tuple(sorted(self.in_view_sent)),
+            join_requests=tuple(sorted(self.join_requests)),
+            t_switch=self.t_switch,
+            round_r=self.round.start.r if self.round is not None else None,
+            round_root=self.round.root if self.round is not None else None,
+            round_planning=(
+                self.round.planning.token
+                if self.round is not None and self.round.planning is not None
+                else None
+            ),
+            plan_s=float(getattr(self, "plan_s", 0.0)),  # the Rounds part's
+            braked_transitions=self.braked_transitions,
+            part_r=self.part.start.r if self.part is not None else None,
+            part_dest=self.part.runner.dest if self.part is not None else None,
+            part_done=self.part.runner.done if self.part is not None else None,
+            starts=tuple(pack(c.starts)),
+            t_dep=c.t_dep,
+            plan_end=c.profile.t_end,
+            profile=c.profile,
+            plan_motion=c.motion,
+            blend_end=c.blend_end,
         )
