@@ -174,7 +174,7 @@ class Snapshot:
       decided that brake the swarm to rest first.
     - This UAV's part in a round: ``part_r``, ``part_dest`` (its TP3 destination so
       far) and ``part_done`` (its ``Tp3Done``, once sent), None without one.
-    - The committed plan: ``starts``; ``t_dep``; ``plan_end`` (its common profile's
+    - The committed plan: ``starts``; ``t_dep``; ``t_move``; ``plan_end`` (its common profile's
       end); ``profile``; ``plan_motion`` (the blend, or the straight course) and
       ``blend_end`` (when the blend's window closes, -inf without one).
     """
@@ -230,6 +230,7 @@ class Snapshot:
     part_done: Tp3Done | None
     starts: tuple[XY, ...]
     t_dep: float
+    t_move: float
     plan_end: float
     profile: Profile | Braked
     plan_motion: Flown

@@ -38,7 +38,7 @@ from agent.messages import (
     Tp3Done,
     encode,
 )
-from agent.protocol import Phase
+from agent.protocol import Phase, Snapshot
 from planner import Topology
 from tests.agent.harness import Harness, swarm_config
 
@@ -59,16 +59,16 @@ def xy_list() -> st.SearchStrategy[list[tuple[int, float, float]]]:
 @st.composite
 def near_decision(draw: st.DrawFn, h: Harness) -> Decision:
     """A decision that lists every member, from near where they are: only the checks stop it."""
-    c = h.protos[h.coordinator].committed
+    c = h.snap(h.coordinator)
     starts = [
-        (u, p[0] + draw(st.floats(-12.0, 12.0)), p[1] + draw(st.floats(-12.0, 12.0)))
-        for u, p in sorted(c.dests.items())
+        (u, x + draw(st.floats(-12.0, 12.0)), y + draw(st.floats(-12.0, 12.0)))
+        for u, x, y in c.dests
     ]
     shift = (draw(st.floats(-300.0, 300.0)), draw(st.floats(-300.0, 300.0)))
     spread = draw(st.floats(0.5, 1.6))
     dests = [(u, x * spread + shift[0], y * spread + shift[1]) for u, x, y in starts]
     return Decision(
-        r=c.r + draw(st.integers(1, 3)),
+        r=c.committed_r + draw(st.integers(1, 3)),
         outcome=draw(st.sampled_from(["committed", "committed", "deferred"])),
         target_id=draw(st.integers(-1, 3)),
         t_dep=h.now + draw(st.floats(0.0, 3.0)),
@@ -179,7 +179,8 @@ OPS = st.lists(
 def watch(h: Harness) -> None:
     """Ground truth: no watched edge over r_c, no member outside the area."""
     for u, p in h.protos.items():
-        if u in h.silent or not p.member or p.released or u in h.landed:
+        s = p.snapshot()
+        if u in h.silent or not s.member or s.released or u in h.landed:
             continue
         here = h.position(u)
         assert h.cfg.in_area(here), f"UAV {u} at {here} outside the area"
@@ -224,11 +225,11 @@ def apply(h: Harness, op: int, seed: int, data: Any) -> None:
         elif op == 6:
             h.inject(data.draw(near_decision(h)), data.draw(st.sampled_from([None, 0, 2])))
         elif op == 7:  # the operator holds the swarm (only a resume ends that hold)
-            for p in h.protos.values():
-                h.handle(p.me, h.deliver(p.me, Command(cmd="hold"), "gcs/ops"))
+            for v in list(h.protos):
+                h.handle(v, h.deliver(v, Command(cmd="hold"), "gcs/ops"))
         else:
-            for p in h.protos.values():
-                h.handle(p.me, h.deliver(p.me, Command(cmd="resume"), "gcs/ops"))
+            for v in list(h.protos):
+                h.handle(v, h.deliver(v, Command(cmd="resume"), "gcs/ops"))
     except RemoteProtocolError:
         pass
 
@@ -260,7 +261,7 @@ def plan_problem(h: Harness, d: Decision, before: Topology) -> str | None:
     return None
 
 
-def working(p: Any) -> bool:
+def working(p: Snapshot) -> bool:
     """A member that flies the swarm's plans (not held, leaving, link-lost or landing)."""
     return bool(p.phase in (Phase.READY, Phase.MOVING))
 
@@ -296,12 +297,13 @@ def wait_for_work(h: Harness, accepted: set[int | None], since: int) -> None:
         assert accepted <= final(), f"targets without a final status: {accepted - final()}"
 
 
-def members(h: Harness) -> list[Any]:
-    """The agents still in the swarm: members, not released, not landed, not departed."""
+def members(h: Harness) -> list[Snapshot]:
+    """The agents still in the swarm (their snapshots): members, not released, not landed,
+    not departed."""
     return [
-        p
-        for u, p in h.protos.items()
-        if p.member and not p.released and u not in h.landed and u not in h.departed
+        s
+        for u, s in h.snaps().items()
+        if s.member and not s.released and u not in h.landed and u not in h.departed
     ]
 
 
@@ -322,13 +324,13 @@ def test_no_input_crashes_misleads_or_strands_the_swarm(
             h.step()
     # the inputs stop; the faults clear; the operator resumes once, as the rules ask
     for u, p in h.protos.items():
-        if not p.link_ok:
+        if not p.snapshot().link_ok:
             h.handle(u, p.link_restored(h.now))
     for _ in range(300):
         h.step()
     since = len(h.published)
-    for p in h.protos.values():
-        h.handle(p.me, h.deliver(p.me, Command(cmd="resume"), "gcs/ops"))
+    for u in h.protos:
+        h.handle(u, h.deliver(u, Command(cmd="resume"), "gcs/ops"))
     accepted = {
         m.target_id for m in h.published if isinstance(m, TargetStatus) and m.status == "accepted"
     }

@@ -103,11 +103,12 @@ class Partitioned(Harness):
 
     def brake_check(self) -> None:
         """At every step: no configured Ẽ edge over r_c between UAVs that count each other in."""
-        for u, p in self.protos.items():
+        snaps = self.snaps()
+        for u, p in snaps.items():
             if not p.member:
                 continue
             for v in self.cfg.topology.neighbors(u):
-                if self.protos[v].member and u in self.protos[v].topo and v in p.topo:
+                if snaps[v].member and u in snaps[v].members and v in p.members:
                     d = math.dist(self.position(u), self.position(v))
                     assert d <= self.cfg.r_c + 1e-6, f"t={self.now:.2f}: ({u}, {v}) is {d:.2f} m"
 
@@ -125,7 +126,7 @@ def flying(h: Partitioned, x: float, y: float) -> int | None:
     h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), 10)
     d = next(d for d in h.decisions if d.outcome == "committed")
     h.run_until(lambda: h.now > d.t_dep + 1.5, 10)
-    assert h.protos[4].phase is Phase.MOVING
+    assert h.snap(4).phase is Phase.MOVING
     return reply.target_id
 
 
@@ -144,9 +145,9 @@ def test_a_uav_cut_off_alone_holds_decides_nothing_and_then_takes_the_swarms_wor
     t0 = h.now
     h.cut({cut})
     h.wait(9.0)
-    p = h.protos[cut]
-    assert not p.quorum() and h.protos[0].quorum()
-    assert p.phase is Phase.HOLD, p.snapshot()
+    p = h.snap(cut)
+    assert not p.quorum and h.snap(0).quorum
+    assert p.phase is Phase.HOLD, p
     assert (
         h.holds[cut] and min(_hold_times(h, cut, t0)) - t0 <= h.cfg.timing.neighbor_timeout_s + 0.1
     )
@@ -156,7 +157,7 @@ def test_a_uav_cut_off_alone_holds_decides_nothing_and_then_takes_the_swarms_wor
     # the swarm's side recovered without it meanwhile; healed, the UAV learns it and goes home
     assert any(d.change == f"UAV {cut} left" for d in h.decisions)
     h.run_until(lambda: cut in h.departed, 10)
-    assert h.departed[cut].fly_home and p.snapshot().membership.value == "left"
+    assert h.departed[cut].fly_home and h.snap(cut).membership.value == "left"
     assert any(
         isinstance(m, Event) and m.code == "member_back" and m.uav == cut for m in h.published
     )
@@ -171,11 +172,11 @@ def test_a_short_partition_heals_into_the_same_swarm() -> None:
     cut = 4
     h.cut({cut})
     h.wait(0.5)
-    assert all(h.protos[u].phase is Phase.HOLD for u in h.protos)
-    assert h.protos[0].gone and h.protos[cut].gone
+    assert all(h.snap(u).phase is Phase.HOLD for u in h.protos)
+    assert h.snap(0).gone and h.snap(cut).gone
     h.heal()
-    h.run_until(lambda: all(not h.protos[u].gone for u in h.protos), 2)
-    assert all(h.protos[u].version == 0 for u in h.protos), "nobody recovered: the same Ẽ"
+    h.run_until(lambda: all(not h.snap(u).gone for u in h.protos), 2)
+    assert all(h.snap(u).version == 0 for u in h.protos), "nobody recovered: the same Ẽ"
     h.run_until(lambda: covered(h, tid), 180)  # the fault hold ended by itself
     assert not [d for src, d in h.decided if src == cut]
 
@@ -186,7 +187,7 @@ def test_a_minority_decides_nothing_the_majority_recovers() -> None:
     flying(h, 250.0, 100.0)
     h.cut({3, 4})
     h.wait(9.0)
-    assert h.protos[0].quorum() and not h.protos[3].quorum() and not h.protos[4].quorum()
+    assert h.snap(0).quorum and not h.snap(3).quorum and not h.snap(4).quorum
     assert not [d for src, d in h.decided if src in (3, 4)]
     h.heal()
     h.run_until(lambda: 3 in h.departed and 4 in h.departed, 10)

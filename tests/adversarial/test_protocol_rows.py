@@ -44,7 +44,7 @@ def line(k: int = 4, *, fly: bool = True, **kw: object) -> Harness:
 def no_long_edge(h: Harness) -> None:
     """Ground truth at every step: no watched edge over r_c, nobody outside the area."""
     for u, p in h.protos.items():
-        if u in h.silent or not p.member:
+        if u in h.silent or not p.snapshot().member:
             continue
         here = h.position(u)
         assert h.cfg.in_area(here), f"UAV {u} at {here} is outside the area"
@@ -77,15 +77,15 @@ def covered_soon(h: Harness, x: float, y: float, timeout_s: float = 90.0) -> Non
 
 def forged_decision(h: Harness, **change: object) -> Decision:
     """The coordinator's last decision with the next round number and ``change`` applied."""
-    c = h.protos[0].committed
+    c = h.snap(0)
     fields: dict[str, object] = {
-        "r": c.r + 50,
+        "r": c.committed_r + 50,
         "outcome": "committed",
         "target_id": -1,
         "t_dep": h.now + 1.0,
         "t_move": 30.0,
-        "starts": [(u, *p) for u, p in sorted(c.dests.items())],
-        "dests": [(u, *p) for u, p in sorted(c.dests.items())],
+        "starts": list(c.dests),
+        "dests": list(c.dests),
     }
     fields.update(change)
     return Decision(**fields)  # type: ignore[arg-type]
@@ -108,7 +108,7 @@ def test_row_target_at_lat_1e308_is_refused_and_nothing_dies() -> None:
 def test_row_deferred_decision_naming_an_unknown_target(inside: bool) -> None:
     """Before: the coordinator looked the waiting id up in its targets: KeyError, all exited."""
     h = line()
-    c = h.protos[0].committed
+    c = h.snap(0)
     where = (100.0, 30.0) if inside else (9000.0, 0.0)
     d = forged_decision(
         h,
@@ -117,12 +117,12 @@ def test_row_deferred_decision_naming_an_unknown_target(inside: bool) -> None:
         waiting=[(424242, *where)],
         t_dep=c.t_dep,
         t_move=c.t_move,
-        starts=[(u, *p) for u, p in sorted(c.starts.items())],
+        starts=list(c.starts),
     )
     h.inject(d)
     h.run_until(
         lambda: (
-            all(p.committed.r == d.r for p in h.protos.values())
+            all(p.committed_r == d.r for p in h.snaps().values())
             or bool(events(h, "decision_refused"))
         ),
         5,
@@ -131,7 +131,7 @@ def test_row_deferred_decision_naming_an_unknown_target(inside: bool) -> None:
         h.run_until(lambda: "covered" in statuses(h, 424242), 90)
     else:
         assert events(h, "decision_refused")
-        assert all(p.committed.r < d.r for p in h.protos.values())
+        assert all(p.committed_r < d.r for p in h.snaps().values())
     covered_soon(h, -80.0, 60.0)
 
 
@@ -141,7 +141,7 @@ def test_row_state_at_1e308_is_refused_and_alarms_stay_encodable() -> None:
     bad = State(uav=1, t=h.now, phase="ready", x=1.7e308, y=1.7e308)
     with pytest.raises(RemoteProtocolError, match="implausible"):
         h.protos[0].receive(bad, h.now)
-    assert all(s.x < 1e6 for s in h.protos[0].states.values())
+    assert all(s.x < 1e6 for s in h.snap(0).states)
     actions = h.protos[0].edge_alarm(1, math.inf, h.now)
     all_encodable(actions)
     assert any(isinstance(a, Publish) and isinstance(a.msg, Alarm) for a in actions)
@@ -150,23 +150,22 @@ def test_row_state_at_1e308_is_refused_and_alarms_stay_encodable() -> None:
 @pytest.mark.parametrize(
     ("why", "dests"),
     [
-        ("1e308", lambda c: [(u, 1e308, 1e308) for u in sorted(c.dests)]),
-        ("2 km east", lambda c: [(u, p[0] + 2000.0, p[1]) for u, p in sorted(c.dests.items())]),
-        ("apart", lambda c: [(u, p[0] * 1.6, p[1]) for u, p in sorted(c.dests.items())]),
+        ("1e308", lambda c: [(u, 1e308, 1e308) for u, _, _ in c]),
+        ("2 km east", lambda c: [(u, x + 2000.0, y) for u, x, y in c]),
+        ("apart", lambda c: [(u, x * 1.6, y) for u, x, y in c]),
     ],
 )
 def test_row_a_bad_decision_is_refused_by_every_agent(why: str, dests: object) -> None:
     """Before: flown as given (setpoint thread died at 1e308; 2 km out of the area; edges 80 m)."""
     h = line()
-    c = h.protos[0].committed
-    d = forged_decision(h, dests=dests(c))  # type: ignore[operator]
+    d = forged_decision(h, dests=dests(h.snap(0).dests))  # type: ignore[operator]
     flown = {u: len(f) for u, f in h.flown.items()}
     h.inject(d)
     h.run_until(lambda: len(events(h, "decision_refused")) == len(h.protos), 5)
     assert {u: len(f) for u, f in h.flown.items()} == flown, "nobody flies it"
-    assert all(p.phase is Phase.HOLD for p in h.protos.values())
+    assert all(p.phase is Phase.HOLD for p in h.snaps().values())
     # the fault clears by itself: the swarm resumes and covers targets again
-    h.run_until(lambda: all(p.phase in (Phase.READY, Phase.MOVING) for p in h.protos.values()), 10)
+    h.run_until(lambda: all(p.phase in (Phase.READY, Phase.MOVING) for p in h.snaps().values()), 10)
     covered_soon(h, 80.0, -50.0)
 
 
@@ -176,7 +175,7 @@ def test_row_accepted_status_outside_the_area_is_not_planned() -> None:
     h.inject(TargetStatus(target_id=77, status="accepted", t=h.now, x=650.0, y=0.0))
     for _ in range(50):
         h.step()
-    assert all(77 not in p.targets for p in h.protos.values())
+    assert all(t[0] != 77 for p in h.snaps().values() for t in p.targets)
     assert any("outside" in e.text for e in events(h, "refused"))
     covered_soon(h, 100.0, 20.0)
 
@@ -189,8 +188,8 @@ def test_row_forged_leaving_strands_nobody() -> None:
     h.inject(forged)  # no sender: it counts only once UAV 2 itself says it is leaving
     for _ in range(300):
         h.step()
-    assert all(2 not in p.gone and p.version == 0 for p in h.protos.values())
-    assert events(h, "forged_leave") and h.protos[2].phase is not Phase.LEFT
+    assert all(2 not in p.gone and p.version == 0 for p in h.snaps().values())
+    assert events(h, "forged_leave") and h.snap(2).phase is not Phase.LEFT
     covered_soon(h, 150.0, 40.0)
 
 
@@ -211,7 +210,7 @@ def test_row_a_flood_of_submissions_is_bounded_and_a_real_target_gets_through() 
         accepted += reply.accepted
         refused += not reply.accepted
     assert accepted == MAX_PER_SOURCE and refused == 10_000 - MAX_PER_SOURCE
-    assert p.open_targets() == MAX_PER_SOURCE < MAX_OPEN
+    assert p.snapshot().open_targets == MAX_PER_SOURCE < MAX_OPEN
     h.broadcast_states()
     reply, actions = p.submit(TargetSubmit(x=120.0, y=10.0, source="gcs/flood-0"), h.now, "gcs/ops")
     assert reply.accepted, reply.reason
@@ -223,7 +222,7 @@ def test_row_a_hold_requeues_the_rounds_target() -> None:
     """Before: a hold aborted the round with the target ``given_up``, never retried."""
     h = line()
     reply = h.submit(200.0, 60.0)
-    h.run_until(lambda: h.protos[0].round is not None and h.protos[1].part is not None, 5)
+    h.run_until(lambda: h.snap(0).round_r is not None and h.snap(1).part_r is not None, 5)
     h.handle(0, h.protos[0].receive(Command(cmd="hold"), h.now))
     assert "given_up" not in statuses(h, reply.target_id)
     assert statuses(h, reply.target_id)[-1] == "waiting"
@@ -244,9 +243,9 @@ def test_row_land_or_rtl_one_uav_is_a_leave(cmd: str) -> None:
     assert h.landed[3].home == (cmd == "rtl")
     note = next(m for m in h.published if isinstance(m, Leaving))
     assert note.uav == 3
-    h.run_until(lambda: all(h.protos[u].version == 1 for u in (0, 1, 2, 4)), 30)
+    h.run_until(lambda: all(h.snap(u).version == 1 for u in (0, 1, 2, 4)), 30)
     h.silent.add(3)
-    assert 3 not in h.protos[0].topo
+    assert 3 not in h.snap(0).members
     covered_soon(h, 60.0, 60.0)
 
 
@@ -254,13 +253,14 @@ def test_row_link_lost_restored_nobody_stays_in_hold() -> None:
     """Before: ``link_lost`` set the phase but not ``held``; ``resume`` returned: HOLD for good."""
     h = line()
     h.handle(2, h.protos[2].link_lost(h.now))
-    h.run_until(lambda: all(p.phase in (Phase.HOLD, Phase.LINK_LOST) for p in h.protos.values()), 2)
+    faulted = (Phase.HOLD, Phase.LINK_LOST)
+    h.run_until(lambda: all(p.phase in faulted for p in h.snaps().values()), 2)
     for _ in range(100):
         h.step()
     h.handle(2, h.protos[2].link_restored(h.now))
     for u in h.protos:
         h.handle(u, h.protos[u].receive(Command(cmd="resume"), h.now))
-    h.run_until(lambda: all(p.phase is Phase.READY for p in h.protos.values()), 10)
+    h.run_until(lambda: all(p.phase is Phase.READY for p in h.snaps().values()), 10)
     covered_soon(h, 100.0, -60.0)
 
 
@@ -271,7 +271,7 @@ def test_row_link_lost_then_restored_resumes_by_itself() -> None:
     for _ in range(100):
         h.step()
     h.handle(1, h.protos[1].link_restored(h.now))
-    h.run_until(lambda: all(p.phase is Phase.READY for p in h.protos.values()), 10)
+    h.run_until(lambda: all(p.phase is Phase.READY for p in h.snaps().values()), 10)
     assert events(h, "resumed")
 
 
@@ -299,10 +299,10 @@ class FrozenFixes(Harness):
     frozen: dict[int, float]
 
     def broadcast_states(self) -> None:
-        for p in self.protos.values():
-            vx, vy = p.velocity
-            t = min(self.now, getattr(self, "frozen", {}).get(p.me, self.now))
-            self.handle(p.me, [Publish(p.state(t, vx=vx, vy=vy))])
+        for u, p in self.protos.items():
+            vx, vy = p.snapshot().velocity
+            t = min(self.now, getattr(self, "frozen", {}).get(u, self.now))
+            self.handle(u, [Publish(p.state(t, vx=vx, vy=vy))])
 
 
 def test_row_autopilots_vanish_every_accepted_target_gets_a_final_status() -> None:
@@ -317,7 +317,7 @@ def test_row_autopilots_vanish_every_accepted_target_gets_a_final_status() -> No
     cfg = swarm_config(topo, {i: (50.0 * i, 0.0) for i in range(4)}, margin=2.0, area=AREA)
     h = FrozenFixes(cfg, seed=7, fly=True, check=no_long_edge)
     reply = h.submit(300.0, 80.0)
-    h.run_until(lambda: h.protos[0].round is not None, 5)
+    h.run_until(lambda: h.snap(0).round_r is not None, 5)
     h.frozen = {u: h.now for u in h.protos}
     for u in h.protos:
         h.handle(u, h.protos[u].link_lost(h.now))
@@ -335,9 +335,9 @@ def test_row_a_cut_off_agent_brakes_by_itself_and_the_swarm_carries_on() -> None
     cut = 4
     h.drop_if = lambda dst, msg: dst == cut or getattr(msg, "uav", None) == cut
     t0 = h.now
-    h.run_until(lambda: h.protos[cut].phase is Phase.HOLD, 3)
+    h.run_until(lambda: h.snap(cut).phase is Phase.HOLD, 3)
     assert h.now - t0 <= h.cfg.timing.neighbor_timeout_s + 0.2
-    h.run_until(lambda: all(p.phase is Phase.HOLD for p in h.protos.values()), 3)
+    h.run_until(lambda: all(p.phase is Phase.HOLD for p in h.snaps().values()), 3)
     for _ in range(1000):  # 10 s cut off
         h.step()
     h.drop_if = lambda dst, msg: False
@@ -357,7 +357,8 @@ def test_senders_must_match_what_they_claim() -> None:
     ]:
         out = p.receive(msg, h.now, sender)
         assert any(isinstance(a, Publish) and getattr(a.msg, "code", "") == "refused" for a in out)
-    assert p.committed.r < d.r and p.phase is Phase.READY and 5 not in p.targets
+    s = p.snapshot()
+    assert s.committed_r < d.r and s.phase is Phase.READY and all(t[0] != 5 for t in s.targets)
     assert p.receive(Command(cmd="hold"), h.now, "gcs/ops")  # a ground station may
 
 
@@ -368,7 +369,7 @@ def test_taken_over_leaves_and_commands_the_vehicle_no_more() -> None:
     h.handle(4, out)
     assert any(isinstance(a, Release) for a in out)
     flown = len(h.flown[4]), len(h.holds[4])
-    h.run_until(lambda: all(h.protos[u].version == 1 for u in range(4)), 30)
+    h.run_until(lambda: all(h.snap(u).version == 1 for u in range(4)), 30)
     assert (len(h.flown[4]), len(h.holds[4])) == flown
     note = next(m for m in h.published if isinstance(m, Leaving))
     assert (note.uav, note.reason) == (4, "operator")
@@ -379,15 +380,15 @@ def test_a_take_over_in_flight_alarms_and_holds_everyone_then_the_swarm_recovers
     mid-leg, the vehicle flies no plan any more: the others hold at once, then recover."""
     h = line(5)
     reply = h.submit(100.0, 300.0)  # the whole line must move north
-    h.run_until(lambda: all(h.protos[u].st.motion is Motion.MOVING for u in range(5)), 30)
+    h.run_until(lambda: all(h.snap(u).motion is Motion.MOVING for u in range(5)), 30)
     moving = range(4)
     h.handle(4, h.protos[4].taken_over(h.now, "disarmed", "disarmed in flight"))
     alarm = next(m for m in h.published if isinstance(m, Alarm) and m.kind == "taken_over")
     assert alarm.uav == 4
-    h.run_until(lambda: all(h.protos[u].st.motion is Motion.HOLD for u in moving), 2)
-    h.run_until(lambda: all(h.protos[u].version == 1 for u in range(4)), 30)
+    h.run_until(lambda: all(h.snap(u).motion is Motion.HOLD for u in moving), 2)
+    h.run_until(lambda: all(h.snap(u).version == 1 for u in range(4)), 30)
     h.silent.add(4)
-    assert 4 not in h.protos[0].topo
+    assert 4 not in h.snap(0).members
     h.run_until(lambda: "covered" in statuses(h, reply.target_id), 90)  # requeued, not lost
     no_long_edge(h)
 
@@ -400,9 +401,9 @@ def test_a_take_over_in_flight_alarms_the_neighbours_at_once() -> None:
     h.drop_if = lambda dst, msg: isinstance(msg, (State, Leaving)) and msg.uav == 3
     out = h.protos[3].taken_over(h.now, "failsafe", "mode changed to AUTO.RTL")
     alarms = [a.msg for a in out if isinstance(a, Publish) and isinstance(a.msg, Alarm)]
-    assert [a.kind for a in alarms] == ["taken_over"] and h.protos[3].released
+    assert [a.kind for a in alarms] == ["taken_over"] and h.snap(3).released
     h.handle(3, out)
-    h.run_until(lambda: h.protos[2].phase is Phase.HOLD, 0.1)
+    h.run_until(lambda: h.snap(2).phase is Phase.HOLD, 0.1)
     assert any("taken over alarm from UAV 3" in e.text for e in events(h, "hold") if e.uav == 2)
     standby = SwarmProtocol(h.cfg, 1, now=h.now)  # on the ground: no edge, no alarm
     assert not any(
@@ -416,10 +417,10 @@ def test_standby_waits_for_takeoff_and_autostart_does_not() -> None:
     cfg = swarm_config(topo, {0: (0.0, 0.0), 1: (40.0, 0.0)})
     p = SwarmProtocol(cfg, 0, now=0.0)
     p.connected(0.5)
-    assert p.phase is Phase.STANDBY and p.state(1.0).phase == "standby"
+    assert p.snapshot().phase is Phase.STANDBY and p.state(1.0).phase == "standby"
     assert not any(isinstance(a, Launch) for a in p.tick(5.0))
     out = p.receive(Command(cmd="takeoff"), 6.0)
-    assert any(isinstance(a, Launch) for a in out) and p.st.motion is Motion.STARTING
+    assert any(isinstance(a, Launch) for a in out) and p.snapshot().motion is Motion.STARTING
     auto = SwarmProtocol(
         swarm_config(topo, {0: (0.0, 0.0), 1: (40.0, 0.0)}, autostart=True), 1, now=0.0
     )
@@ -447,5 +448,5 @@ def test_a_plan_replaced_before_its_end_loses_none_of_its_targets() -> None:
     forged = forged_decision(h, r=d.r + 1, target_id=-1, t_dep=h.now + 0.05, t_move=0.0)
     for u, p in h.protos.items():
         h.handle(u, p.receive(forged, h.now))
-    assert all(p.committed.r == forged.r for p in h.protos.values())
+    assert all(p.committed_r == forged.r for p in h.snaps().values())
     h.run_until(lambda: "covered" in statuses(h, reply.target_id), 60)

@@ -32,7 +32,7 @@ def test_a_fault_hold_from_cruise_resumes_only_at_rest() -> None:
 
     h.run_until(lambda: max(speed(u) for u in h.protos) > 10.0, 60.0)  # cruising
     h.handle(2, h.protos[2].edge_alarm(3, 66.0, h.now))  # a fault: everyone holds
-    h.run_until(lambda: all(p.held for p in h.protos.values()), 2.0)
+    h.run_until(lambda: all(p.held for p in h.snaps().values()), 2.0)
     rest = cfg.timing.rest_speed_m_s
     resumed_at: dict[int, float] = {}
     fastest_then = 0.0

@@ -23,6 +23,7 @@ from agent.protocol import (
     Publish,
     Release,
     Send,
+    Snapshot,
     Stop,
     SwarmProtocol,
 )
@@ -131,7 +132,7 @@ class Harness:
         self.protos = {
             u.id: SwarmProtocol(cfg, u.id, now=self.now) for u in cfg.uavs if not u.reserve
         }
-        self.legs: dict[int, Leg] = {u: p.leg for u, p in self.protos.items()}
+        self.legs: dict[int, Leg] = {u: p.snapshot().leg for u, p in self.protos.items()}
         self.departed: dict[int, Depart] = {}
         self.stopped: dict[int, Stop] = {}
         self.landed: dict[int, Land] = {}
@@ -146,9 +147,9 @@ class Harness:
         self.check = check
         self.silent: set[int] = set()
         self.drop_if: Callable[[int, Message], bool] = lambda dst, msg: False
-        for p in self.protos.values():
+        for u, p in self.protos.items():
             for q in self.protos:
-                self.handle(p.me, p.peer_alive(q, self.now))
+                self.handle(u, p.peer_alive(q, self.now))
             p.set_phase(Phase.READY, self.now)
         self.broadcast_states()
 
@@ -216,7 +217,7 @@ class Harness:
     def coordinator(self) -> int:
         """The live agent that coordinates (the lowest id before anyone is lost)."""
         live = [u for u in sorted(self.protos) if u not in self.silent]
-        return next((u for u in live if self.protos[u].is_coordinator), live[0])
+        return next((u for u in live if self.protos[u].snapshot().is_coordinator), live[0])
 
     def position(self, uav: int) -> Point:
         """Where an ideal airframe is now: on its leg's setpoint."""
@@ -233,7 +234,7 @@ class Harness:
         """Start a reserve UAV's agent with ``--join``, in the air at its waiting point."""
         p = SwarmProtocol(self.cfg, uav, now=self.now, join=True)
         self.protos[uav] = p
-        self.legs[uav] = p.leg
+        self.legs[uav] = p.snapshot().leg
         for v, q in self.protos.items():
             if v not in self.silent:
                 self.handle(v, q.peer_alive(uav, self.now))
@@ -241,10 +242,18 @@ class Harness:
         p.set_phase(Phase.READY, self.now)
         return p
 
+    def snap(self, uav: int) -> Snapshot:
+        """UAV ``uav``'s protocol state, frozen (what tests read)."""
+        return self.protos[uav].snapshot()
+
+    def snaps(self) -> dict[int, Snapshot]:
+        """Every agent's protocol state, frozen, by id."""
+        return {u: p.snapshot() for u, p in self.protos.items()}
+
     def broadcast_states(self) -> None:
-        for p in self.protos.values():
-            vx, vy = p.velocity
-            self.handle(p.me, [Publish(p.state(self.now, vx=vx, vy=vy))])
+        for u, p in self.protos.items():
+            vx, vy = p.snapshot().velocity
+            self.handle(u, [Publish(p.state(self.now, vx=vx, vy=vy))])
 
     def step(self) -> None:
         self.now += self.dt
@@ -263,8 +272,8 @@ class Harness:
             for u, p in self.protos.items():
                 (x, y), (vx, vy) = self.legs[u].setpoint(self.now)
                 p.telemetry(x, y, self.now, vx, vy)
-        for p in list(self.protos.values()):
-            self.handle(p.me, p.tick(self.now))
+        for u, p in list(self.protos.items()):
+            self.handle(u, p.tick(self.now))
         self.steps += 1
         if self.steps % 10 == 0:
             self.broadcast_states()
@@ -297,10 +306,10 @@ class Harness:
 
     def settle(self) -> None:
         """Let the committed plan finish (agents report arrival via their state)."""
-        c = self.protos[self.coordinator].committed
-        if c.profile is not None:
-            while self.now < c.profile.t_end:
-                self.step()
-        for p in self.protos.values():
-            p.telemetry(*p.committed.dests[p.me], self.now)
+        end = self.protos[self.coordinator].snapshot().plan_end
+        while self.now < end:
+            self.step()
+        for u, p in self.protos.items():
+            dests = {i: (x, y) for i, x, y in p.snapshot().dests}
+            p.telemetry(*dests[u], self.now)
         self.broadcast_states()

@@ -50,7 +50,7 @@ def fold(h: Harness) -> tuple[Decision, Decision]:
     h.run_until(lambda: len(h.decisions) > 1, timeout_s=10)
     second = h.decisions[-1]
     assert second.outcome == "committed", second.reason
-    h.run_until(lambda: all(p.committed.r == second.r for p in h.protos.values()), 2)
+    h.run_until(lambda: all(p.committed_r == second.r for p in h.snaps().values()), 2)
     return first, second
 
 
@@ -58,9 +58,9 @@ def test_a_midway_plan_blends_without_stopping_and_keeps_every_edge() -> None:
     h = line()
     first, d = fold(h)
     assert d.blend_s > 0 and d.t_brake == 0.0 and d.blend_from, "blended, not braked"
-    assert h.protos[0].braked_transitions == 0
+    assert h.snap(0).braked_transitions == 0
     assert decode(encode(d)) == d
-    legs = {u: p.leg for u, p in h.protos.items()}
+    legs = {u: p.leg for u, p in h.snaps().items()}
     assert all(isinstance(leg.motion, Blend) for leg in legs.values())
     motion = blend_of(d, v_max=V_MAX, a_max=A_MAX)
     assert motion is not None
@@ -140,7 +140,7 @@ def test_a_hold_inside_the_window_halts_everyone_along_the_blended_path() -> Non
 def test_a_leg_in_a_blend_holds_into_a_halt_and_a_plan_brakes_it_on_its_line() -> None:
     h = line()
     _, d = fold(h)
-    leg = h.protos[1].leg
+    leg = h.snap(1).leg
     assert isinstance(leg.motion, Blend)
     t_mid = d.t_dep + d.blend_s / 2
     halted = leg.braked(t_mid)
@@ -249,15 +249,15 @@ def test_a_plan_departing_after_the_running_one_ends_lets_it_fly_out(blend: bool
     h = Harness(dataclasses.replace(cfg, timing=timing), seed=1, fly=True)
     h.submit(300.0, 40.0)
     h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
-    end = h.protos[0].leg.t_end
+    end = h.snap(0).leg.t_end
     while h.now < end - 2.0:
         h.step()
-    flying = {u: p.leg for u, p in h.protos.items()}
+    flying = {u: p.leg for u, p in h.snaps().items()}
     assert any(math.hypot(*leg.setpoint(h.now)[1]) > 1.0 for leg in flying.values())
     h.submit(260.0, -40.0)
     h.run_until(lambda: h.decisions[-1].r > 1 and h.decisions[-1].outcome == "committed", 10)
     d = h.decisions[-1]
-    h.run_until(lambda: all(p.committed.r == d.r for p in h.protos.values()), 2)
+    h.run_until(lambda: all(p.committed_r == d.r for p in h.snaps().values()), 2)
     assert h.now < end < d.t_dep and d.t_brake == 0.0 and d.blend_s == 0.0, "decided in flight"
     for u, p in h.protos.items():
         for k in range(int((d.t_dep - h.now) / 0.05)):
@@ -294,11 +294,11 @@ def test_a_blend_departing_later_flies_the_running_motion_until_then() -> None:
     _, second = fold(h)
     assert second.blend_s > 4.0, "a window longer than the lead"
     h.run_until(lambda: h.now > second.t_dep + second.blend_s - 3.5, timeout_s=30)
-    flying = {u: p.leg for u, p in h.protos.items()}
+    flying = {u: p.leg for u, p in h.snaps().items()}
     h.submit(540.0, 30.0)
     h.run_until(lambda: len(h.decisions) > 2, timeout_s=10)
     d = h.decisions[-1]
-    h.run_until(lambda: all(p.committed.r == d.r for p in h.protos.values()), 2)
+    h.run_until(lambda: all(p.committed_r == d.r for p in h.snaps().values()), 2)
     assert d.blend_s > 0 and d.t_dep > second.t_dep + second.blend_s > h.now, "settled ahead"
     for u, p in h.protos.items():
         for k in range(int((d.t_dep - h.now) / 0.05)):

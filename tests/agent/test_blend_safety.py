@@ -235,7 +235,7 @@ def test_the_demos_plans_raise_no_alarm_and_never_jump(tmp_path: Path, blend: bo
 
     h.run_until(done, timeout_s=400.0)
     blended = [d for d in h.decisions if isinstance(d, Decision) and d.blend_s > 0]
-    braked = h.protos[h.coordinator].braked_transitions
+    braked = h.snap(h.coordinator).braked_transitions
     covered = sum(1 for i in ids if h.protos[h.coordinator].final.get(i) == "covered")
     print(
         f"demo scenario on ideal airframes: {covered}/{len(ids)} covered in "

@@ -23,9 +23,9 @@ def test_states_are_pushed_while_moving_and_halting_and_not_at_rest() -> None:
     h.run_until(lambda: h.now > d.t_dep + 8.0, timeout_s=20)  # cruising
     assert all(Node._fresh_states(p, h.now) for p in h.protos.values()), "moving"
     h.handle(2, h.protos[2].edge_alarm(3, 69.0, h.now))  # the swarm holds: everyone halts
-    h.run_until(lambda: all(p.st.motion is Motion.HOLD for p in h.protos.values()), 2)
-    assert all(p.leg.t_end > h.now + 1.0 for p in h.protos.values()), "still halting"
+    h.run_until(lambda: all(p.motion is Motion.HOLD for p in h.snaps().values()), 2)
+    assert all(p.leg.t_end > h.now + 1.0 for p in h.snaps().values()), "still halting"
     assert all(Node._fresh_states(p, h.now) for p in h.protos.values()), "halting"
-    end = max(p.leg.t_end for p in h.protos.values())
+    end = max(p.leg.t_end for p in h.snaps().values())
     h.run_until(lambda: h.now > end, timeout_s=30)
     assert not any(Node._fresh_states(p, h.now) for p in h.protos.values()), "halted"

@@ -59,7 +59,7 @@ def test_clock_off_a_committed_decision_is_refused_and_the_swarm_holds() -> None
     assert all(e.uav == 2 for e in refused) and "clock is off" in refused[0].text
     assert OFF in refused[0].text
     assert any(isinstance(m, Alarm) and m.kind == "bad_plan" and m.uav == 2 for m in h.published)
-    h.run_until(lambda: all(p.phase is Phase.HOLD for p in h.protos.values()), 5)
+    h.run_until(lambda: all(p.phase is Phase.HOLD for p in h.snaps().values()), 5)
     assert len(h.flown[2]) == flown, "UAV 2 flies nothing on a wrong clock"
     assert "covered" not in statuses(h, reply.target_id)
     # the clock is back: the swarm plans and covers again

@@ -102,7 +102,7 @@ def test_a_member_behind_the_latest_decision_delays_the_next_round() -> None:
     h.submit(100.0, 40.0)
     h.run_until(lambda: bool(h.decisions), timeout_s=10)
     first = h.decisions[-1]
-    assert h.protos[3].committed.r < first.r
+    assert h.snap(3).committed_r < first.r
     h.settle()
     h.submit(-100.0, 40.0)
     for _ in range(300):
@@ -133,7 +133,7 @@ def test_a_tp3_result_must_list_every_uav_once() -> None:
     h = line()
     h.drop_if = lambda dst, msg: isinstance(msg, Tp3Done) and dst == 0
     h.submit(400.0, 0.0)
-    h.run_until(lambda: h.protos[3].part is not None and h.protos[3].part.runner.done is not None)
+    h.run_until(lambda: h.snap(3).part_r is not None and h.protos[3].part.runner.done is not None)
     done = h.protos[3].part.runner.done
     assert done is not None and done.ok and len(done.dests) == 4
     partial = msgspec.structs.replace(done, dests=done.dests[1:])

@@ -161,7 +161,7 @@ def test_a_forged_decision_through_a_circle_is_refused_by_every_agent() -> None:
     h.run_until(lambda: len(events(h, "decision_refused")) >= len(h.protos) - 1, timeout_s=2)
     for _ in range(300):
         h.step()  # nobody flies it (the check callback sees every step)
-    assert all(p.committed.r < m.r for p in h.protos.values())
+    assert all(p.committed_r < m.r for p in h.snaps().values())
 
 
 def test_the_same_decision_without_the_circle_passes() -> None:
@@ -257,10 +257,10 @@ def test_a_forged_last_leg_that_ends_the_route_elsewhere_is_refused() -> None:
     h.run_until(lambda: bool(h.decisions), timeout_s=10)
     first = h.decisions[0]
     assert first.outcome == "deferred" and "leg 1 of" in first.reason
-    h.run_until(lambda: all(p.committed.r == first.r for p in h.protos.values()), timeout_s=2)
+    h.run_until(lambda: all(p.committed_r == first.r for p in h.snaps().values()), timeout_s=2)
     while h.now < first.t_dep + first.t_move + 4.0:  # leg 1 flown, the rest not yet decided
         h.step()
-    assert all(p.committed.r == first.r for p in h.protos.values()), "leg 2 not decided yet"
+    assert all(p.committed_r == first.r for p in h.snaps().values()), "leg 2 not decided yet"
     here = xy(first.dests)
     # a "last leg" for the target that leaves everyone where leg 1 ended: clear, keeps Ẽ
     forged = msgspec.structs.replace(

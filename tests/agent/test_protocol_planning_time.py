@@ -73,7 +73,7 @@ def test_a_blend_planned_for_two_seconds_departs_ahead_and_every_uav_flies_it() 
     asked = [c for c in h.computed if c[0] == coord.me]
     assert len(asked) == 3, "the first plan came back late and was planned again (once)"
     assert math.isclose(coord.plan_s, 2.0, abs_tol=0.05)
-    h.run_until(lambda: all(p.committed.r == d.r for p in h.protos.values()), timeout_s=2)
+    h.run_until(lambda: all(p.committed_r == d.r for p in h.snaps().values()), timeout_s=2)
     for _ in range(300):
         h.step()
     assert not bad_plans(h), bad_plans(h)
@@ -114,7 +114,7 @@ def test_planning_late_every_time_brakes_into_the_plan_instead() -> None:
     assert d.outcome == "committed" and d.blend_s == 0 and d.t_brake > h.now, d
     assert d.t_brake >= h.now + h.cfg.timing.departure_lead_s - 1e-9
     assert coord.braked_transitions == 1
-    h.run_until(lambda: all(p.committed.r == d.r for p in h.protos.values()), timeout_s=2)
+    h.run_until(lambda: all(p.committed_r == d.r for p in h.snaps().values()), timeout_s=2)
     for _ in range(200):
         h.step()
     assert not bad_plans(h) and not any(h.holds.values())
@@ -199,7 +199,7 @@ def test_a_shorter_lead_after_a_slow_plan_never_departs_before_the_running_blend
     b, _ = next_decision(h)
     assert b.outcome == "committed", b.reason
     assert b.t_dep >= a.t_dep, "the next motion departs no earlier than the one it blends from"
-    h.run_until(lambda: all(p.committed.r == b.r for p in h.protos.values()), timeout_s=2)
+    h.run_until(lambda: all(p.committed_r == b.r for p in h.snaps().values()), timeout_s=2)
     for _ in range(200):
         h.step()
     assert not bad_plans(h) and not any(h.holds.values())

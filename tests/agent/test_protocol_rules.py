@@ -50,13 +50,13 @@ def test_a_neighbour_silent_while_flying_holds_by_itself() -> None:
     h = line()
     h.submit(300.0, 0.0)
     h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), 10)
-    h.run_until(lambda: h.protos[2].phase is Phase.MOVING, 10)
+    h.run_until(lambda: h.snap(2).phase is Phase.MOVING, 10)
     h.silent.add(3)
     t0 = h.now
-    h.run_until(lambda: h.protos[2].phase is Phase.HOLD, 3)
+    h.run_until(lambda: h.snap(2).phase is Phase.HOLD, 3)
     assert h.now - t0 <= h.cfg.timing.neighbor_timeout_s + 0.1
     assert h.protos[2].snapshot().hold_cause == "fault"
-    h.run_until(lambda: all(h.protos[u].phase is Phase.HOLD for u in (0, 1, 2)), 2)
+    h.run_until(lambda: all(h.snap(u).phase is Phase.HOLD for u in (0, 1, 2)), 2)
 
 
 def test_a_round_commits_everywhere_and_everyone_flies_its_leg() -> None:
@@ -77,7 +77,7 @@ def test_an_edge_alarm_holds_the_swarm_and_resume_rebases() -> None:
     actions = h.protos[2].edge_alarm(3, 69.5, h.now)
     h.handle(2, actions)
     h.run_until(lambda: all(h.holds[u] for u in h.protos), timeout_s=2)
-    assert all(p.phase == Phase.HOLD for p in h.protos.values())
+    assert all(p.phase == Phase.HOLD for p in h.snaps().values())
     h.submit(400.0, 0.0)
     for _ in range(100):
         h.step()
@@ -155,7 +155,7 @@ def test_a_uav_that_missed_the_commit_catches_up_from_the_repeats() -> None:
     h.submit(200.0, 30.0)
     h.run_until(lambda: bool(h.decisions), timeout_s=10)
     assert missed and h.decisions[-1].outcome == "committed"
-    h.run_until(lambda: h.protos[3].committed.r == h.decisions[-1].r, 2)
+    h.run_until(lambda: h.snap(3).committed_r == h.decisions[-1].r, 2)
     d = h.decisions[-1]
     leg = h.flown[3][-1].leg
     assert leg.start == next((x, y) for i, x, y in d.starts if i == 3)
@@ -186,8 +186,8 @@ def test_a_midway_plan_first_brakes_the_running_one_to_rest() -> None:
     fold = h.decisions[-1]  # (a fixed seed, a fake clock: the same outcome every run)
     assert (fold.outcome, fold.target_id) == ("committed", second.target_id), fold
     assert fold.t_brake > 0 and fold.t_dep > fold.t_brake
-    h.run_until(lambda: all(p.committed.r == fold.r for p in h.protos.values()), 2)
-    legs = {u: p.leg for u, p in h.protos.items()}
+    h.run_until(lambda: all(p.committed_r == fold.r for p in h.snaps().values()), 2)
+    legs = {u: p.leg for u, p in h.snaps().items()}
     assert all(leg.before is not None for leg in legs.values())
     t = fold.t_brake - 1.0
     while t < fold.t_dep + 5.0:
@@ -219,7 +219,7 @@ def test_the_next_lowest_id_takes_over_as_coordinator() -> None:
     h.silent.add(0)
     for u in (1, 2, 3):
         h.handle(u, h.protos[u].peer_lost(0, h.now))
-    assert all(h.protos[u].coordinator == 1 for u in (1, 2, 3))
+    assert all(h.snap(u).coordinator == 1 for u in (1, 2, 3))
     reply, actions = h.protos[1].submit(TargetSubmit(x=100.0, y=0.0), h.now, "gcs/ops")
     assert reply.accepted  # kept, not lost: planned once the swarm is whole again
     h.handle(1, actions)
@@ -233,14 +233,14 @@ def test_the_next_lowest_id_takes_over_as_coordinator() -> None:
 def test_a_round_cut_short_by_the_coordinators_loss_keeps_its_target() -> None:
     h = line()
     reply = h.submit(300.0, 0.0)
-    h.run_until(lambda: h.protos[1].part is not None, timeout_s=5)  # the round has started
+    h.run_until(lambda: h.snap(1).part_r is not None, timeout_s=5)  # the round has started
     h.silent.add(0)  # and the coordinator dies
     for _ in range(5):
         h.step()
     assert not h.decisions
     for u in (1, 2, 3):
         h.handle(u, h.protos[u].peer_lost(0, h.now))
-    assert reply.target_id in h.protos[1].pending
+    assert reply.target_id in h.snap(1).pending
     h.run_until(lambda: any(d.target_id == reply.target_id for d in h.decisions), 20)
     assert h.decisions[-1].outcome == "committed"
 
@@ -262,7 +262,7 @@ def test_a_silence_alarm_from_before_the_decision_we_fly_is_stale() -> None:
 def test_an_agent_held_by_an_alarm_while_moving_passes_it_on() -> None:
     h = line()
     h.submit(300.0, 0.0)
-    h.run_until(lambda: all(q.phase is Phase.MOVING for q in h.protos.values()), 20)
+    h.run_until(lambda: all(q.phase is Phase.MOVING for q in h.snaps().values()), 20)
     out = h.protos[3].receive(Alarm(t=h.now, uav=2, kind="edge", peer=3, length=69.5), h.now)
     relayed = [a.msg for a in out if isinstance(a, Publish) and isinstance(a.msg, Alarm)]
     assert [(m.uav, m.kind, m.peer) for m in relayed] == [(3, "edge", 2)]

@@ -105,7 +105,7 @@ def test_a_swarm_healed_link_by_link_decides_one_recovery(first: int) -> None:
     for a, b in ((0, 1), (0, 2), (1, 2)):
         h.link(a, b, up=False)  # the router dies: every client loses every token at once
     h.wait(2.0)
-    assert all(p.gone for p in h.protos.values())
+    assert all(p.gone for p in h.snaps().values())
     assert not h.recoveries(1), "alone, nobody decides anything"
     other = 1 - first
     # Back at the restarted router: 0 and 1 hear UAV 2 at once, UAV 2 hears `first` a
@@ -136,17 +136,17 @@ def test_a_swarm_healed_link_by_link_decides_one_recovery(first: int) -> None:
 def test_a_uav_that_backs_a_coordinator_says_so_in_its_state() -> None:
     """``State.backs`` names the coordinator backed for the recovery from this version."""
     h = three()
-    assert all(p.backs == -1 for p in h.protos.values()), "nothing gone: nobody backed"
+    assert all(p.backs == -1 for p in h.snaps().values()), "nothing gone: nobody backed"
     h.link(1, 2, up=False)
     h.link(0, 1, up=False)
-    h.run_until(lambda: h.protos[2].backs == 0 and h.protos[0].backs == 0, 1.0)
-    assert h.protos[0].version == 0, "backed before the decision"
-    assert h.protos[1].backs == -1, "alone, UAV 1 has no majority to back anyone in"
+    h.run_until(lambda: h.snap(2).backs == 0 and h.snap(0).backs == 0, 1.0)
+    assert h.snap(0).version == 0, "backed before the decision"
+    assert h.snap(1).backs == -1, "alone, UAV 1 has no majority to back anyone in"
     st = h.protos[2].state(h.now)
     assert isinstance(st, State) and st.backs == 0
-    h.run_until(lambda: h.protos[2].version == 1, 10)
+    h.run_until(lambda: h.snap(2).version == 1, 10)
     h.wait(0.5)
-    assert h.protos[0].backs == -1 and h.protos[2].backs == -1, "a decision applied ends it"
+    assert h.snap(0).backs == -1 and h.snap(2).backs == -1, "a decision applied ends it"
     assert h.protos[2].state(h.now).backs == -1
 
 
@@ -188,7 +188,7 @@ def test_a_backing_is_kept_while_its_coordinator_may_have_used_it_then_released(
         h.link(a, b, up=False)
     h.wait(2.0)
     h.hear(2, 0)  # one way only: 2 hears 0, 0 does not hear 2 and has no majority
-    h.run_until(lambda: h.protos[2].backs == 0, 1.0)
+    h.run_until(lambda: h.snap(2).backs == 0, 1.0)
     h.wait(0.5)
     assert not h.recoveries(1)
     h.hear(2, 0, up=False)
@@ -227,4 +227,4 @@ def test_a_uav_that_resumed_under_the_old_version_still_takes_the_majoritys_remo
     h.hear(1, 0)
     h.run_until(lambda: 0 in h.departed, 10)
     assert h.protos[0].snapshot().membership.value == "left"
-    assert {h.protos[u].version for u in (1, 2)} == {1}
+    assert {h.snap(u).version for u in (1, 2)} == {1}

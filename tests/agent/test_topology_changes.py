@@ -45,12 +45,12 @@ def flying(k: int, seed: int, **kw: object) -> Harness:
 
 
 def live(h: Harness) -> list[int]:
-    return [u for u in sorted(h.protos) if u not in h.silent and h.protos[u].member]
+    return [u for u in sorted(h.protos) if u not in h.silent and h.snap(u).member]
 
 
 def recovered(h: Harness, version: int) -> bool:
     """Every live member is on ``version`` and past its switch."""
-    return all(h.protos[u].version == version and h.now >= h.protos[u].t_switch for u in live(h))
+    return all(h.snap(u).version == version and h.now >= h.snap(u).t_switch for u in live(h))
 
 
 def assert_consistent(h: Harness, gone: set[int]) -> Topology:
@@ -95,7 +95,7 @@ def test_a_uav_lost_mid_flight_is_recovered_and_its_target_replanned(seed: int) 
     inner = [u for u in topo0.ids if topo0.degree(u) >= 2 and u != h.coordinator]
     victim = inner[0]
     h.kill(victim)
-    assert all(h.protos[u].held for u in live(h)), "everyone brakes"
+    assert all(h.snap(u).held for u in live(h)), "everyone brakes"
     h.run_until(lambda: recovered(h, 1), 60)
     change = next(d for d in h.decisions if d.outcome == "topology")
     assert change.change == f"UAV {victim} left" and victim not in change.members
@@ -126,7 +126,7 @@ def test_a_commanded_leave_tells_the_neighbours_then_flies_home() -> None:
     assert (note.uav, note.reason) == (leaver, "commanded")
     addresses = {u.id: u.address for u in h.cfg.uavs}
     assert note.neighbours == [(v, addresses[v]) for v in topo0.neighbors(leaver)]
-    assert h.departed[leaver].fly_home and h.protos[leaver].phase == Phase.LEFT
+    assert h.departed[leaver].fly_home and h.snap(leaver).phase == Phase.LEFT
     h.silent.add(leaver)  # it flies home; its edges are no longer anyone's
     h.run_until(lambda: recovered(h, 1), 60)
     assert_consistent(h, {leaver})
@@ -270,7 +270,7 @@ def test_bad_reconfigurations_are_refused_and_nothing_changes(
         h.step()
     refusals = [m for m in h.published if isinstance(m, Event) and m.code == "reconfigure_refused"]
     assert len(refusals) == 1 and why in refusals[0].text, refusals
-    assert all(p.version == 0 for p in h.protos.values())
+    assert all(p.version == 0 for p in h.snaps().values())
     assert not [d for d in h.decisions if isinstance(d, Decision)]
 
 
@@ -279,11 +279,11 @@ def test_the_coordinator_leaves_by_command_and_hands_over() -> None:
     for u in h.protos:
         h.handle(u, h.protos[u].receive(Command(cmd="leave", uav=0), h.now))
     h.run_until(lambda: 0 in h.departed, 30)
-    assert not h.protos[0].is_coordinator
+    assert not h.snap(0).is_coordinator
     h.silent.add(0)
     h.run_until(lambda: recovered(h, 1), 60)
     assert_consistent(h, {0})
-    assert h.coordinator == 1 and h.protos[1].is_coordinator
+    assert h.coordinator == 1 and h.snap(1).is_coordinator
     tid = h.submit(100.0, 100.0).target_id
     h.run_until(lambda: tid in covered(h), 60)
 
@@ -320,7 +320,7 @@ def test_a_joiner_that_dies_before_it_is_admitted_is_forgotten() -> None:
     assert 7 not in coordinator.join_requests
     for _ in range(300):
         h.step()
-    assert all(p.version == 0 for p in h.protos.values())
+    assert all(p.version == 0 for p in h.snaps().values())
 
 
 def first_recovery(seed: int) -> tuple[Harness, int, Decision] | None:
@@ -345,7 +345,7 @@ def test_a_second_loss_during_a_recovery_move_completes_it_first() -> None:
     h.run_until(lambda: h.now > d.t_dep + 0.3 * d.t_move)
     second = next(u for u in live(h) if u != h.coordinator and u not in topo0.neighbors(first))
     h.kill(second)
-    assert all(h.protos[u].interrupted for u in live(h))
+    assert all(h.snap(u).interrupted for u in live(h))
     h.run_until(lambda: recovered(h, 3), 90)
     changes = [d.change for d in h.decisions if d.outcome == "topology"]
     assert changes == [f"UAV {first} left", f"UAV {first} left (completed)", f"UAV {second} left"]

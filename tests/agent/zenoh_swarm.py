@@ -74,11 +74,10 @@ class _Agent(threading.Thread):
             next_tick = max(next_tick + period, now)
             for st in self.bus.take_states():
                 self._execute(self._handle(("msg", st), now))
-            leg = self.proto.leg
-            if leg is not None:
-                self.proto.telemetry(*leg.setpoint(now)[0], now)
+            leg = self.proto.snapshot().leg
+            self.proto.telemetry(*leg.setpoint(now)[0], now)
             self._execute(self.proto.tick(now))
-            self.bus.serve_submissions(self.proto.is_coordinator)
+            self.bus.serve_submissions(self.proto.snapshot().is_coordinator)
             if self.follow:
                 self.bus.follow(self.proto.full_rate_peers(now))
             if now >= next_state:
@@ -120,8 +119,9 @@ class _Agent(threading.Thread):
                 except Exception as e:
                     result = e
                 self._execute(self.proto.computed(a.token, result, time.time()))
-        if self.proto.committed.r not in self.committed_at:
-            self.committed_at[self.proto.committed.r] = time.time()
+        r = self.proto.snapshot().committed_r
+        if r not in self.committed_at:
+            self.committed_at[r] = time.time()
 
 
 class ZenohSwarm:
@@ -253,7 +253,7 @@ def main() -> None:
 def _write_traffic(path: Path, agent: _Agent) -> None:
     """The traffic counts, clock, peers heard and refusals of an agent, for the benchmark."""
     tmp = path.with_suffix(".tmp")
-    heard = len(agent.proto.states)
+    heard = len(agent.proto.snapshot().states)
     data = {
         "t": time.time(),
         "heard": heard,

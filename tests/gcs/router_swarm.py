@@ -56,11 +56,12 @@ def stop_agents(agents: Iterable[_Agent]) -> None:
 
 def one_swarm(agents: Mapping[int, _Agent]) -> bool:
     """The members agree on the topology, hear each other, miss nobody; the rest have left."""
-    members = [a for a in agents.values() if a.proto.st.membership is Membership.MEMBER]
-    views = {(a.proto.version, a.proto.topo.ids) for a in members}
+    snaps = {u: a.proto.snapshot() for u, a in agents.items()}
+    members = [s for s in snaps.values() if s.membership is Membership.MEMBER]
+    views = {(s.version, s.members) for s in members}
     if len(views) != 1:
         return False
     ids = next(iter(views))[1]
-    if {a.me for a in members} != set(ids) or any(a.proto.gone for a in members):
+    if {s.me for s in members} != set(ids) or any(s.gone for s in members):
         return False
-    return all(a.proto.st.membership is Membership.LEFT for u, a in agents.items() if u not in ids)
+    return all(s.membership is Membership.LEFT for u, s in snaps.items() if u not in ids)

@@ -25,7 +25,7 @@ import pytest
 
 from agent.config import SwarmConfig, load
 from agent.messages import Alarm
-from agent.protocol import Phase
+from agent.protocol import Phase, Snapshot
 from experiments.scenario import generate
 from experiments.swarmfiles import write_swarm_files
 from gcs.local import free_port_base
@@ -75,12 +75,21 @@ def _agents(cfg: SwarmConfig, ids: list[int]) -> Iterator[dict[int, _Agent]]:
         stop_agents(agents.values())
 
 
+def _snaps(agents: dict[int, _Agent]) -> dict[int, Snapshot]:
+    """Every agent's protocol state, frozen, by id."""
+    return {u: a.proto.snapshot() for u, a in agents.items()}
+
+
+def _epoch(a: _Agent) -> tuple[int, int]:
+    """An agent's committed round and topology version."""
+    s = a.proto.snapshot()
+    return s.committed_r, s.version
+
+
 def _assembled(agents: dict[int, _Agent], k: int) -> bool:
     """Every agent hears every other's token and holds a state of each."""
-    return all(
-        len(a.proto.alive - {a.me}) == k - 1 and len(a.proto.states) == k - 1
-        for a in agents.values()
-    )
+    snaps = [(a.me, a.proto.snapshot()) for a in agents.values()]
+    return all(len(set(s.alive) - {u}) == k - 1 and len(s.states) == k - 1 for u, s in snaps)
 
 
 def test_an_agent_killed_behind_the_router_is_lost_to_its_neighbours(tmp_path: Path) -> None:
@@ -112,7 +121,7 @@ def test_an_agent_killed_behind_the_router_is_lost_to_its_neighbours(tmp_path: P
                 killed = time.time()
                 kill(proc)
                 wait_until(
-                    lambda: all(victim not in agents[n].proto.alive for n in neighbours),
+                    lambda: all(victim not in agents[n].proto.snapshot().alive for n in neighbours),
                     10,
                     what="the victim's token gone",
                 )
@@ -128,7 +137,7 @@ def test_an_agent_killed_behind_the_router_is_lost_to_its_neighbours(tmp_path: P
                 wait_until(alarmed, 10, what="neighbour_lost alarms from the victim's neighbours")
                 assert lost_after < 2 * cfg.zenoh.lease_ms / 1000 + 1.0
                 wait_until(
-                    lambda: all(victim not in a.proto.topo for a in agents.values()),
+                    lambda: all(victim not in a.proto.snapshot().members for a in agents.values()),
                     30,
                     what="the survivors re-linked around the victim (Alg. 5)",
                 )
@@ -144,24 +153,25 @@ def test_the_routers_death_loses_every_neighbour_and_the_swarm_holds(tmp_path: P
         wait_until(lambda: _assembled(agents, K), 60, what="the swarm assembled through the router")
         coord = agents[min(ids)]
         wait_until(lambda: coord.proto.ready(time.time()), 30, what="the coordinator ready")
-        before = {u: (a.proto.committed.r, a.proto.version) for u, a in agents.items()}
+        before = {u: _epoch(a) for u, a in agents.items()}
         kill(router)
         wait_until(
-            lambda: all(a.proto.alive <= {a.me} for a in agents.values()),
+            lambda: all(set(a.proto.snapshot().alive) <= {a.me} for a in agents.values()),
             10,
             what="every peer lost at every agent",
         )
         wait_until(
-            lambda: all(a.proto.phase is Phase.HOLD for a in agents.values()),
+            lambda: all(a.proto.snapshot().phase is Phase.HOLD for a in agents.values()),
             5,
             what="every agent holding",
         )
         time.sleep(3.0)  # long enough for a coordinator to decide a recovery, were it to
         for u, a in agents.items():
-            assert a.proto.phase is Phase.HOLD, f"UAV {u} in {a.proto.phase}"
-            assert not a.proto.quorum(), f"UAV {u} thinks it speaks for the swarm"
-            assert (a.proto.committed.r, a.proto.version) == before[u], f"UAV {u} decided alone"
-            assert set(a.proto.gone) == set(ids) - {u}
+            s = a.proto.snapshot()
+            assert s.phase is Phase.HOLD, f"UAV {u} in {s.phase}"
+            assert not s.quorum, f"UAV {u} thinks it speaks for the swarm"
+            assert (s.committed_r, s.version) == before[u], f"UAV {u} decided alone"
+            assert set(s.gone) == set(ids) - {u}
 
 
 @pytest.mark.timeout(150)
@@ -190,7 +200,7 @@ def _restart_under_the_swarm(run: Path, trial: int) -> None:
         wait_until(lambda: coord.proto.ready(time.time()), 30, what="the coordinator ready")
         kill(router)
         wait_until(
-            lambda: all(a.proto.alive <= {a.me} for a in agents.values()),
+            lambda: all(set(a.proto.snapshot().alive) <= {a.me} for a in agents.values()),
             10,
             what="every peer lost at every agent",
         )
@@ -198,5 +208,5 @@ def _restart_under_the_swarm(run: Path, trial: int) -> None:
         with _router(swarm, port, run / "router2.log"):
             wait_until(lambda: one_swarm(agents), 40, what=f"trial {trial}: one swarm")
             time.sleep(2.0)  # a conflicting decision, had one been made, shows by now
-            ends = {u: (a.proto.version, a.proto.topo.ids) for u, a in agents.items()}
+            ends = {u: (s.version, s.members) for u, s in _snaps(agents).items()}
             assert one_swarm(agents), f"trial {trial}: {ends}"
