@@ -175,8 +175,8 @@ class Snapshot:
     - This UAV's part in a round: ``part_r``, ``part_dest`` (its TP3 destination so
       far) and ``part_done`` (its ``Tp3Done``, once sent), None without one.
     - The committed plan: ``starts``; ``t_dep``; ``t_move``; ``plan_end`` (its common profile's
-      end); ``profile``; ``plan_motion`` (the blend, or the straight course) and
-      ``blend_end`` (when the blend's window closes, -inf without one).
+      end); ``profile``; ``blend`` (the blended motion flown into its course, None: the
+      straight legs) and ``blend_end`` (when the blend's window closes, -inf without one).
     """
 
     me: int
@@ -233,5 +233,5 @@ class Snapshot:
     t_move: float
     plan_end: float
     profile: Profile | Braked
-    plan_motion: Flown
+    blend: Blend | None
     blend_end: float

@@ -344,6 +344,6 @@ class SwarmView:
             t_move=c.t_move,
             plan_end=c.profile.t_end,
             profile=c.profile,
-            plan_motion=c.motion,
+            blend=c.blend,
             blend_end=c.blend_end,
         )

@@ -179,8 +179,10 @@ OPS = st.lists(
 def watch(h: Harness) -> None:
     """Ground truth: no watched edge over r_c, no member outside the area."""
     for u, p in h.protos.items():
+        if u in h.silent or u in h.landed:
+            continue
         s = p.snapshot()
-        if u in h.silent or not s.member or s.released or u in h.landed:
+        if not s.member or s.released:
             continue
         here = h.position(u)
         assert h.cfg.in_area(here), f"UAV {u} at {here} outside the area"

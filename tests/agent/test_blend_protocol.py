@@ -21,6 +21,7 @@ from agent.errors import RemoteProtocolError
 from agent.messages import Bounds, Decision, Stage, TargetStatus, decode, encode
 from agent.protocol import Leg, SwarmProtocol
 from agent.protocol.decisions import blend_of, problem
+from agent.protocol.records import Committed, xy
 from planner import Topology
 from planner.blend import A_HEADROOM, HALT_CAP, Blend, Course, Halt, brake
 
@@ -100,7 +101,7 @@ def _braked_arrival(h: Harness, d: Decision) -> float:
     old = running.old
     assert not isinstance(old, Blend)
     stop = brake(old, d.t_dep)
-    dests = dict(h.protos[0].committed.dests)
+    dests = xy(h.snap(0).dests)
     return course(stop.final, dests, t_dep=stop.t_end, v_max=V_MAX, a_max=A_MAX).t_end
 
 
@@ -161,7 +162,9 @@ def test_a_leg_in_a_blend_holds_into_a_halt_and_a_plan_brakes_it_on_its_line() -
     straight = leg.planned_brake(after)
     (p1, v1), (p2, v2) = straight.setpoint(after), leg.setpoint(after)
     assert straight.motion is None and [*p1, *v1] == pytest.approx([*p2, *v2], abs=1e-9)
-    stop = h.protos[1].committed.braked(after)
+    s = h.snap(1)  # the coordinator's brake of the committed plan, from its snapshot
+    plan = Committed(s.committed_r, xy(s.dests), xy(s.starts), s.t_dep, s.t_move, s.profile)
+    stop = plan.braked(after)
     assert straight.setpoint(stop.profile.t_end)[0] == pytest.approx(
         stop.position(1, stop.profile.t_end), abs=1e-9
     ), "the planned brake stops where the coordinator's does"
@@ -224,13 +227,15 @@ def test_braking_stays_where_no_blend_fits_and_is_counted() -> None:
     while h.now < first.t_dep + 8.0:
         h.step()
     coord = h.protos[0]
-    c = coord.committed
-    assert isinstance(c.motion, Course)
-    back = {u: (p[0] - 500.0, p[1]) for u, p in c.dests.items()}  # a reversal
+    c = h.snap(0)
+    assert c.blend is None, "the straight course"
+    dests = xy(c.dests)
+    back = {u: (p[0] - 500.0, p[1]) for u, p in dests.items()}  # a reversal
     starts, t_dep, _, t_brake, blend, why = coord._switch(back, h.now, h.now)
     assert blend is None and why and t_brake == h.now and t_dep > t_brake
-    assert starts == brake(c.motion, h.now).final, "the new plan departs where the swarm stops"
-    ahead = {u: (p[0] + 20.0, p[1] + 20.0) for u, p in c.dests.items()}
+    running = Course(xy(c.starts), dests, c.profile)
+    assert starts == brake(running, h.now).final, "the new plan departs where the swarm stops"
+    ahead = {u: (p[0] + 20.0, p[1] + 20.0) for u, p in dests.items()}
     *_, blend, why = coord._switch(ahead, h.now, h.now)
     assert isinstance(blend, Blend) and not why
 

@@ -189,11 +189,12 @@ class Watch:
                 q, v = hh.legs[n].setpoint(t_rep)
                 reports[n] = (q, t_rep, v)
                 self.longest = max(self.longest, math.dist(own, hh.legs[n].setpoint(now)[0]))
-            lead, left = p.leg.lead(now) or (None, None)
+            leg = p.snapshot().leg
+            lead, left = leg.lead(now) or (None, None)
             m = self.monitors[u]
             got = m.check(
                 own, reports, now, nbrs, own_velocity=own_v, profile_speed_m_s=lead,
-                profile_left_m=left, own_plan=p.leg, plans=watched_plans(p, nbrs, now),
+                profile_left_m=left, own_plan=leg, plans=watched_plans(p, nbrs, now),
             )  # fmt: skip
             self.alarms.extend((now, u, n, length, m.why.get(n, "")) for n, length in got)
 
@@ -230,13 +231,14 @@ def test_the_demos_plans_raise_no_alarm_and_never_jump(tmp_path: Path, blend: bo
         ids.append(spec.id)
 
     def done() -> bool:
-        final = h.protos[h.coordinator].final
+        final = dict(h.snap(h.coordinator).final)
         return all(i in final for i in ids)
 
     h.run_until(done, timeout_s=400.0)
     blended = [d for d in h.decisions if isinstance(d, Decision) and d.blend_s > 0]
     braked = h.snap(h.coordinator).braked_transitions
-    covered = sum(1 for i in ids if h.protos[h.coordinator].final.get(i) == "covered")
+    final = dict(h.snap(h.coordinator).final)
+    covered = sum(1 for i in ids if final.get(i) == "covered")
     print(
         f"demo scenario on ideal airframes: {covered}/{len(ids)} covered in "
         f"{h.now - t_start:.1f} s, {len(blended)} blended and {braked} braked transitions, "
@@ -263,15 +265,16 @@ def test_a_uav_killed_in_a_blend_halts_everyone_without_an_alarm(tmp_path: Path)
     for spec in sorted(sc.targets, key=lambda t: (t.t, t.id)):
         while h.now < t_start + spec.t:
             if not h.silent and h.now >= t_start + 8.0:
-                c = h.protos[0].committed
+                c = h.snap(0)
                 in_blend = c.blend is not None and c.blend.t0 <= h.now < c.blend_end
                 h.kill(2)
             h.step()
         assert h.submit(spec.x, spec.y, spec.id).accepted
         ids.append(spec.id)
-    h.run_until(lambda: all(i in h.protos[h.coordinator].final for i in ids), timeout_s=300.0)
+    h.run_until(lambda: set(ids) <= dict(h.snap(h.coordinator).final).keys(), timeout_s=300.0)
     assert in_blend, "the kill lands inside a blend's window"
     assert w.alarms == [], f"alarms: {w.alarms[:3]}"
     assert w.longest <= cfg.r_c - cfg.margin_m + 1e-6
     assert w.fastest[0] <= cfg.v_max * 1.001, f"a setpoint jumped: {w.fastest}"
-    assert all(h.protos[h.coordinator].final[i] == "covered" for i in ids)
+    final = dict(h.snap(h.coordinator).final)
+    assert all(final[i] == "covered" for i in ids)

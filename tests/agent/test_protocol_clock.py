@@ -27,12 +27,12 @@ def test_clock_off_no_launch_from_standby_or_autostart_and_the_event_says_why() 
     p.clock(0.6, False, OFF)
     out = p.receive(Command(cmd="takeoff"), 1.0)
     assert not any(isinstance(a, Launch) for a in out)
-    assert p.st.motion is Motion.STANDBY and not p.launched
+    assert p.snapshot().motion is Motion.STANDBY and not p.snapshot().launched
     told = said(out, "clock_off")
     assert told and OFF in told[0].text and "takeoff refused" in told[0].text
-    assert p.clock(2.0, True, "clock within 0.010 s") and p.clock_off is None
+    assert p.clock(2.0, True, "clock within 0.010 s") and p.snapshot().clock_off is None
     out = p.receive(Command(cmd="takeoff"), 2.5)
-    assert any(isinstance(a, Launch) for a in out) and p.st.motion is Motion.STARTING
+    assert any(isinstance(a, Launch) for a in out) and p.snapshot().motion is Motion.STARTING
 
     auto = SwarmProtocol(
         swarm_config(topo, {0: (0.0, 0.0), 1: (40.0, 0.0)}, autostart=True), 1, now=0.0
@@ -91,7 +91,7 @@ def test_a_link_gap_before_launch_is_told_not_alarmed_and_delays_the_launch() ->
     standby.connected(0.5)
     standby.link_lost(0.6, 0.0)
     out = standby.receive(Command(cmd="takeoff"), 1.0)
-    assert not any(isinstance(a, Launch) for a in out) and not standby.launched
+    assert not any(isinstance(a, Launch) for a in out) and not standby.snapshot().launched
     assert "takeoff refused" in said(out, "command")[0].text
     standby.link_restored(1.5)
     assert any(isinstance(a, Launch) for a in standby.receive(Command(cmd="takeoff"), 2.0))
@@ -107,8 +107,8 @@ def test_the_link_threshold_is_the_protocols() -> None:
     assert p.autopilot_link(0.1, 9.0, False, heard=False) == []  # no link yet: start-up's
     assert p.autopilot_link(0.2, limit, True) == []  # at the limit: still a link
     lost = p.autopilot_link(0.3, limit + 0.01, True)
-    assert said(lost, "link_lost") and not p.link_ok
+    assert said(lost, "link_lost") and not p.snapshot().link_ok
     assert p.autopilot_link(0.35, limit + 0.06, True) == []  # told once
-    assert said(p.autopilot_link(0.4, 0.05, True), "link_restored") and p.link_ok
+    assert said(p.autopilot_link(0.4, 0.05, True), "link_restored") and p.snapshot().link_ok
     gone = said(p.autopilot_link(0.5, 0.05, False), "link_lost")  # heartbeats gone
     assert gone and "no heartbeat" in gone[0].text

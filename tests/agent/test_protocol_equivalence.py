@@ -67,7 +67,7 @@ def fly_scenario(seed: int, k: int, m: int, *, drop: float) -> list[str]:
         if rng.random() < 0.6 or i == m - 1:
             h.settle()
     # every agent agrees on the final state
-    finals = {u: p.committed.dests for u, p in h.protos.items()}
+    finals = {u: p.dests for u, p in h.snaps().items()}
     assert all(f == finals[h.coordinator] for f in finals.values())
     return outcomes
 

@@ -133,8 +133,8 @@ def test_a_tp3_result_must_list_every_uav_once() -> None:
     h = line()
     h.drop_if = lambda dst, msg: isinstance(msg, Tp3Done) and dst == 0
     h.submit(400.0, 0.0)
-    h.run_until(lambda: h.snap(3).part_r is not None and h.protos[3].part.runner.done is not None)
-    done = h.protos[3].part.runner.done
+    h.run_until(lambda: h.snap(3).part_done is not None)
+    done = h.snap(3).part_done
     assert done is not None and done.ok and len(done.dests) == 4
     partial = msgspec.structs.replace(done, dests=done.dests[1:])
     h.drop_if = lambda dst, msg: False
@@ -154,8 +154,9 @@ def test_a_decision_that_moves_a_uav_off_its_own_tp3_result_is_refused() -> None
     h.run_until(lambda: bool(h.decisions), timeout_s=10)
     d = h.decisions[-1]
     p = h.protos[2]
-    assert p.part is not None and p.part.start.r == d.r
-    x, y = p.part.runner.dest
+    s = p.snapshot()
+    assert s.part_r == d.r and s.part_dest is not None
+    x, y = s.part_dest
     # a nanometre: within every tolerance of the decision check, but not where TP3 put us
     forged = msgspec.structs.replace(
         d, dests=[(u, x + 1e-9, y) if u == 2 else (u, a, b) for u, a, b in d.dests]
@@ -163,7 +164,7 @@ def test_a_decision_that_moves_a_uav_off_its_own_tp3_result_is_refused() -> None
     out = p.receive(forged, h.now, sender=0)
     texts = [e.text for e in events(out) if e.code == "decision_refused"]
     assert texts and "its TP3" in texts[0]
-    assert p.committed.r < d.r
+    assert p.snapshot().committed_r < d.r
 
 
 def departure_lead(skew_s: float | None) -> float:

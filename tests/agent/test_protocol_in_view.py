@@ -80,11 +80,11 @@ def test_reported_targets_are_forgotten_once_final() -> None:
     for tid in range(20):
         accept(p, tid, 60.0 + 5 * tid, 20.0)
     assert len(fly_past(p, [60.0 + i for i in range(100)])) == 20
-    assert len(p.in_view_sent) == 20
+    assert len(p.snapshot().in_view_sent) == 20
     for tid in range(20):
         accept(p, tid, 60.0 + 5 * tid, 20.0, status="covered")
     assert fly_past(p, [100.0]) == []
-    assert p.in_view_sent == set()
+    assert p.snapshot().in_view_sent == ()
 
 
 def test_in_a_swarm_every_covered_target_was_in_view_first_once_per_uav() -> None:

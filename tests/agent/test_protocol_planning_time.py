@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from agent.messages import Alarm, Decision
+from agent.messages import Alarm, Command, Decision
 from agent.protocol import Compute, Log, SwarmProtocol
 from agent.protocol.coordinator import PLAN_TRIES
 from agent.protocol.motions import Move
@@ -70,15 +70,15 @@ def test_a_blend_planned_for_two_seconds_departs_ahead_and_every_uav_flies_it() 
     assert d.blend_s > 0 and d.t_brake == 0.0, "still blended, not braked"
     assert d.t_dep >= sent_at + lead - 1e-9, f"departs {d.t_dep - sent_at:.2f} s after it is sent"
     coord = h.protos[h.coordinator]
-    asked = [c for c in h.computed if c[0] == coord.me]
+    asked = [c for c in h.computed if c[0] == coord.snapshot().me]
     assert len(asked) == 3, "the first plan came back late and was planned again (once)"
-    assert math.isclose(coord.plan_s, 2.0, abs_tol=0.05)
+    assert math.isclose(coord.snapshot().plan_s, 2.0, abs_tol=0.05)
     h.run_until(lambda: all(p.committed_r == d.r for p in h.snaps().values()), timeout_s=2)
     for _ in range(300):
         h.step()
     assert not bad_plans(h), bad_plans(h)
     assert not any(h.holds.values()), h.holds
-    assert coord.braked_transitions == 0
+    assert coord.snapshot().braked_transitions == 0
 
 
 def test_the_same_blend_sent_from_the_asking_clock_is_refused_as_a_jump() -> None:
@@ -102,7 +102,7 @@ def test_planning_late_every_time_brakes_into_the_plan_instead() -> None:
         while not h.plans:
             h.step()
         (_, src, token, result, asked) = h.plans.pop()
-        assert src == coord.me and isinstance(result, Move)
+        assert src == coord.snapshot().me and isinstance(result, Move)
         while h.now < asked + wait_s:
             h.step()
         n = len(h.decisions)
@@ -113,7 +113,7 @@ def test_planning_late_every_time_brakes_into_the_plan_instead() -> None:
     d = h.decisions[-1]
     assert d.outcome == "committed" and d.blend_s == 0 and d.t_brake > h.now, d
     assert d.t_brake >= h.now + h.cfg.timing.departure_lead_s - 1e-9
-    assert coord.braked_transitions == 1
+    assert coord.snapshot().braked_transitions == 1
     h.run_until(lambda: all(p.committed_r == d.r for p in h.snaps().values()), timeout_s=2)
     for _ in range(200):
         h.step()
@@ -138,16 +138,17 @@ def only_logs(out: list[object]) -> bool:
 def test_unknown_stale_and_old_round_results_are_ignored_with_a_log() -> None:
     h = line()
     coord, token, result, _ = _pending(h)
-    r = coord.round.start.r if coord.round is not None else -1
+    r = coord.snapshot().round_r
+    assert r is not None, "the round is open"
     # unknown tokens, any payload: a log, nothing else, no exception
     for bad in (token + 1, -1, 0):
         for junk in (result, None, "junk", ValueError("x")):
             out = coord.computed(bad, junk, h.now)
             assert only_logs(out), out
-    assert coord.round is not None and coord.round.start.r == r, "the round goes on"
+    assert coord.snapshot().round_r == r, "the round goes on"
     # a hold closes the round: its result, when it comes, is for an old round
-    h.handle(coord.me, coord.hold(h.now, "test"))
-    assert coord.round is None
+    h.handle(coord.snapshot().me, coord.receive(Command(cmd="hold"), h.now))
+    assert coord.snapshot().round_r is None
     out = coord.computed(token, result, h.now + 1.0)
     assert only_logs(out), out
     assert len([d for d in h.decisions if d.r == r and d.outcome == "committed"]) == 0
@@ -156,11 +157,12 @@ def test_unknown_stale_and_old_round_results_are_ignored_with_a_log() -> None:
 def test_a_result_that_is_an_error_abandons_the_round_without_raising() -> None:
     h = line()
     coord, token, _, _ = _pending(h)
-    r = coord.round.start.r if coord.round is not None else -1
+    r = coord.snapshot().round_r
+    assert r is not None, "the round is open"
     out = coord.computed(token, RuntimeError("planner bug"), h.now)
     assert any(isinstance(a, Log) and "planner bug" in a.text for a in out)
-    h.handle(coord.me, out)
-    assert coord.round is None
+    h.handle(coord.snapshot().me, out)
+    assert coord.snapshot().round_r is None
     assert [d.outcome for d in h.decisions if d.r == r] == ["aborted"]
 
 
@@ -170,8 +172,7 @@ def test_a_repeated_tp3_result_asks_for_no_second_job() -> None:
     for _ in range(100):  # the root repeats its Tp3Done every retransmit_s until the decision
         h.step()
     assert not h.plans, "one job per round"
-    assert coord.round is not None and coord.round.planning is not None
-    assert coord.round.planning.token == token
+    assert coord.snapshot().round_planning == token
     assert not [a for a in coord.tick(h.now) if isinstance(a, Compute)]
 
 

@@ -42,6 +42,6 @@ def test_zenoh_rounds_equal_the_planner(seed: int, k: int) -> None:
             # ground station has the decision, it has the round start and the election too
             wait_until(lambda r=d.r: heard(sw, r), 10, what=f"the ground station heard {d.r}")
             outcomes.append(check_round(cfg, sw.published, d))
-        finals = [a.proto.committed.dests for a in sw.agents]
+        finals = [a.proto.snapshot().dests for a in sw.agents]
         assert all(f == finals[0] for f in finals)
     assert "committed" in outcomes
