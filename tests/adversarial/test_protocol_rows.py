@@ -300,7 +300,7 @@ class FrozenFixes(Harness):
 
     def broadcast_states(self) -> None:
         for u, p in self.protos.items():
-            vx, vy = p.snapshot().velocity
+            vx, vy = self.velocity.get(u, (0.0, 0.0))
             t = min(self.now, getattr(self, "frozen", {}).get(u, self.now))
             self.handle(u, [Publish(p.state(t, vx=vx, vy=vy))])
 

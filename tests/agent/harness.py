@@ -146,6 +146,10 @@ class Harness:
         self.published: list[Message] = []
         self.check = check
         self.silent: set[int] = set()
+        self.battery: dict[int, float] = {}
+        """Battery fractions the ideal airframes report (``fly``); unknown (-1) if unset."""
+        self.velocity: dict[int, Point] = {}
+        """The velocity each UAV's telemetry last reported (at rest until it flies)."""
         self.drop_if: Callable[[int, Message], bool] = lambda dst, msg: False
         for u, p in self.protos.items():
             for q in self.protos:
@@ -252,7 +256,7 @@ class Harness:
 
     def broadcast_states(self) -> None:
         for u, p in self.protos.items():
-            vx, vy = p.snapshot().velocity
+            vx, vy = self.velocity.get(u, (0.0, 0.0))  # as the node reports its own telemetry
             self.handle(u, [Publish(p.state(self.now, vx=vx, vy=vy))])
 
     def step(self) -> None:
@@ -271,7 +275,8 @@ class Harness:
         if self.fly:
             for u, p in self.protos.items():
                 (x, y), (vx, vy) = self.legs[u].setpoint(self.now)
-                p.telemetry(x, y, self.now, vx, vy)
+                p.telemetry(x, y, self.now, vx, vy, battery=self.battery.get(u, -1.0))
+                self.velocity[u] = (vx, vy)
         for u, p in list(self.protos.items()):
             self.handle(u, p.tick(self.now))
         self.steps += 1
@@ -312,4 +317,5 @@ class Harness:
         for u, p in self.protos.items():
             dests = {i: (x, y) for i, x, y in p.snapshot().dests}
             p.telemetry(*dests[u], self.now)
+            self.velocity[u] = (0.0, 0.0)
         self.broadcast_states()

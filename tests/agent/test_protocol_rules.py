@@ -254,7 +254,7 @@ def test_a_silence_alarm_from_before_the_decision_we_fly_is_stale() -> None:
         h.step()
     p.applied_at = h.now  # a decision applied since
     late = Alarm(t=raised, uav=1, kind="neighbour_silent", peer=0)
-    assert p.receive(late, h.now) == [] and p.phase is Phase.READY
+    assert p.receive(late, h.now) == [] and p.snapshot().phase is Phase.READY
     fresh = Alarm(t=h.now, uav=1, kind="neighbour_silent", peer=0)
     assert any(isinstance(a, Hold) for a in p.receive(fresh, h.now))
 

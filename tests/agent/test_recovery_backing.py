@@ -167,9 +167,10 @@ def test_a_coordinator_without_a_backing_majority_decides_nothing() -> None:
 
     h.drop_if = unbacked
     h.wait(4.0)
-    st = p0.states[2]
-    assert st.backs == -1 and h.now - p0.heard[2] < 0.5, "UAV 0 hears UAV 2, unbacked"
-    assert p0.quorum() and p0.at_rest(h.now) is not None, "all else would let it decide"
+    s0 = p0.snapshot()
+    st = next(s for s in s0.states if s.uav == 2)
+    assert st.backs == -1 and h.now - dict(s0.heard)[2] < 0.5, "UAV 0 hears UAV 2, unbacked"
+    assert s0.quorum and p0.at_rest(h.now) is not None, "all else would let it decide"
     assert not h.recoveries(1), h.recoveries(1)
     hidden[0] = False
     h.run_until(lambda: bool(h.recoveries(1)), 10)
@@ -196,8 +197,8 @@ def test_a_backing_is_kept_while_its_coordinator_may_have_used_it_then_released(
     h.link(1, 2, up=True)
     tm = h.cfg.timing
     h.wait(tm.leave_timeout_s - 0.5)
-    p1, p2 = h.protos[1], h.protos[2]
-    assert p2.backs == 0 and p2.coordinator == 1 and p1.backs == 1 and p1.quorum()
+    p1, p2 = h.snap(1), h.snap(2)
+    assert p2.backs == 0 and p2.coordinator == 1 and p1.backs == 1 and p1.quorum
     assert not h.recoveries(1), "UAV 1 heard a majority, but 2 still backed 0"
     h.run_until(lambda: bool(h.recoveries(1)), 5.0)
     assert h.recoveries(1) == [(1, (1, 2))]

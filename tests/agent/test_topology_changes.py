@@ -31,7 +31,7 @@ from .harness import Harness, swarm_config
 def watch(h: Harness) -> None:
     """No edge of the topology in force (as each UAV watches it) is over r_c, ever."""
     for u, p in h.protos.items():
-        if u in h.silent or not p.member:
+        if u in h.silent or not p.snapshot().member:
             continue
         here = h.position(u)
         for v in p.guarded_neighbors(h.now):
@@ -50,20 +50,21 @@ def live(h: Harness) -> list[int]:
 
 def recovered(h: Harness, version: int) -> bool:
     """Every live member is on ``version`` and past its switch."""
-    return all(h.snap(u).version == version and h.now >= h.snap(u).t_switch for u in live(h))
+    snaps = [h.snap(u) for u in live(h)]
+    return all(s.version == version and h.now >= s.t_switch for s in snaps)
 
 
 def assert_consistent(h: Harness, gone: set[int]) -> Topology:
     """Every live agent holds the same tree, feasible where they stand, and its routes."""
-    p0 = h.protos[live(h)[0]]
-    topo = p0.topo
+    s0 = h.snap(live(h)[0])
+    topo = Topology(s0.members, s0.edges)
     assert set(topo.ids) == set(h.cfg.topology.ids) - gone | (
         set(topo.ids) - set(h.cfg.topology.ids)
     )
     for u in live(h):
-        p = h.protos[u]
-        assert (p.topo.ids, p.topo.edges, p.version) == (topo.ids, topo.edges, p0.version)
-        assert p.routes(h.now).table == sorted(topo.routing_table(u).items())
+        s = h.snap(u)
+        assert (s.members, s.edges, s.version) == (s0.members, s0.edges, s0.version)
+        assert h.protos[u].routes(h.now).table == sorted(topo.routing_table(u).items())
     here = {u: h.position(u) for u in topo.ids}
     assert not topo.violations(here, h.cfg.r_c)
     return topo
@@ -137,21 +138,21 @@ def test_a_commanded_leave_tells_the_neighbours_then_flies_home() -> None:
 def test_a_commanded_leave_waits_for_the_running_plan() -> None:
     h = flying(6, 6)
     mid_flight(h, 200.0, 0.0)
-    running = h.protos[0].committed
+    plan_end = h.snap(0).plan_end
     for u in h.protos:
         h.handle(u, h.protos[u].receive(Command(cmd="leave", uav=3), h.now))
     h.run_until(lambda: any(isinstance(m, Leaving) for m in h.published), 60)
-    assert h.now >= running.profile.t_end, "announced only once the plan had ended"
+    assert h.now >= plan_end, "announced only once the plan had ended"
 
 
 def test_a_low_battery_leaves_at_once_even_mid_flight() -> None:
     h = flying(6, 6)
     tid = mid_flight(h, 200.0, 0.0)
-    running = h.protos[0].committed
-    h.handle(2, h.protos[2].leave(h.now, "battery"))
+    plan_end = h.snap(0).plan_end
+    h.battery[2] = h.cfg.battery_leave - 0.01  # the flight layer reports it with its position
     h.step()
     note = next(m for m in h.published if isinstance(m, Leaving))
-    assert (note.uav, note.reason) == (2, "battery") and h.now < running.profile.t_end
+    assert (note.uav, note.reason) == (2, "battery") and h.now < plan_end
     h.run_until(lambda: 2 in h.departed, 60)
     h.silent.add(2)
     h.run_until(lambda: recovered(h, 1), 60)
@@ -175,8 +176,8 @@ def test_a_reserve_joins_as_a_leaf_and_bids_in_the_next_round() -> None:
     cfg = swarm_config(topo, pos, margin=2.0, reserves={9: (400.0, -300.0)})
     h = Harness(cfg, seed=9, check=watch, fly=True)
     joiner = h.start_joiner(9)
-    assert joiner.phase == Phase.JOINING and not joiner.member
-    h.run_until(lambda: joiner.member, 120)
+    assert joiner.snapshot().phase == Phase.JOINING and not joiner.snapshot().member
+    h.run_until(lambda: joiner.snapshot().member, 120)
     change = next(d for d in h.decisions if d.outcome == "topology")
     assert change.change == "UAV 9 joined" and 9 in change.members
     h.run_until(lambda: recovered(h, 1))
@@ -212,7 +213,7 @@ def test_reconfiguration_keeps_the_old_edges_until_the_switch_then_the_new(metho
 
     def both(hh: Harness) -> None:
         watch(hh)
-        p = hh.protos[0]
+        p = hh.snap(0)
         here = {u: hh.position(u) for u in hh.protos}
         topo = old if hh.now < p.t_switch or p.version == 0 else star
         worst = max(math.dist(here[a], here[b]) for a, b in topo.edges)
@@ -299,7 +300,7 @@ def test_a_uav_that_left_comes_back_with_join(which: str) -> None:
     h.run_until(lambda: leaver in h.departed, 30)
     h.run_until(lambda: recovered(h, 1), 60)
     again = h.start_joiner(leaver)  # a new agent process for the same airframe
-    h.run_until(lambda: again.member and recovered(h, 2), 120)
+    h.run_until(lambda: again.snapshot().member and recovered(h, 2), 120)
     change = next(d for d in h.decisions if d.version == 2)
     assert change.change == f"UAV {leaver} joined"
     assert_consistent(h, set())
@@ -312,12 +313,12 @@ def test_a_joiner_that_dies_before_it_is_admitted_is_forgotten() -> None:
     coordinator = h.protos[0]
     ask = JoinRequest(t=h.now, uav=7, x=pos[0][0] + 20.0, y=pos[0][1])
     coordinator.receive(ask, h.now)
-    assert 7 not in coordinator.join_requests, "no token, no admission"
+    assert 7 not in coordinator.snapshot().join_requests, "no token, no admission"
     h.handle(0, coordinator.peer_alive(7, h.now))
     coordinator.receive(ask, h.now)
-    assert 7 in coordinator.join_requests
+    assert 7 in coordinator.snapshot().join_requests
     h.handle(0, coordinator.peer_lost(7, h.now))
-    assert 7 not in coordinator.join_requests
+    assert 7 not in coordinator.snapshot().join_requests
     for _ in range(300):
         h.step()
     assert all(p.version == 0 for p in h.snaps().values())
