@@ -264,7 +264,7 @@ def test_a_plan_departing_after_the_running_one_ends_lets_it_fly_out(blend: bool
     d = h.decisions[-1]
     h.run_until(lambda: all(p.committed_r == d.r for p in h.snaps().values()), 2)
     assert h.now < end < d.t_dep and d.t_brake == 0.0 and d.blend_s == 0.0, "decided in flight"
-    for u, p in h.protos.items():
+    for u, p in h.snaps().items():
         for k in range(int((d.t_dep - h.now) / 0.05)):
             t = h.now + 0.05 * k
             assert p.leg.setpoint(t)[0] == pytest.approx(flying[u].setpoint(t)[0], abs=1e-9)
@@ -305,7 +305,7 @@ def test_a_blend_departing_later_flies_the_running_motion_until_then() -> None:
     d = h.decisions[-1]
     h.run_until(lambda: all(p.committed_r == d.r for p in h.snaps().values()), 2)
     assert d.blend_s > 0 and d.t_dep > second.t_dep + second.blend_s > h.now, "settled ahead"
-    for u, p in h.protos.items():
+    for u, p in h.snaps().items():
         for k in range(int((d.t_dep - h.now) / 0.05)):
             t = h.now + 0.05 * k
             assert p.leg.setpoint(t)[0] == pytest.approx(flying[u].setpoint(t)[0], abs=1e-9)

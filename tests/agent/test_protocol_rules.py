@@ -250,11 +250,11 @@ def test_a_silence_alarm_from_before_the_decision_we_fly_is_stale() -> None:
     h = line()
     p = h.protos[0]
     raised = h.now
-    for _ in range(5):
-        h.step()
-    p.applied_at = h.now  # a decision applied since
+    h.step()
+    h.submit(90.0, 20.0)  # a decision applied since
+    h.run_until(lambda: h.snap(0).committed_r > 0, 10)
     late = Alarm(t=raised, uav=1, kind="neighbour_silent", peer=0)
-    assert p.receive(late, h.now) == [] and p.snapshot().phase is Phase.READY
+    assert p.receive(late, h.now) == [] and not p.snapshot().held
     fresh = Alarm(t=h.now, uav=1, kind="neighbour_silent", peer=0)
     assert any(isinstance(a, Hold) for a in p.receive(fresh, h.now))
 

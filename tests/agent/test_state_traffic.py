@@ -17,6 +17,7 @@ from agent.config import parse
 from agent.errors import ConfigError
 from agent.keys import Keys
 from agent.messages import JoinRequest, Reconfigure, State
+from agent.protocol import Snapshot
 from agent.wire import check_sender
 from gcs.local import free_port_base
 from planner import Point, Topology
@@ -29,6 +30,11 @@ from .test_config import demo
 pytestmark = [pytest.mark.live, pytest.mark.timeout(120)]
 
 WINDOW_S = 4.0
+
+
+def switched(s: Snapshot, to: Topology) -> bool:
+    """True once the agent flies ``to``: decided, past its switch, not cut short."""
+    return s.edges == to.edges and time.time() >= s.t_switch and not s.interrupted
 
 
 def line(name: str) -> ZenohSwarm:
@@ -124,7 +130,7 @@ def test_a_topology_change_moves_the_subscriptions() -> None:
         star = Topology(range(4), [(0, 1), (1, 2), (1, 3)])  # (1, 3) is 120 m now: a move
         sw.gcs.command(Reconfigure(edges=list(star.edges), method="shrink"))
         wait_until(
-            lambda: all(a.proto.topology_at(time.time()).edges == star.edges for a in sw.agents),
+            lambda: all(switched(a.proto.snapshot(), star) for a in sw.agents),
             60,
             what="every UAV switched to the star",
         )
