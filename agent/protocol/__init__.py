@@ -7,9 +7,9 @@ the swarm), :mod:`.decisions` (the decision builder), :mod:`.checks` (the check
 before flying), and the parts composed over the view: :mod:`.backing`,
 :mod:`.targets`, :mod:`.topology` (§5), :mod:`.membership` (this UAV's own
 leave and join), :mod:`.rounds` and :mod:`.coordinator` (the motions it
-plans, :mod:`.motions`), :mod:`.participant`, :mod:`.inbox` (messages and
-commands), :mod:`.inputs` (the flight layer's reports); :mod:`.core` holds the
-facade and the timers.
+plans, :mod:`.motions`), :mod:`.commands` (the ground station's),
+:mod:`.participant`, :mod:`.inbox` (messages), :mod:`.inputs` (the flight
+layer's reports); :mod:`.core` holds the facade and the timers.
 """
 
 from __future__ import annotations

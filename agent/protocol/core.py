@@ -17,8 +17,8 @@ The parts are objects composed over one shared view
 (:class:`.view.SwarmView`), each given the view and the parts below it only:
 :mod:`.backing` (who may decide a recovery), :mod:`.targets`,
 :mod:`.topology` (§5) and :mod:`.membership` (our own leave and join),
-:mod:`.rounds` and :mod:`.coordinator`, :mod:`.participant`, :mod:`.inbox`
-(messages and commands) and :mod:`.inputs` (the flight layer's reports).
+:mod:`.rounds` and :mod:`.coordinator`, :mod:`.commands`, :mod:`.participant`,
+:mod:`.inbox` (messages) and :mod:`.inputs` (the flight layer's reports).
 :class:`SwarmProtocol` is the facade that owns them. The agent's state is the
 two enums of :mod:`.states`, changed only through its transition table.
 
@@ -36,11 +36,13 @@ from agent.config import SwarmConfig
 from agent.messages import Alarm, SubmitReply, TargetSubmit
 from agent.protocol.actions import Action, Depart, Launch, Publish, Send, Stop
 from agent.protocol.backing import Backing
+from agent.protocol.commands import Commands
 from agent.protocol.coordinator import Coordinator
 from agent.protocol.inbox import Inbox
 from agent.protocol.inputs import Inputs
 from agent.protocol.membership import OwnMembership
 from agent.protocol.participant import Participant
+from agent.protocol.records import Snapshot, pack
 from agent.protocol.rounds import Rounds
 from agent.protocol.states import HoldCause, Input, Membership, Motion
 from agent.protocol.targets import Targets
@@ -80,12 +82,16 @@ class SwarmProtocol:
         self.rounds = Rounds(v, self.queue)
         self.coord = Coordinator(v, self.backing, self.queue, self.changes, self.rounds)
         self.participant = Participant(v, self.coord, self.changes)
+        self.commands = Commands(
+            v, self.backing, self.queue, self.changes, self.own, self.rounds, self.coord
+        )
         self.inbox = Inbox(
             v,
             self.backing,
             self.queue,
             self.changes,
             self.own,
+            self.commands,
             self.rounds,
             self.coord,
             self.participant,
@@ -111,8 +117,9 @@ class SwarmProtocol:
         self.guarded_neighbors = v.guarded_neighbors
         self.full_rate_peers = v.full_rate_peers
         self.topology_at = v.topology_at
+        self.ready = self.coord.ready
+        self.unready = self.rounds.unready
         self.event = v.event
-        self.snapshot = v.snapshot
         self.silence_alarmed: dict[int, float] = {}
 
     def submit(
@@ -133,6 +140,70 @@ class SwarmProtocol:
         motion was planned again) is logged and ignored.
         """
         return self.inbox._loopback(self.rounds.coord_computed(token, result, now), now)
+
+    def snapshot(self) -> Snapshot:
+        """This agent's protocol state, frozen: what tests and status views read."""
+        v = self.view
+        c = v.committed
+        return Snapshot(
+            me=v.me,
+            membership=v.st.membership,
+            motion=v.st.motion,
+            phase=v.st.phase,
+            hold_cause=v.st.cause.value,
+            coordinator=v.coordinator,
+            is_coordinator=v.is_coordinator,
+            version=v.version,
+            members=tuple(v.topo.ids),
+            edges=tuple(v.topo.edges),
+            gone=tuple(sorted(v.gone)),
+            committed_r=c.r,
+            dests=tuple(pack(c.dests)),
+            pending=tuple(v.pending),
+            waiting=tuple(w[0] for w in c.waiting),
+            plan_targets=tuple(sorted(c.plan_targets)),
+            final=tuple(sorted(v.final.items())),
+            round_phase=v.round.phase if v.round is not None else None,
+            in_round=v.part is not None,
+            link_ok=v.link_ok,
+            interrupted=v.interrupted,
+            leg=v.leg,
+            member=v.member,
+            held=v.held,
+            position=v.position,
+            velocity=v.velocity,
+            alive=tuple(sorted(v.alive)),
+            heard=tuple(sorted(v.heard.items())),
+            states=tuple(st for _, st in sorted(v.states.items())),
+            quorum=v.quorum(),
+            backs=self.backing.backs,
+            departed=self.inbox.departed,
+            clock_off=v.clock_off,
+            targets=tuple((t.id, t.x, t.y, t.seq) for _, t in sorted(v.targets.items())),
+            open_targets=sum(1 for t in list(v.targets) if t not in v.final),
+            in_view_sent=tuple(sorted(self.inputs.in_view_sent)),
+            join_requests=tuple(sorted(v.join_requests)),
+            t_switch=v.t_switch,
+            round_r=v.round.start.r if v.round is not None else None,
+            round_root=v.round.root if v.round is not None else None,
+            round_planning=(
+                v.round.planning.token
+                if v.round is not None and v.round.planning is not None
+                else None
+            ),
+            plan_s=self.rounds.plan_s,
+            braked_transitions=self.rounds.braked_transitions,
+            part_r=v.part.start.r if v.part is not None else None,
+            part_dest=v.part.runner.dest if v.part is not None else None,
+            part_done=v.part.runner.done if v.part is not None else None,
+            starts=tuple(pack(c.starts)),
+            t_dep=c.t_dep,
+            t_move=c.t_move,
+            plan_end=c.profile.t_end,
+            profile=c.profile,
+            blend=c.blend,
+            blend_end=c.blend_end,
+        )
 
     # -- time ------------------------------------------------------------------------------
 
@@ -269,7 +340,7 @@ class SwarmProtocol:
             # the resumption plan starts everyone where they are, at rest: flown while the
             # swarm still halts, every autopilot stops dead and overshoots by v^2 / 2a
             return []
-        return self.inbox.resume(now, auto=True)
+        return self.commands.resume(now, auto=True)
 
     def _alone(self, now: float) -> list[Action]:
         """No peer heard for ``alone_timeout_s``: there is no swarm left to fly with; go home."""

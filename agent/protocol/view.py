@@ -1,9 +1,10 @@
-"""The swarm as one agent sees it: the shared state every protocol part reads, and its snapshot.
+"""The swarm as one agent sees it: the state the protocol's parts share, and questions on it.
 
-:class:`SwarmView` holds the data (the committed plan, the targets, the members heard, the
-topology in force) and the read-only questions on it (who coordinates, which edges are watched,
-where a point may lie). The protocol's parts build on it; :meth:`SwarmView.snapshot` freezes
-it for tests and the ground station.
+:class:`SwarmView` holds what several parts read or change (the committed plan, the targets,
+the members heard, the topology in force, the agent's two enums) and the read-only questions
+on it (who coordinates, which edges are watched, where a point may lie). The parts are
+composed over it (:mod:`.core`); :meth:`.core.SwarmProtocol.snapshot` freezes it, with the
+parts' own state, for tests and status views.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from collections.abc import Iterator
 from typing import Literal
 
 from agent.config import SwarmConfig
+from agent.errors import RemoteProtocolError
 from agent.messages import XY, Event, Leaving, Routes, State
 from agent.protocol.actions import Action, Leg, Log, Publish
-from agent.protocol.records import Committed, Part, Round, Snapshot, Target, pack
+from agent.protocol.records import Committed, Part, Round, Target
 from agent.protocol.states import AgentState, Membership, Phase
 from planner import Point, Topology
 from planner.ulmc import Profile
@@ -207,6 +209,11 @@ class SwarmView:
         lo_x, hi_x, lo_y, hi_y = self._bounds
         return math.isfinite(x) and math.isfinite(y) and lo_x <= x <= hi_x and lo_y <= y <= hi_y
 
+    def check_known(self, uav: int, what: str) -> None:
+        """:class:`RemoteProtocolError` if ``uav``, named by ``what``, is not in the swarm."""
+        if uav not in self.known:
+            raise RemoteProtocolError(f"{what} names unknown UAV {uav}")
+
     def target_problem(self, tid: int | None, p: Point) -> str | None:
         """Why a target at ``p`` cannot be accepted (a submission's checks), or None."""
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):
@@ -250,31 +257,3 @@ class SwarmView:
         c = self.committed
         extra = [(t, *p) for t, p in c.plan_targets.items() if t not in self.covered_reported]
         return list(c.waiting) + [w for w in extra if all(w[0] != v[0] for v in c.waiting)]
-
-    def snapshot(self) -> Snapshot:
-        """This agent's protocol state, frozen."""
-        c = self.committed
-        return Snapshot(
-            me=self.me,
-            membership=self.st.membership,
-            motion=self.st.motion,
-            phase=self.st.phase,
-            hold_cause=self.st.cause.value,
-            coordinator=self.coordinator,
-            is_coordinator=self.is_coordinator,
-            version=self.version,
-            members=tuple(self.topo.ids),
-            edges=tuple(self.topo.edges),
-            gone=tuple(sorted(self.gone)),
-            committed_r=c.r,
-            dests=tuple(pack(c.dests)),
-            pending=tuple(self.pending),
-            waiting=tuple(w[0] for w in c.waiting),
-            plan_targets=tuple(sorted(c.plan_targets)),
-            final=tuple(sorted(self.final.items())),
-            round_phase=self.round.phase if self.round is not None else None,
-            in_round=self.part is not None,
-            link_ok=self.link_ok,
-            interrupted=self.interrupted,
-            leg=self.leg,
-        )

@@ -11,22 +11,39 @@ import numpy as np
 
 from agent.config import SwarmConfig, parse
 from agent.errors import RemoteProtocolError
-from agent.messages import Decision, Event, Message, decode, encode
+from agent.messages import Command, Decision, Event, Message, decode, encode
 from agent.protocol import (
     Compute,
     Depart,
     Fly,
     Hold,
     Land,
+    Launch,
     Leg,
-    Phase,
+    Membership,
     Publish,
     Release,
     Send,
+    Snapshot,
     Stop,
     SwarmProtocol,
 )
 from planner import Point, Topology
+
+
+def into_formation(p: SwarmProtocol, now: float, cfg: SwarmConfig) -> None:
+    """Bring a new agent into formation through its real inputs: the autopilot connected
+    (standby), the launch (the ground station's takeoff; by itself with ``autostart`` or
+    joining, once it has listened since ``now - startup_listen_s``), in formation."""
+    p.connected(now)
+    s = p.snapshot()
+    if cfg.autostart or s.membership is Membership.JOINING:
+        out = p.tick(now)
+    else:
+        takeoff = Command(cmd="takeoff", uav=s.me, t=now, nonce=f"takeoff-{s.me}")
+        out = p.receive(takeoff, now)
+    assert any(isinstance(a, Launch) for a in out), f"UAV {s.me} did not launch: {out}"
+    p.formed(now)
 
 
 def swarm_config(
@@ -128,10 +145,9 @@ class Harness:
         """Planning results not yet back: (due, UAV, token, result, asked at)."""
         self.computed: list[tuple[int, int, float, float]] = []
         """Every result fed back: (UAV, token, asked at, fed at)."""
-        self.protos = {
-            u.id: SwarmProtocol(cfg, u.id, now=self.now) for u in cfg.uavs if not u.reserve
-        }
-        self.legs: dict[int, Leg] = {u: p.leg for u, p in self.protos.items()}
+        born = self.now - (cfg.timing.startup_listen_s if cfg.autostart else 0.0)
+        self.protos = {u.id: SwarmProtocol(cfg, u.id, now=born) for u in cfg.uavs if not u.reserve}
+        self.legs: dict[int, Leg] = {u: p.snapshot().leg for u, p in self.protos.items()}
         self.departed: dict[int, Depart] = {}
         self.stopped: dict[int, Stop] = {}
         self.landed: dict[int, Land] = {}
@@ -145,11 +161,15 @@ class Harness:
         self.published: list[Message] = []
         self.check = check
         self.silent: set[int] = set()
+        self.battery: dict[int, float] = {}
+        """Battery fractions the ideal airframes report (``fly``); unknown (-1) if unset."""
+        self.velocity: dict[int, Point] = {}
+        """The velocity each UAV's telemetry last reported (at rest until it flies)."""
         self.drop_if: Callable[[int, Message], bool] = lambda dst, msg: False
-        for p in self.protos.values():
+        for u, p in self.protos.items():
             for q in self.protos:
-                self.handle(p.me, p.peer_alive(q, self.now))
-            p.set_phase(Phase.READY, self.now)
+                self.handle(u, p.peer_alive(q, self.now))
+            into_formation(p, self.now, cfg)
         self.broadcast_states()
 
     def handle(self, src: int, actions: list) -> None:
@@ -216,7 +236,7 @@ class Harness:
     def coordinator(self) -> int:
         """The live agent that coordinates (the lowest id before anyone is lost)."""
         live = [u for u in sorted(self.protos) if u not in self.silent]
-        return next((u for u in live if self.protos[u].is_coordinator), live[0])
+        return next((u for u in live if self.protos[u].snapshot().is_coordinator), live[0])
 
     def position(self, uav: int) -> Point:
         """Where an ideal airframe is now: on its leg's setpoint."""
@@ -231,20 +251,29 @@ class Harness:
 
     def start_joiner(self, uav: int) -> SwarmProtocol:
         """Start a reserve UAV's agent with ``--join``, in the air at its waiting point."""
-        p = SwarmProtocol(self.cfg, uav, now=self.now, join=True)
+        listened = self.now - self.cfg.timing.startup_listen_s
+        p = SwarmProtocol(self.cfg, uav, now=listened, join=True)
         self.protos[uav] = p
-        self.legs[uav] = p.leg
+        self.legs[uav] = p.snapshot().leg
         for v, q in self.protos.items():
             if v not in self.silent:
                 self.handle(v, q.peer_alive(uav, self.now))
                 self.handle(uav, p.peer_alive(v, self.now))
-        p.set_phase(Phase.READY, self.now)
+        into_formation(p, self.now, self.cfg)
         return p
 
+    def snap(self, uav: int) -> Snapshot:
+        """UAV ``uav``'s protocol state, frozen (what tests read)."""
+        return self.protos[uav].snapshot()
+
+    def snaps(self) -> dict[int, Snapshot]:
+        """Every agent's protocol state, frozen, by id."""
+        return {u: p.snapshot() for u, p in self.protos.items()}
+
     def broadcast_states(self) -> None:
-        for p in self.protos.values():
-            vx, vy = p.velocity
-            self.handle(p.me, [Publish(p.state(self.now, vx=vx, vy=vy))])
+        for u, p in self.protos.items():
+            vx, vy = self.velocity.get(u, (0.0, 0.0))  # as the node reports its own telemetry
+            self.handle(u, [Publish(p.state(self.now, vx=vx, vy=vy))])
 
     def step(self) -> None:
         self.now += self.dt
@@ -262,9 +291,10 @@ class Harness:
         if self.fly:
             for u, p in self.protos.items():
                 (x, y), (vx, vy) = self.legs[u].setpoint(self.now)
-                p.telemetry(x, y, self.now, vx, vy)
-        for p in list(self.protos.values()):
-            self.handle(p.me, p.tick(self.now))
+                p.telemetry(x, y, self.now, vx, vy, battery=self.battery.get(u, -1.0))
+                self.velocity[u] = (vx, vy)
+        for u, p in list(self.protos.items()):
+            self.handle(u, p.tick(self.now))
         self.steps += 1
         if self.steps % 10 == 0:
             self.broadcast_states()
@@ -297,10 +327,11 @@ class Harness:
 
     def settle(self) -> None:
         """Let the committed plan finish (agents report arrival via their state)."""
-        c = self.protos[self.coordinator].committed
-        if c.profile is not None:
-            while self.now < c.profile.t_end:
-                self.step()
-        for p in self.protos.values():
-            p.telemetry(*p.committed.dests[p.me], self.now)
+        end = self.protos[self.coordinator].snapshot().plan_end
+        while self.now < end:
+            self.step()
+        for u, p in self.protos.items():
+            dests = {i: (x, y) for i, x, y in p.snapshot().dests}
+            p.telemetry(*dests[u], self.now)
+            self.velocity[u] = (0.0, 0.0)
         self.broadcast_states()

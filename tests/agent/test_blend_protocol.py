@@ -22,6 +22,7 @@ from agent.messages import Bounds, Decision, Stage, TargetStatus, decode, encode
 from agent.protocol import Leg, SwarmProtocol
 from agent.protocol.checks import problem
 from agent.protocol.decisions import blend_of
+from agent.protocol.records import Committed, xy
 from planner import Topology
 from planner.blend import A_HEADROOM, HALT_CAP, Blend, Course, Halt, brake
 
@@ -51,7 +52,7 @@ def fold(h: Harness) -> tuple[Decision, Decision]:
     h.run_until(lambda: len(h.decisions) > 1, timeout_s=10)
     second = h.decisions[-1]
     assert second.outcome == "committed", second.reason
-    h.run_until(lambda: all(p.committed.r == second.r for p in h.protos.values()), 2)
+    h.run_until(lambda: all(p.committed_r == second.r for p in h.snaps().values()), 2)
     return first, second
 
 
@@ -59,9 +60,9 @@ def test_a_midway_plan_blends_without_stopping_and_keeps_every_edge() -> None:
     h = line()
     first, d = fold(h)
     assert d.blend_s > 0 and d.t_brake == 0.0 and d.blend_from, "blended, not braked"
-    assert h.protos[0].braked_transitions == 0
+    assert h.snap(0).braked_transitions == 0
     assert decode(encode(d)) == d
-    legs = {u: p.leg for u, p in h.protos.items()}
+    legs = {u: p.leg for u, p in h.snaps().items()}
     assert all(isinstance(leg.motion, Blend) for leg in legs.values())
     motion = blend_of(d, v_max=V_MAX, a_max=A_MAX)
     assert motion is not None
@@ -101,7 +102,7 @@ def _braked_arrival(h: Harness, d: Decision) -> float:
     old = running.old
     assert not isinstance(old, Blend)
     stop = brake(old, d.t_dep)
-    dests = dict(h.protos[0].committed.dests)
+    dests = xy(h.snap(0).dests)
     return course(stop.final, dests, t_dep=stop.t_end, v_max=V_MAX, a_max=A_MAX).t_end
 
 
@@ -141,7 +142,7 @@ def test_a_hold_inside_the_window_halts_everyone_along_the_blended_path() -> Non
 def test_a_leg_in_a_blend_holds_into_a_halt_and_a_plan_brakes_it_on_its_line() -> None:
     h = line()
     _, d = fold(h)
-    leg = h.protos[1].leg
+    leg = h.snap(1).leg
     assert isinstance(leg.motion, Blend)
     t_mid = d.t_dep + d.blend_s / 2
     halted = leg.braked(t_mid)
@@ -162,7 +163,9 @@ def test_a_leg_in_a_blend_holds_into_a_halt_and_a_plan_brakes_it_on_its_line() -
     straight = leg.planned_brake(after)
     (p1, v1), (p2, v2) = straight.setpoint(after), leg.setpoint(after)
     assert straight.motion is None and [*p1, *v1] == pytest.approx([*p2, *v2], abs=1e-9)
-    stop = h.protos[1].committed.braked(after)
+    s = h.snap(1)  # the coordinator's brake of the committed plan, from its snapshot
+    plan = Committed(s.committed_r, xy(s.dests), xy(s.starts), s.t_dep, s.t_move, s.profile)
+    stop = plan.braked(after)
     assert straight.setpoint(stop.profile.t_end)[0] == pytest.approx(
         stop.position(1, stop.profile.t_end), abs=1e-9
     ), "the planned brake stops where the coordinator's does"
@@ -174,7 +177,7 @@ def test_forged_blends_are_refused() -> None:
     _, d = fold(h)
     p: SwarmProtocol = h.protos[2]
     now = h.now
-    assert problem(p, d, now) is None
+    assert problem(p.view, d, now) is None
     moved = [(u, x + 0.5, y) if u == 4 else (u, x, y) for u, x, y in d.starts]
     cases = {
         "does not start where": msgspec.structs.replace(d, starts=moved),
@@ -189,7 +192,7 @@ def test_forged_blends_are_refused() -> None:
         ),
     }
     for want, forged in cases.items():
-        why = problem(p, forged, now)
+        why = problem(p.view, forged, now)
         assert why is not None and want in why, (want, why)
 
 
@@ -225,14 +228,16 @@ def test_braking_stays_where_no_blend_fits_and_is_counted() -> None:
     while h.now < first.t_dep + 8.0:
         h.step()
     coord = h.protos[0]
-    c = coord.committed
-    assert isinstance(c.motion, Course)
-    back = {u: (p[0] - 500.0, p[1]) for u, p in c.dests.items()}  # a reversal
-    starts, t_dep, _, t_brake, blend, why = coord._switch(back, h.now, h.now)
+    c = h.snap(0)
+    assert c.blend is None, "the straight course"
+    dests = xy(c.dests)
+    back = {u: (p[0] - 500.0, p[1]) for u, p in dests.items()}  # a reversal
+    starts, t_dep, _, t_brake, blend, why = coord.rounds._switch(back, h.now, h.now)
     assert blend is None and why and t_brake == h.now and t_dep > t_brake
-    assert starts == brake(c.motion, h.now).final, "the new plan departs where the swarm stops"
-    ahead = {u: (p[0] + 20.0, p[1] + 20.0) for u, p in c.dests.items()}
-    *_, blend, why = coord._switch(ahead, h.now, h.now)
+    running = Course(xy(c.starts), dests, c.profile)
+    assert starts == brake(running, h.now).final, "the new plan departs where the swarm stops"
+    ahead = {u: (p[0] + 20.0, p[1] + 20.0) for u, p in dests.items()}
+    *_, blend, why = coord.rounds._switch(ahead, h.now, h.now)
     assert isinstance(blend, Blend) and not why
 
 
@@ -250,17 +255,17 @@ def test_a_plan_departing_after_the_running_one_ends_lets_it_fly_out(blend: bool
     h = Harness(dataclasses.replace(cfg, timing=timing), seed=1, fly=True)
     h.submit(300.0, 40.0)
     h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
-    end = h.protos[0].leg.t_end
+    end = h.snap(0).leg.t_end
     while h.now < end - 2.0:
         h.step()
-    flying = {u: p.leg for u, p in h.protos.items()}
+    flying = {u: p.leg for u, p in h.snaps().items()}
     assert any(math.hypot(*leg.setpoint(h.now)[1]) > 1.0 for leg in flying.values())
     h.submit(260.0, -40.0)
     h.run_until(lambda: h.decisions[-1].r > 1 and h.decisions[-1].outcome == "committed", 10)
     d = h.decisions[-1]
-    h.run_until(lambda: all(p.committed.r == d.r for p in h.protos.values()), 2)
+    h.run_until(lambda: all(p.committed_r == d.r for p in h.snaps().values()), 2)
     assert h.now < end < d.t_dep and d.t_brake == 0.0 and d.blend_s == 0.0, "decided in flight"
-    for u, p in h.protos.items():
+    for u, p in h.snaps().items():
         for k in range(int((d.t_dep - h.now) / 0.05)):
             t = h.now + 0.05 * k
             assert p.leg.setpoint(t)[0] == pytest.approx(flying[u].setpoint(t)[0], abs=1e-9)
@@ -295,13 +300,13 @@ def test_a_blend_departing_later_flies_the_running_motion_until_then() -> None:
     _, second = fold(h)
     assert second.blend_s > 4.0, "a window longer than the lead"
     h.run_until(lambda: h.now > second.t_dep + second.blend_s - 3.5, timeout_s=30)
-    flying = {u: p.leg for u, p in h.protos.items()}
+    flying = {u: p.leg for u, p in h.snaps().items()}
     h.submit(540.0, 30.0)
     h.run_until(lambda: len(h.decisions) > 2, timeout_s=10)
     d = h.decisions[-1]
-    h.run_until(lambda: all(p.committed.r == d.r for p in h.protos.values()), 2)
+    h.run_until(lambda: all(p.committed_r == d.r for p in h.snaps().values()), 2)
     assert d.blend_s > 0 and d.t_dep > second.t_dep + second.blend_s > h.now, "settled ahead"
-    for u, p in h.protos.items():
+    for u, p in h.snaps().items():
         for k in range(int((d.t_dep - h.now) / 0.05)):
             t = h.now + 0.05 * k
             assert p.leg.setpoint(t)[0] == pytest.approx(flying[u].setpoint(t)[0], abs=1e-9)

@@ -20,12 +20,12 @@ import pytest
 from agent import node as node_module
 from agent.messages import State
 from agent.node import Node
-from agent.protocol import Action, Compute, Phase, SwarmProtocol
+from agent.protocol import Action, Compute, SwarmProtocol
 from agent.safety import SafetyMonitor
 from planner import Topology
 from tests.conditions import wait_until
 
-from .harness import swarm_config
+from .harness import into_formation, swarm_config
 
 
 class Bus:
@@ -122,7 +122,7 @@ def test_the_loop_ticks_watches_and_publishes_while_a_job_plans(
             ticks.append(now)
             if not self.asked:
                 self.asked = True
-                self.set_phase(Phase.READY, now)  # watched from now on
+                into_formation(self, now, self.view.cfg)  # watched from now on
                 return [Compute(7, job)]
             return []
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 
 from agent.messages import InView, TargetStatus, decode, encode
-from agent.protocol import Phase, Publish, SwarmProtocol
+from agent.protocol import Publish, SwarmProtocol
 from planner import Topology
 
-from .harness import Harness, swarm_config
+from .harness import Harness, into_formation, swarm_config
 
 TOPO = Topology(range(3), [(0, 1), (1, 2)])
 POS = {0: (0.0, 0.0), 1: (60.0, 0.0), 2: (120.0, 0.0)}
@@ -17,10 +17,11 @@ T0 = 1000.0
 
 def flying_uav(me: int = 1) -> SwarmProtocol:
     """UAV ``me`` of a three-UAV line, in formation, hearing its peers."""
-    p = SwarmProtocol(swarm_config(TOPO, POS), me, now=T0)
+    cfg = swarm_config(TOPO, POS)
+    p = SwarmProtocol(cfg, me, now=T0)
     for u in TOPO.ids:
         p.peer_alive(u, T0)
-    p.set_phase(Phase.READY, T0)
+    into_formation(p, T0, cfg)
     return p
 
 
@@ -46,7 +47,8 @@ def fly_past(p: SwarmProtocol, xs: list[float], y: float = 0.0) -> list[tuple[fl
 
 def test_a_uav_flying_past_a_target_reports_it_once_at_the_first_tick_within_range() -> None:
     p = flying_uav()
-    reach = p.cfg.r_s + p.cfg.timing.arrival_tolerance_m  # 50 + 3 m
+    cfg = swarm_config(TOPO, POS)
+    reach = cfg.r_s + cfg.timing.arrival_tolerance_m  # 50 + 3 m
     accept(p, 7, 300.0, 40.0)
     got = fly_past(p, [60.0 + i for i in range(400)])
     assert len(got) == 1
@@ -80,11 +82,11 @@ def test_reported_targets_are_forgotten_once_final() -> None:
     for tid in range(20):
         accept(p, tid, 60.0 + 5 * tid, 20.0)
     assert len(fly_past(p, [60.0 + i for i in range(100)])) == 20
-    assert len(p.in_view_sent) == 20
+    assert len(p.snapshot().in_view_sent) == 20
     for tid in range(20):
         accept(p, tid, 60.0 + 5 * tid, 20.0, status="covered")
     assert fly_past(p, [100.0]) == []
-    assert p.in_view_sent == set()
+    assert p.snapshot().in_view_sent == ()
 
 
 def test_in_a_swarm_every_covered_target_was_in_view_first_once_per_uav() -> None:

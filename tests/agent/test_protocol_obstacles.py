@@ -136,15 +136,16 @@ def test_a_target_behind_a_closed_wall_is_given_up_with_the_reason(start: float)
 
 def forged_north(h: Harness) -> Decision:
     """A committed decision, not the coordinator's, flying the formation 300 m north."""
-    c = h.protos[h.coordinator].committed
-    dests = {u: (p[0], p[1] + 300.0) for u, p in c.dests.items()}
+    c = h.snap(h.coordinator)
+    here = dict(xy(c.dests))
+    dests = {u: (p[0], p[1] + 300.0) for u, p in here.items()}
     return Decision(
-        r=c.r + 5,
+        r=c.committed_r + 5,
         outcome="committed",
         target_id=-1,
         t_dep=h.now + 1.0,
         t_move=300.0 / V_MAX,
-        starts=sorted((u, *p) for u, p in c.dests.items()),
+        starts=sorted((u, *p) for u, p in here.items()),
         dests=sorted((u, *p) for u, p in dests.items()),
         plan_targets=[],
         waiting=[],
@@ -156,20 +157,20 @@ def test_a_forged_decision_through_a_circle_is_refused_by_every_agent() -> None:
     m = forged_north(h)  # straight through it
     assert not h.cfg.topology.violations(dict(xy(m.dests)), h.cfg.r_c - MARGIN_M)
     for p in h.protos.values():
-        why = problem(p, m, h.now)
+        why = problem(p.view, m, h.now)
         assert why is not None and "UAV 1's leg" in why and "crosses obstacle 0" in why, why
     h.inject(m, sender=h.coordinator, to=[u for u in h.protos if u != h.coordinator])
     h.run_until(lambda: len(events(h, "decision_refused")) >= len(h.protos) - 1, timeout_s=2)
     for _ in range(300):
         h.step()  # nobody flies it (the check callback sees every step)
-    assert all(p.committed.r < m.r for p in h.protos.values())
+    assert all(p.committed_r < m.r for p in h.snaps().values())
 
 
 def test_the_same_decision_without_the_circle_passes() -> None:
     """The refusal above is the circle's doing: without it the forged plan is a sound one."""
     h = harness([])
     m = forged_north(h)
-    assert all(problem(p, m, h.now) is None for p in h.protos.values())
+    assert all(problem(p.view, m, h.now) is None for p in h.protos.values())
 
 
 def _to_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
@@ -258,10 +259,10 @@ def test_a_forged_last_leg_that_ends_the_route_elsewhere_is_refused() -> None:
     h.run_until(lambda: bool(h.decisions), timeout_s=10)
     first = h.decisions[0]
     assert first.outcome == "deferred" and "leg 1 of" in first.reason
-    h.run_until(lambda: all(p.committed.r == first.r for p in h.protos.values()), timeout_s=2)
+    h.run_until(lambda: all(p.committed_r == first.r for p in h.snaps().values()), timeout_s=2)
     while h.now < first.t_dep + first.t_move + 4.0:  # leg 1 flown, the rest not yet decided
         h.step()
-    assert all(p.committed.r == first.r for p in h.protos.values()), "leg 2 not decided yet"
+    assert all(p.committed_r == first.r for p in h.snaps().values()), "leg 2 not decided yet"
     here = xy(first.dests)
     # a "last leg" for the target that leaves everyone where leg 1 ended: clear, keeps Ẽ
     forged = msgspec.structs.replace(
@@ -277,7 +278,7 @@ def test_a_forged_last_leg_that_ends_the_route_elsewhere_is_refused() -> None:
     )
     others = [u for u in h.protos if u != h.coordinator]
     for u in others:
-        why = problem(h.protos[u], forged, h.now)
+        why = problem(h.protos[u].view, forged, h.now)
         assert why is None, why  # every check but the route's end passes
     h.inject(forged, sender=h.coordinator, to=others)
     h.run_until(lambda: len(events(h, "decision_refused")) >= len(others), timeout_s=2)

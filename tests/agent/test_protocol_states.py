@@ -14,7 +14,7 @@ from agent.protocol import Membership, Motion, Phase, Snapshot, SwarmProtocol
 from agent.protocol.states import HELD, MEMBERSHIP, MOTION, AgentState, HoldCause, Input
 from planner import Topology
 
-from .harness import swarm_config
+from .harness import into_formation, swarm_config
 
 pytestmark = pytest.mark.live
 
@@ -44,8 +44,9 @@ def test_an_illegal_input_raises_and_changes_nothing() -> None:
         s.apply(Input.RESUME)
     assert (s.motion, s.membership) == (Motion.STARTING, Membership.MEMBER)
     p = two()
-    with pytest.raises(LocalProtocolError):
-        p.set_phase(Phase.HOLD, 1.0)
+    with pytest.raises(LocalProtocolError, match="formed is not allowed in member/starting"):
+        p.formed(1.0)  # in formation before it launched
+    assert p.snapshot().motion is Motion.STARTING
 
 
 def test_an_operator_hold_outranks_a_fault_and_link_return_is_a_fault_hold() -> None:
@@ -63,7 +64,7 @@ def test_an_operator_hold_outranks_a_fault_and_link_return_is_a_fault_hold() -> 
 
 def test_the_snapshot_is_frozen_and_says_what_the_state_is() -> None:
     p = two()
-    p.formed(1.0)
+    into_formation(p, 1.0, p.view.cfg)
     snap = p.snapshot()
     assert isinstance(snap, Snapshot)
     assert (snap.membership, snap.motion, snap.phase) == (
@@ -91,10 +92,10 @@ def test_the_state_diagram_in_the_docs_is_up_to_date() -> None:
 
 def test_no_protocol_module_is_over_about_400_lines() -> None:
     for f in (ROOT / "agent" / "protocol").glob("*.py"):
-        assert len(f.read_text().splitlines()) <= 410, f.name
+        assert len(f.read_text().splitlines()) <= 400, f.name
 
 
-PARTS = ("backing", "targets", "topology", "membership", "rounds", "coordinator")
+PARTS = ("backing", "targets", "topology", "membership", "rounds", "coordinator", "commands")
 PARTS += ("participant", "inbox", "inputs")
 """The parts in the order they may call: each is given the view and parts before it only."""
 

@@ -51,9 +51,9 @@ def test_a_withheld_midway_decision_is_planned_again(monkeypatch: pytest.MonkeyP
     h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
     h.run_until(lambda: h.now > h.decisions[-1].t_dep + 3.0, timeout_s=10)  # cruising
     assert h.submit(380.0, -60.0, 1).accepted  # a midway target, off the queue for its round
-    h.run_until(lambda: h.protos[h.coordinator].final.get(1) is not None, timeout_s=120)
+    h.run_until(lambda: dict(h.snap(h.coordinator).final).get(1) is not None, timeout_s=120)
     assert len(withheld) == 2, withheld
-    assert h.protos[h.coordinator].final[1] == "covered", _statuses(h, 1)
+    assert dict(h.snap(h.coordinator).final)[1] == "covered", _statuses(h, 1)
     assert all(d.r not in withheld for d in h.decisions), "a withheld decision was published"
 
 
@@ -64,9 +64,9 @@ def test_a_target_whose_decisions_are_always_withheld_is_given_up(
     assert h.submit(400.0, 30.0, 0).accepted
     h.run_until(lambda: any(d.outcome == "committed" for d in h.decisions), timeout_s=10)
     assert h.submit(380.0, -60.0, 1).accepted
-    h.run_until(lambda: h.protos[h.coordinator].final.get(1) is not None, timeout_s=300)
-    assert h.protos[h.coordinator].final[1] == "given_up"
+    h.run_until(lambda: dict(h.snap(h.coordinator).final).get(1) is not None, timeout_s=300)
+    assert dict(h.snap(h.coordinator).final)[1] == "given_up"
     assert len(withheld) == MAX_ATTEMPTS
     gave_up = [m for m in h.published if isinstance(m, TargetStatus) and m.status == "given_up"]
     assert [m.target_id for m in gave_up] == [1] and "withheld" in (gave_up[0].reason or "")
-    h.run_until(lambda: h.protos[h.coordinator].final.get(0) == "covered", timeout_s=120)
+    h.run_until(lambda: dict(h.snap(h.coordinator).final).get(0) == "covered", timeout_s=120)
