@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 from agent.messages import State
 from agent.protocol.states import Membership
@@ -21,11 +22,13 @@ from agent.protocol.view import SwarmView
 __all__ = ["Backing"]
 
 
+@dataclass(eq=False, repr=False)
 class Backing:
     """The backing this UAV gives, the backing a coordinator holds, and who moved on."""
 
-    def __init__(self, view: SwarmView) -> None:
-        self.view = view
+    view: SwarmView
+
+    def __post_init__(self) -> None:
         self.backs = -1
         """Whom this UAV backs for the recovery from ``version`` (-1: nobody; :meth:`back`)."""
         self._backs_version = 0

@@ -9,6 +9,7 @@ whole swarm its end (every open target gets a final status).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from agent.messages import Command
 from agent.protocol.actions import Action, Land, Launch
@@ -25,26 +26,17 @@ from agent.protocol.view import SwarmView
 __all__ = ["Commands"]
 
 
+@dataclass(eq=False, repr=False)
 class Commands:
     """What the ground station commands, to the whole swarm or to this UAV."""
 
-    def __init__(
-        self,
-        view: SwarmView,
-        backing: Backing,
-        queue: Targets,
-        changes: TopologyChanges,
-        own: OwnMembership,
-        rounds: Rounds,
-        coord: Coordinator,
-    ) -> None:
-        self.view = view
-        self.backing = backing
-        self.queue = queue
-        self.changes = changes
-        self.own = own
-        self.rounds = rounds
-        self.coord = coord
+    view: SwarmView
+    backing: Backing
+    queue: Targets
+    changes: TopologyChanges
+    own: OwnMembership
+    rounds: Rounds
+    coord: Coordinator
 
     def on_command(self, m: Command, now: float) -> list[Action]:
         if m.uav is not None and m.uav != self.view.me:

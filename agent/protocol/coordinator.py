@@ -20,6 +20,7 @@ No motion is decided whose legs or blend enter an obstacle (:mod:`.motions`).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from agent.errors import RemoteProtocolError
 from agent.messages import (
@@ -42,22 +43,17 @@ from planner import anchors, coverage, elect_root
 __all__ = ["MAX_ATTEMPTS", "PLAN_HEADROOM", "PLAN_TRIES", "Coordinator"]
 
 
+@dataclass(eq=False, repr=False)
 class Coordinator:
     """The coordinator's part of every round, and the holds that cut rounds short."""
 
-    def __init__(
-        self,
-        view: SwarmView,
-        backing: Backing,
-        queue: Targets,
-        changes: TopologyChanges,
-        rounds: Rounds,
-    ) -> None:
-        self.view = view
-        self.backing = backing
-        self.queue = queue
-        self.changes = changes
-        self.rounds = rounds
+    view: SwarmView
+    backing: Backing
+    queue: Targets
+    changes: TopologyChanges
+    rounds: Rounds
+
+    def __post_init__(self) -> None:
         self.fold_backlog: list[int] = []
         self._last_decision: Decision | None = None
         self._decided_at = 0.0

@@ -11,6 +11,7 @@ sender (``None``) the content rules alone apply.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from agent.errors import RemoteProtocolError
 from agent.messages import (
@@ -68,31 +69,22 @@ def author(msg: Message) -> int | None:
     return None
 
 
+@dataclass(eq=False, repr=False)
 class Inbox:
     """Every message's way in (commands go on to :mod:`.commands`)."""
 
-    def __init__(
-        self,
-        view: SwarmView,
-        backing: Backing,
-        queue: Targets,
-        changes: TopologyChanges,
-        own: OwnMembership,
-        commands: Commands,
-        rounds: Rounds,
-        coord: Coordinator,
-        participant: Participant,
-    ) -> None:
-        self.view = view
-        self.backing = backing
-        self.queue = queue
-        self.changes = changes
-        self.own = own
-        self.commands = commands
-        self.rounds = rounds
-        self.coord = coord
-        self.participant = participant
-        self.last_peer_heard = view.created
+    view: SwarmView
+    backing: Backing
+    queue: Targets
+    changes: TopologyChanges
+    own: OwnMembership
+    commands: Commands
+    rounds: Rounds
+    coord: Coordinator
+    participant: Participant
+
+    def __post_init__(self) -> None:
+        self.last_peer_heard = self.view.created
         self.departed: tuple[float, bool] | None = None  # since when, and whether flying home
 
     def receive(self, msg: Message, now: float, sender: Sender = None) -> list[Action]:

@@ -10,6 +10,7 @@ never in the node. Once the vehicle is released to the operator
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from agent.messages import (
     Alarm,
@@ -30,24 +31,18 @@ from planner.blend import Halt
 __all__ = ["Inputs"]
 
 
+@dataclass(eq=False, repr=False)
 class Inputs:
     """What the flight layer, the safety monitor and the liveliness tokens report."""
 
-    def __init__(
-        self,
-        view: SwarmView,
-        backing: Backing,
-        changes: TopologyChanges,
-        own: OwnMembership,
-        coord: Coordinator,
-        inbox: Inbox,
-    ) -> None:
-        self.view = view
-        self.backing = backing
-        self.changes = changes
-        self.own = own
-        self.coord = coord
-        self.inbox = inbox
+    view: SwarmView
+    backing: Backing
+    changes: TopologyChanges
+    own: OwnMembership
+    coord: Coordinator
+    inbox: Inbox
+
+    def __post_init__(self) -> None:
         self.in_view_sent: set[int] = set()  # open targets this UAV has reported in view
         self.battery = -1.0
         self.armed = True

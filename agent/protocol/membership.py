@@ -10,6 +10,7 @@ decision (:meth:`.topology.TopologyChanges.apply_topology`).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Literal
 
 from agent.errors import RemoteProtocolError
@@ -40,12 +41,14 @@ LEAVE_REASONS: dict[str, LeaveReason] = {
 """Why a UAV may leave, as the wire spells it; the last four: the vehicle was taken over."""
 
 
+@dataclass(eq=False, repr=False)
 class OwnMembership:
     """Leaving and joining, this UAV's own: announced, waited for, flown."""
 
-    def __init__(self, view: SwarmView, changes: TopologyChanges) -> None:
-        self.view = view
-        self.changes = changes
+    view: SwarmView
+    changes: TopologyChanges
+
+    def __post_init__(self) -> None:
         self._leave_announced: float | None = None
         self._leave_msg: Leaving | None = None
         self._joining_since: float | None = None
@@ -101,9 +104,8 @@ class OwnMembership:
                 self.view.st.apply(Input.HOLD, HoldCause.FAULT)
             self.view.gone[self.view.me] = self.view.position
             self.view.part = None
-            self.view.round = (
-                None  # a coordinator that leaves hands over: its successor aborts nothing
-            )
+            # a coordinator that leaves hands over: its successor aborts nothing
+            self.view.round = None
             return [*out, Publish(self._leave_msg)]
         if now - self._leave_announced > self.view.cfg.timing.leave_timeout_s:
             self.view.st.apply(Input.LEAVE_DONE)

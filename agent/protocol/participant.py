@@ -14,7 +14,7 @@ round trip").
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 from agent.errors import RemoteProtocolError
 from agent.messages import (
@@ -40,13 +40,15 @@ from planner.ulmc import Profile
 __all__ = ["Participant"]
 
 
+@dataclass(eq=False, repr=False)
 class Participant:
     """One UAV's part in every round, and the decisions it applies."""
 
-    def __init__(self, view: SwarmView, coord: Coordinator, changes: TopologyChanges) -> None:
-        self.view = view
-        self.coord = coord
-        self.changes = changes
+    view: SwarmView
+    coord: Coordinator
+    changes: TopologyChanges
+
+    def __post_init__(self) -> None:
         self.route_end: tuple[int, Point] | None = None
         """Where our TP3 frame put us for the target a route is being flown to (``.motions``)."""
         self.applied_at = -math.inf  # when we applied the decision we fly

@@ -14,7 +14,7 @@ departure is still ahead by the whole lead (``docs/interpretations.md``,
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 from agent.messages import TargetStatus
 from agent.protocol.actions import Action, Compute, Log, Publish
@@ -38,12 +38,14 @@ PLAN_HEADROOM = 1.5
 room for the next job to run as long, and some."""
 
 
+@dataclass(eq=False, repr=False)
 class Rounds:
     """The coordinator's end of every round: bids, the planned motion, the decision."""
 
-    def __init__(self, view: SwarmView, queue: Targets) -> None:
-        self.view = view
-        self.queue = queue
+    view: SwarmView
+    queue: Targets
+
+    def __post_init__(self) -> None:
         self.route: RouteLegs | None = None
         """The route being flown, leg by leg (None: none)."""
         self.plan_s = 0.0

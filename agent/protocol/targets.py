@@ -16,6 +16,7 @@ none is left without a final status.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from agent.errors import RemoteProtocolError
 from agent.geo import to_local
@@ -42,13 +43,15 @@ FINAL = ("covered", "given_up", "refused")
 """Target statuses that end a target's life."""
 
 
+@dataclass(eq=False, repr=False)
 class Targets:
     """Accepting, learning and ending targets, and closing rounds with their decisions."""
 
-    def __init__(self, view: SwarmView) -> None:
-        self.view = view
+    view: SwarmView
+
+    def __post_init__(self) -> None:
         self.seq = 0
-        self.next_target_id = 1_000_000 + 1_000 * view.me
+        self.next_target_id = 1_000_000 + 1_000 * self.view.me
         self.decide_after = -math.inf  # our own last decision failed our check: wait until then
 
     def open_targets(self, sender: str | None = None) -> int:

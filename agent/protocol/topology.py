@@ -12,6 +12,7 @@ forge, strands nobody.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Literal
 
 from agent.errors import RemoteProtocolError
@@ -38,13 +39,15 @@ from planner.ulmc import Profile
 __all__ = ["TopologyChanges"]
 
 
+@dataclass(eq=False, repr=False)
 class TopologyChanges:
     """The coordinator's changes to Ẽ (recovery, arrivals, reconfiguration) and applying them."""
 
-    def __init__(self, view: SwarmView, backing: Backing, queue: Targets) -> None:
-        self.view = view
-        self.backing = backing
-        self.queue = queue
+    view: SwarmView
+    backing: Backing
+    queue: Targets
+
+    def __post_init__(self) -> None:
         self.reconfig: tuple[Topology, dict[int, Point] | None, str] | None = None
         self.after_switch: dict[int, Point] | None = None
         self.change_text = ""
