@@ -226,7 +226,8 @@ class AgentState:
         if self.motion is Motion.LAUNCHING:
             return Phase.STARTING  # the wire's "starting" covers the launch
         if self.motion is Motion.RELEASED:
-            return Phase.LEFT  # out of our hands (a released member is leaving, above)
+            # out of our hands: a take-over is a leave, announced at the next tick
+            return Phase.LEAVING if self.membership is Membership.MEMBER else Phase.LEFT
         return Phase(self.motion.value)
 
     @property

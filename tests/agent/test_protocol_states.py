@@ -10,7 +10,19 @@ from pathlib import Path
 import pytest
 
 from agent.errors import LocalProtocolError
-from agent.protocol import Membership, Motion, Phase, Snapshot, SwarmProtocol
+from agent.messages import Command
+from agent.protocol import (
+    Fly,
+    Hold,
+    Land,
+    Launch,
+    Membership,
+    Motion,
+    Phase,
+    Release,
+    Snapshot,
+    SwarmProtocol,
+)
 from agent.protocol.states import HELD, MEMBERSHIP, MOTION, AgentState, HoldCause, Input
 from planner import Topology
 
@@ -123,3 +135,30 @@ def test_the_parts_are_composed_over_the_view_and_call_downwards_only() -> None:
     p = two()
     parts = [v for v in vars(p).values() if type(v) in classes.values()]
     assert len(parts) == len(PARTS) and all(part.view is p.view for part in parts)
+
+
+def test_launching_is_a_motion_of_its_own_reported_as_starting() -> None:
+    p = two()
+    p.connected(0.5)
+    assert p.snapshot().motion is Motion.STANDBY and p.state(0.6).phase == "standby"
+    out = p.receive(Command(cmd="takeoff", t=1.0), 1.0)
+    assert any(isinstance(a, Launch) for a in out)
+    assert p.snapshot().motion is Motion.LAUNCHING and p.state(1.1).phase == "starting"
+    assert not any(isinstance(a, Launch) for a in p.receive(Command(cmd="takeoff"), 1.2))
+    p.formed(5.0)
+    assert p.snapshot().phase is Phase.READY
+
+
+def test_a_released_vehicle_is_commanded_nothing_more_and_reports_its_leave() -> None:
+    p = two()
+    into_formation(p, 1.0, p.view.cfg)
+    out = p.taken_over(2.0, "operator", "mode LOITER")
+    assert any(isinstance(a, Release) for a in out)
+    assert not any(isinstance(a, (Hold, Fly, Land)) for a in out)
+    s = p.snapshot()
+    assert (s.motion, s.phase) == (Motion.RELEASED, Phase.LEAVING) and s.held
+    for cmd in ("hold", "land", "rtl", "resume"):
+        got = p.receive(Command(cmd=cmd, t=2.5), 2.5)
+        assert not any(isinstance(a, (Hold, Fly, Land, Launch)) for a in got), cmd
+    assert p.taken_over(3.0, "failsafe") == []  # once is all
+    assert p.snapshot().motion is Motion.RELEASED and p.state(3.1).phase == "leaving"
