@@ -88,7 +88,8 @@ class Backing:
         more than half of :meth:`voters`: a recovery needs a majority's explicit backing.
 
         A fresh state is one heard within ``neighbor_timeout_s``, at our topology
-        version. This implies :meth:`quorum`: a partition's minority decides nothing.
+        version. This implies :meth:`.view.SwarmView.quorum`: a partition's minority
+        decides nothing.
         """
         if self.backs != self.view.me:
             return False

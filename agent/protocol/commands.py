@@ -89,7 +89,7 @@ class Commands:
         The operator's ``resume`` needs every member heard and every edge
         within r_c; a fault hold resumes by itself (``auto``) only with every
         member heard just now, with its autopilot, and every edge back where
-        a plan leaves it (:attr:`r_settled`).
+        a plan leaves it (:attr:`.view.SwarmView.r_settled`).
         """
         if (
             self.view.st.motion is not Motion.HOLD

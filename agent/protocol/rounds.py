@@ -34,7 +34,7 @@ PLAN_TRIES = 3
 """Jobs a round asks for its motion before it brakes into the plan instead (planned inline)."""
 
 PLAN_HEADROOM = 1.5
-"""A departure leaves this many times the latest planning time ahead (:attr:`Coordinator.plan_s`):
+"""A departure leaves this many times the latest planning time ahead (:attr:`Rounds.plan_s`):
 room for the next job to run as long, and some."""
 
 
