@@ -31,11 +31,11 @@ class Backing:
     def __post_init__(self) -> None:
         self.backs = -1
         """Whom this UAV backs for the recovery from ``version`` (-1: nobody; :meth:`back`)."""
-        self._backs_version = 0
+        self.backs_version = 0
         self._backing_idle_since: float | None = None
         self._unbacked_until = -math.inf  # a backing released: no other until then
         self.backed_here: set[int] = set()
-        """Every coordinator this UAV backed at ``_backs_version``: any may have decided on it."""
+        """Every coordinator this UAV backed at ``backs_version``: any may have decided on it."""
 
     def voters(self) -> int:
         """Members of Ẽ whose backing counts: all but those that announced their leave."""
@@ -60,8 +60,8 @@ class Backing:
         coordinator we lost for that long just after it decided
         (``docs/interpretations.md``, "One backing per version").
         """
-        if self._backs_version != self.view.version:
-            self.backs, self._backs_version, self._backing_idle_since = -1, self.view.version, None
+        if self.backs_version != self.view.version:
+            self.backs, self.backs_version, self._backing_idle_since = -1, self.view.version, None
             self._unbacked_until = -math.inf
             self.backed_here.clear()
         if self.backs >= 0:

@@ -199,15 +199,15 @@ class Coordinator:
             return []  # the root repeats its result until the decision: planned already
         if not m.ok:
             if rd.start.kind == "midway":
-                return self.rounds._decide_deferred(now, f"TP3 failed: {m.reason}")
-            return self.rounds._decide_given_up(now, f"TP3 failed: {m.reason}")
+                return self.rounds.decide_deferred(now, f"TP3 failed: {m.reason}")
+            return self.rounds.decide_given_up(now, f"TP3 failed: {m.reason}")
         dests = xy(m.dests)
         if set(dests) != set(self.view.topo.ids) or len(dests) != len(m.dests):
             raise RemoteProtocolError(f"round {m.r}: TP3's result does not list every UAV once")
         unready = self.rounds.unready(now)
         if unready:
             return self.rounds.abort(now, f"UAV(s) {unready} not in formation, or not heard")
-        return self.rounds._decide(dests, now)
+        return self.rounds.decide(dests, now)
 
     def coord_route(self, now: float) -> list[Action]:
         """The route's leg has ended: decide the next one from rest (the last with the target)."""

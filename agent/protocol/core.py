@@ -130,7 +130,7 @@ class SwarmProtocol:
         reply, actions = self.queue.submit(sub, now, sender)
         if reply.accepted and reply.reason != "duplicate":
             actions += self.coord.coordinate(now)
-        return reply, self.inbox._loopback(actions, now)
+        return reply, self.inbox.loopback(actions, now)
 
     def computed(self, token: int, result: object, now: float) -> list[Action]:
         """A :class:`~agent.protocol.actions.Compute` job's result, with ``now`` read after it.
@@ -139,7 +139,7 @@ class SwarmProtocol:
         open round asks for (a stale or unknown token: the round ended, or the
         motion was planned again) is logged and ignored.
         """
-        return self.inbox._loopback(self.rounds.coord_computed(token, result, now), now)
+        return self.inbox.loopback(self.rounds.coord_computed(token, result, now), now)
 
     def snapshot(self) -> Snapshot:
         """This agent's protocol state, frozen: what tests and status views read."""
@@ -227,7 +227,7 @@ class SwarmProtocol:
                 if p.runner.done is not None:
                     out.append(Publish(p.runner.done))  # until the decision: it decides on it
         self._sync_motion(now)
-        return self.inbox._loopback(out, now)
+        return self.inbox.loopback(out, now)
 
     def _sync_motion(self, now: float) -> None:
         """READY while standing, MOVING while a leg runs."""

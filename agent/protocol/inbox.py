@@ -98,8 +98,8 @@ class Inbox:
         """
         why = self._sender_problem(msg, sender, now)
         if why is not None:
-            return self._loopback(self.view.event(now, "refused", why, "warning"), now)
-        return self._loopback(self._dispatch(msg, now, sender), now)
+            return self.loopback(self.view.event(now, "refused", why, "warning"), now)
+        return self.loopback(self._dispatch(msg, now, sender), now)
 
     def _sender_problem(self, msg: Message, sender: Sender, now: float) -> str | None:
         if sender is None or sender == self.view.me:
@@ -129,11 +129,11 @@ class Inbox:
         """
         if not isinstance(sender, int) or m.version <= self.view.version or sender not in m.members:
             return False
-        if self.backing._backs_version == self.view.version and sender in self.backing.backed_here:
+        if self.backing.backs_version == self.view.version and sender in self.backing.backed_here:
             return True
         return self.backing.moved_on(m.version, now)
 
-    def _loopback(self, actions: list[Action], now: float) -> list[Action]:
+    def loopback(self, actions: list[Action], now: float) -> list[Action]:
         """Our own round messages concern us too; then only what may go out goes out."""
         out: list[Action] = []
         queue = list(actions)
@@ -222,7 +222,7 @@ class Inbox:
 
     def _on_state(self, msg: State, now: float) -> list[Action]:
         if msg.uav == self.view.me:
-            if any(abs(msg.t - t) < 1e-9 for t in self.view._own_states):
+            if any(abs(msg.t - t) < 1e-9 for t in self.view.own_states):
                 return []  # our own, echoed by the bus
             return self._duplicate(now, f"another agent publishes the state of UAV {self.view.me}")
         if not (self.view.plausible(msg.x, msg.y) and self.view.plausible(msg.dest_x, msg.dest_y)):
@@ -237,7 +237,7 @@ class Inbox:
         if (msg.epoch > 0 or msg.version > 0) and msg.uav in self.view.configured:
             out += self._duplicate(now, "the swarm is already flying")
         for m in self.confirmed_leaves():
-            out += self._member_gone(m.uav, (m.x, m.y), now, f"leaves ({m.reason})")
+            out += self.member_gone(m.uav, (m.x, m.y), now, f"leaves ({m.reason})")
         if self.view.lost.get(msg.uav) and msg.uav in self.view.gone and msg.uav in self.view.topo:
             out += self._member_back(msg, now)
         return out
@@ -279,7 +279,7 @@ class Inbox:
         self.view.st.apply(Input.LAND)
         return [*self.view.event(now, "duplicate_id", text, "error"), Stop(2, text)]
 
-    def _member_gone(self, uav: int, last: Point, now: float, how: str) -> list[Action]:
+    def member_gone(self, uav: int, last: Point, now: float, how: str) -> list[Action]:
         """A member is out (failed or leaving): hold everyone, keep its targets, recover."""
         self.view.gone[uav] = last
         self.view.lost.pop(uav, None)  # peer_lost marks it again when only the token vanished

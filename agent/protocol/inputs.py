@@ -76,9 +76,9 @@ class Inputs:
         out: list[Action] = []
         if self.view.member and uav in self.view.topology_at(now).neighbors(self.view.me):
             out.append(Publish(Alarm(t=now, uav=self.view.me, kind="neighbour_lost", peer=uav)))
-        out += self.inbox._member_gone(uav, here, now, "lost")
+        out += self.inbox.member_gone(uav, here, now, "lost")
         self.view.lost[uav] = False  # its token has gone, and not come back yet
-        return self.inbox._loopback(out, now)
+        return self.inbox.loopback(out, now)
 
     # -- the flight layer's reports ---------------------------------------------------------
 
@@ -100,7 +100,7 @@ class Inputs:
 
     def launch_failed(self, now: float, why: str) -> list[Action]:
         """Arming, take-off or the flight to the formation failed: the agent stops."""
-        return self.inbox._loopback(
+        return self.inbox.loopback(
             [*self.view.event(now, "startup_failed", why, "error"), Stop(1, why)], now
         )
 
@@ -174,7 +174,7 @@ class Inputs:
         out += self.view.event(
             now, "link_lost", f"autopilot link lost ({why}); not planning", "error"
         )
-        return self.inbox._loopback(out, now)
+        return self.inbox.loopback(out, now)
 
     def link_restored(self, now: float) -> list[Action]:
         """The autopilot answers again: hold (a fault hold), until the swarm resumes."""
@@ -245,14 +245,14 @@ class Inputs:
         elif self.view.st.membership is Membership.JOINING:
             self.view.st.apply(Input.LEAVE_DONE)
             out.append(Depart(f"taken over ({reason})", fly_home=False))
-        return self.inbox._loopback(out, now)
+        return self.inbox.loopback(out, now)
 
     def edge_alarm(self, peer: int, length: float, now: float) -> list[Action]:
         """The safety monitor saw an edge past the guard band: alarm the swarm and hold."""
         size = length if math.isfinite(length) and length < 1e9 else 1e9
         alarm = Alarm(t=now, uav=self.view.me, kind="edge", peer=peer, length=size)
         held = self.coord.hold(now, f"edge ({self.view.me}, {peer}) is {size:.1f} m")
-        return self.inbox._loopback([Publish(alarm), *held], now)
+        return self.inbox.loopback([Publish(alarm), *held], now)
 
     # -- this UAV's state message -------------------------------------------------------------
 
@@ -298,7 +298,7 @@ class Inputs:
             vy=vy,
             halt_t=self.halt_t,
         )
-        self.view._own_states.append(now)
+        self.view.own_states.append(now)
         return msg
 
     @property

@@ -120,7 +120,7 @@ class Rounds:
             t_go = max(t_go, c.t_dep)
         return t_go, far / self.view.cfg.v_max, covered
 
-    def _decide(self, dests: dict[int, Point], now: float, tries: int = 0) -> list[Action]:
+    def decide(self, dests: dict[int, Point], now: float, tries: int = 0) -> list[Action]:
         """Close the round on TP3's destinations, once the motion into them is planned.
 
         The motion (a blend, braking first, or a route: :class:`.motions.
@@ -138,7 +138,7 @@ class Rounds:
         if s.kind == "midway":
             lost = [tid for tid, _, _ in s.plan_targets if tid not in covered]
             if lost:
-                return self._decide_deferred(now, f"target {lost[0]} would no longer be covered")
+                return self.decide_deferred(now, f"target {lost[0]} would no longer be covered")
         self.plan_token += 1
         rd.planning = Pending(self.plan_token, dict(dests), now, tries + 1, self.view.committed.r)
         job = MoveJob(
@@ -191,7 +191,7 @@ class Rounds:
             return self._apply_move(result, now)
         late = f"round {rd.start.r}: planning took {now - job.asked:.2f} s"
         if job.tries < PLAN_TRIES:
-            return [Log("info", f"{late}; planned again"), *self._decide(job.dests, now, job.tries)]
+            return [Log("info", f"{late}; planned again"), *self.decide(job.dests, now, job.tries)]
         brake = MoveJob(
             self.view.cfg,
             self.view.topo,
@@ -212,14 +212,14 @@ class Rounds:
         s = rd.start
         c = self.view.committed
         if move.failed and move.blocked is None:
-            return self._decide_deferred(now, f"no transition into the new plan: {move.failed}")
+            return self.decide_deferred(now, f"no transition into the new plan: {move.failed}")
         if move.blocked is not None:
             if s.kind == "midway" or move.running:
                 why = f"{move.blocked}; it waits for the swarm to stop"
-                return self._decide_deferred(now, why)
+                return self.decide_deferred(now, why)
             if move.failed:
                 why = f"no clear path around the obstacles: {move.failed}"
-                return self._decide_given_up(now, why)
+                return self.decide_given_up(now, why)
             if not move.legs:
                 return self.abort(now, "no time left to plan a route around the obstacles")
             return self._decide_route(move.starts, move.legs, move.t_dep, now, move.blocked)
@@ -268,7 +268,7 @@ class Rounds:
         """How the running plan becomes the one to ``dests`` from ``t_go`` (:func:`.switch`)."""
         return switch(self.view, dests, t_go, now)
 
-    def _decide_deferred(self, now: float, reason: str, aborted: bool = False) -> list[Action]:
+    def decide_deferred(self, now: float, reason: str, aborted: bool = False) -> list[Action]:
         """Close the round; its target waits for the swarm to stop (Alg. 4) or for a change."""
         rd = self.view.round
         assert rd is not None
@@ -289,7 +289,7 @@ class Rounds:
         )
         return [*self.queue.close(d, now), Publish(st)]
 
-    def _decide_given_up(self, now: float, reason: str, aborted: bool = False) -> list[Action]:
+    def decide_given_up(self, now: float, reason: str, aborted: bool = False) -> list[Action]:
         rd = self.view.round
         assert rd is not None
         s = rd.start
@@ -325,5 +325,5 @@ class Rounds:
             t.attempts += 1
         if t is not None and t.attempts >= MAX_ATTEMPTS:
             why = f"plan abandoned {t.attempts} times, last: {reason}"
-            return self._decide_given_up(now, why, aborted=True)
-        return self._decide_deferred(now, f"plan abandoned: {reason}", aborted=True)
+            return self.decide_given_up(now, why, aborted=True)
+        return self.decide_deferred(now, f"plan abandoned: {reason}", aborted=True)

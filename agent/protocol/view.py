@@ -96,7 +96,7 @@ class SwarmView:
         self.formed_at: float | None = None  # when the UAV first stood in formation
         self.clock_off: str | None = None  # why our clock is too far off the autopilot's GPS time
         self.clock_said = -math.inf  # when the clock_off event was last sent (at most every 10 s)
-        self._own_states: collections.deque[float] = collections.deque(maxlen=64)
+        self.own_states: collections.deque[float] = collections.deque(maxlen=64)
         lo_x = min(p[0] for p in config.area) - SLACK_M
         hi_x = max(p[0] for p in config.area) + SLACK_M
         lo_y = min(p[1] for p in config.area) - SLACK_M
