@@ -31,6 +31,12 @@ from agent.protocol import (
 from planner import Point, Topology
 
 
+def born(cfg: SwarmConfig, now: float) -> float:
+    """When to start an agent that ``into_formation`` brings up at ``now``: with ``autostart``,
+    its start-up listening (``startup_listen_s``) already over."""
+    return now - (cfg.timing.startup_listen_s if cfg.autostart else 0.0)
+
+
 def into_formation(p: SwarmProtocol, now: float, cfg: SwarmConfig) -> None:
     """Bring a new agent into formation through its real inputs: the autopilot connected
     (standby), the launch (the ground station's takeoff; by itself with ``autostart`` or
@@ -145,8 +151,11 @@ class Harness:
         """Planning results not yet back: (due, UAV, token, result, asked at)."""
         self.computed: list[tuple[int, int, float, float]] = []
         """Every result fed back: (UAV, token, asked at, fed at)."""
-        born = self.now - (cfg.timing.startup_listen_s if cfg.autostart else 0.0)
-        self.protos = {u.id: SwarmProtocol(cfg, u.id, now=born) for u in cfg.uavs if not u.reserve}
+        self.protos = {
+            u.id: SwarmProtocol(cfg, u.id, now=born(cfg, self.now))
+            for u in cfg.uavs
+            if not u.reserve
+        }
         self.legs: dict[int, Leg] = {u: p.snapshot().leg for u, p in self.protos.items()}
         self.departed: dict[int, Depart] = {}
         self.stopped: dict[int, Stop] = {}

@@ -36,7 +36,7 @@ from agent.zenoh_bus import ZenohBus
 from gcs.session import GcsError, Session, SwarmInfo
 from tests.conditions import wait_until
 
-from .harness import into_formation
+from .harness import born, into_formation
 
 __all__ = ["ZenohSwarm"]
 
@@ -52,8 +52,9 @@ class _Agent(threading.Thread):
         self.swarm = swarm
         self.inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
         self.bus = ZenohBus(cfg, me, self.inbox)
-        self.proto = SwarmProtocol(cfg, me, now=time.time())
-        into_formation(self.proto, time.time(), cfg)
+        now = time.time()
+        self.proto = SwarmProtocol(cfg, me, now=born(cfg, now))
+        into_formation(self.proto, now, cfg)
         self.halt = threading.Event()
         self.committed_at: dict[int, float] = {}
         self.refused: list[str] = []
