@@ -126,10 +126,8 @@ class Commands:
         )
         if not self.view.is_coordinator:
             return out
-        if self.view.interrupted:
-            return out + self.changes.coord_complete(
-                now, here
-            )  # the change's move goes on from here
+        if self.view.interrupted:  # the change's move goes on from here
+            return out + self.changes.coord_complete(now, here)
         self.view.round = None
         d = build(
             self.view,

@@ -98,6 +98,7 @@ class SwarmProtocol:
         )
         self.inputs = Inputs(v, self.backing, self.changes, self.own, self.coord, self.inbox)
         self._stopped = False
+        self.silence_alarmed: dict[int, float] = {}
         # what the adapters call, each input to the part that takes it
         self.receive = self.inbox.receive
         self.peer_alive = self.inputs.peer_alive
@@ -120,7 +121,6 @@ class SwarmProtocol:
         self.ready = self.coord.ready
         self.unready = self.rounds.unready
         self.event = v.event
-        self.silence_alarmed: dict[int, float] = {}
 
     def submit(
         self, sub: TargetSubmit, now: float, sender: str
@@ -180,7 +180,7 @@ class SwarmProtocol:
             departed=self.inbox.departed,
             clock_off=v.clock_off,
             targets=tuple((t.id, t.x, t.y, t.seq) for _, t in sorted(v.targets.items())),
-            open_targets=sum(1 for t in list(v.targets) if t not in v.final),
+            open_targets=self.queue.open_targets(),
             in_view_sent=tuple(sorted(self.inputs.in_view_sent)),
             join_requests=tuple(sorted(v.join_requests)),
             t_switch=v.t_switch,
@@ -209,9 +209,8 @@ class SwarmProtocol:
 
     def tick(self, now: float) -> list[Action]:
         """Advance time: timers, retransmissions, timeouts, the coordinator's work."""
-        self.backing.back(
-            now
-        )  # the recovery backing's release timer (also kept by state, coordinate)
+        # the recovery backing's release timer (also kept by state, coordinate)
+        self.backing.back(now)
         out = self._timers(now)
         out += self.own.leaving_tick(now) + self.own.joining_tick(now)
         out += self.inputs.sense(now)  # before the coordinator's covered reports of this tick

@@ -130,10 +130,8 @@ class OwnMembership:
             return []
         if not (self.view.plausible(m.x, m.y)):
             raise RemoteProtocolError(f"leaving of UAV {m.uav} at an implausible position")
-        self.view.leave_claims[m.uav] = (
-            m,
-            self.view.leave_claims.get(m.uav, (m, now))[1],
-        )  # first heard
+        first_heard = self.view.leave_claims.get(m.uav, (m, now))[1]
+        self.view.leave_claims[m.uav] = (m, first_heard)
         return []
 
     # -- joining -------------------------------------------------------------------------

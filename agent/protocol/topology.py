@@ -318,9 +318,8 @@ class TopologyChanges:
         was_member = self.view.member
         if self.view.me in new:
             if self.view.st.motion is Motion.HOLD and self.view.st.membership is Membership.MEMBER:
-                self.view.st.apply(
-                    Input.RESUME
-                )  # a change is decided at rest and flown by everyone
+                # a change is decided at rest and flown by everyone
+                self.view.st.apply(Input.RESUME)
             if self.view.joining:
                 self.view.st.apply(Input.ADMITTED)
                 self.view.join_aim = None
