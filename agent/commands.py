@@ -90,7 +90,7 @@ class Microservices:
     _acks: dict[int, int]
     _params: dict[str, tuple[float, int]]
     _cond: threading.Condition
-    _stop: threading.Event
+    _closed: threading.Event
     send: Callable[[Any], None]
     """Pack, sign and send one message (the link's method)."""
 
@@ -199,7 +199,7 @@ class Microservices:
                 if self.clock() - last_report >= progress_s:
                     last_report = self.clock()
                     log.info("system %d: arming refused: %s, retrying", self.sysid, reason)
-                self._stop.wait(1.0)
+                self._closed.wait(1.0)
         self.wait_for(lambda t: t.armed, 5.0, "armed")
 
     def wait_altitude(self, alt_m: float, timeout_s: float) -> None:

@@ -1,11 +1,12 @@
 """The flight layer: connect, launch, then stream the common schedule; hand over when taken.
 
-After start-up the setpoint thread calls :meth:`Flight.stream` at
-``setpoint_hz``: it sends SET_POSITION_TARGET_GLOBAL_INT with the position
-the current leg puts this UAV at *now* and the leg's velocity as feed-forward.
+After start-up the link's pump (:class:`~agent.pump.Pump`, off the agent's
+loop) calls :meth:`Flight.stream` at ``setpoint_hz``: it sends
+SET_POSITION_TARGET_GLOBAL_INT with the position the current leg puts this
+UAV at *now* and the leg's velocity as feed-forward.
 Every UAV of a plan evaluates the same ``s(t)``, so the swarm keeps the
 topology however the autopilots accelerate (Theorem 4 holds for any common
-``s``). A hold streams the braking point with zero velocity. The thread is
+``s``). A hold streams the braking point with zero velocity. The stream is
 guarded: a bad leg value is logged and the UAV holds where it is.
 
 Start-up comes in two halves, so that nothing takes off by surprise:
@@ -42,6 +43,7 @@ from agent.geo import to_geo, to_local
 from agent.mavlink_link import MavlinkLink
 from agent.preflight import connect_status
 from agent.protocol import Leg
+from agent.pump import Job
 from agent.takeover import TakeoverWatch
 from planner import Point
 from planner.ulmc import Profile
@@ -93,37 +95,48 @@ class Flight:
         self._fault_lock = threading.Lock()
         self._stream_fault: tuple[str, int] | None = None
         """The first setpoint failure not yet reported, and how many since (the stream's)."""
-        self._streamer = threading.Thread(target=self._stream_loop, name="setpoints", daemon=True)
+        self._streamer: Job | None = None
         link.add_listener(self._on_message)
 
-    # -- the setpoint thread -----------------------------------------------------------
+    # -- the setpoint stream -----------------------------------------------------------
 
-    def _stream_loop(self) -> None:
-        """Setpoints at ``setpoint_hz`` on their own thread: planning never starves the stream."""
-        period = 1.0 / self.cfg.timing.setpoint_hz
-        next_t = self.clock()
-        while not self._halt.is_set():
-            try:
-                if self.link.alive():
-                    self.stream(self.clock())
-            except Exception as e:  # a bad leg value must not end the stream: hold instead
-                log.error("UAV %d: setpoint failed (%r); holding where it is", self.me, e)
-                self.leg, self.hold_at = None, self.local()
-                with self._fault_lock:
-                    first, n = self._stream_fault or (f"{type(e).__name__}: {e}", 0)
-                    self._stream_fault = (first, n + 1)
-            next_t = max(next_t + period, self.clock())
-            self._halt.wait(max(0.0, next_t - self.clock()))
+    def _pulse(self) -> None:
+        """One setpoint, on the pump's thread (never the loop's: planning never starves it)."""
+        if self._halt.is_set():  # (closed while the launch started the stream)
+            if self._streamer is not None:
+                self.link.pump.cancel(self._streamer)
+            return
+        try:
+            if self.link.alive():
+                self.stream(self.clock())
+        except Exception as e:  # a bad leg value must not end the stream: hold instead
+            log.error("UAV %d: setpoint failed (%r); holding where it is", self.me, e)
+            self.leg, self.hold_at = None, self.local()
+            with self._fault_lock:
+                first, n = self._stream_fault or (f"{type(e).__name__}: {e}", 0)
+                self._stream_fault = (first, n + 1)
+
+    def start_stream(self) -> None:
+        """Stream setpoints from now on, at ``setpoint_hz`` on the link's pump (idempotent)."""
+        self.streaming = True
+        if self._streamer is None and not self._halt.is_set():
+            period, name = 1.0 / self.cfg.timing.setpoint_hz, f"setpoints of UAV {self.me}"
+            self._streamer = self.link.pump.every(period, self._pulse, name)
+
+    @property
+    def stream_alive(self) -> bool:
+        """Whether the setpoint stream runs (started, not closed, its pump alive)."""
+        return self._streamer is not None and not self._halt.is_set() and self.link.pump.alive
 
     def stream_fault(self) -> tuple[str, int] | None:
         """The first setpoint failure since the last call and how many there were, or None:
-        the loop publishes it as an event (the stream thread can only log)."""
+        the loop publishes it as an event (the pump can only log)."""
         with self._fault_lock:
             fault, self._stream_fault = self._stream_fault, None
         return fault
 
     def stream(self, now: float) -> None:
-        """Send the setpoint for ``now`` (the stream thread calls it at ``setpoint_hz``)."""
+        """Send the setpoint for ``now`` (the pump calls it at ``setpoint_hz``)."""
         if not self.streaming or self._released:
             return
         if self.leg is not None:
@@ -323,8 +336,7 @@ class Flight:
         if here is None:
             raise LinkError("no position after take-off")
         self.hold_at = here
-        self.streaming = True
-        self._streamer.start()
+        self.start_stream()
         self._halt.wait(0.5)  # PX4 wants the stream before OFFBOARD
         fl.enter_setpoint_mode(link, 10.0)
         watch.expect({fl.setpoint_mode})
@@ -382,8 +394,8 @@ class Flight:
     def close(self) -> None:
         """Stop the setpoint stream and put changed parameters back."""
         self._halt.set()
-        if self._streamer.is_alive():
-            self._streamer.join(timeout=1.0)
+        if self._streamer is not None:
+            self.link.pump.cancel(self._streamer)
         if self.watch is not None:
             self.watch.stop()
         self._remove_fence()

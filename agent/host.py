@@ -52,6 +52,7 @@ from agent.errors import LinkError
 from agent.keys import Keys
 from agent.logs import agent_of_thread, bind_agent, inherit_agent_threads
 from agent.messages import Event, encode
+from agent.pump import Pump
 from agent.zenoh_bus import key_of, zenoh_config
 
 __all__ = ["CRASHED", "HOSTED_ENDS", "Host", "Outcome", "parse_ids", "report_event"]
@@ -93,12 +94,6 @@ class Runnable(Protocol):
 
 
 NodeFactory = Callable[[SwarmConfig, int, bool], Runnable]
-
-
-def _real_node(cfg: SwarmConfig, uav: int, join: bool) -> Runnable:
-    from agent.node import Node
-
-    return Node(cfg, uav, join=join)
 
 
 def parse_ids(ids: list[int], ranges: list[str]) -> list[int]:
@@ -151,18 +146,25 @@ class Host:
         ids: list[int],
         *,
         join: bool = False,
-        node_factory: NodeFactory = _real_node,
+        node_factory: NodeFactory | None = None,
         report: bool = True,
     ) -> None:
         self.cfg = cfg
         self.ids = list(ids)
         self.join = join
         self.report = report
-        self._factory = node_factory
+        self.pump = Pump(name="mavlink-pump")
+        """The one thread that reads every hosted link and streams every setpoint."""
+        self._factory = node_factory or self._real_node
         self._nodes: dict[int, Runnable] = {}
         self._lock = threading.Lock()
         self._stopping = threading.Event()
         self.outcomes: dict[int, Outcome] = {}
+
+    def _real_node(self, cfg: SwarmConfig, uav: int, join: bool) -> Runnable:
+        from agent.node import Node
+
+        return Node(cfg, uav, join=join, pump=self.pump)
 
     def stop(self) -> None:
         """Ask every agent to finish (safe from a signal handler)."""

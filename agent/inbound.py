@@ -21,7 +21,6 @@ import contextlib
 import logging
 import queue
 import threading
-import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -29,6 +28,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.autopilots import Autopilot, flavour_for
+from agent.pump import READER_LATE_S
 from agent.streams import StreamKeeper, streams_for
 from agent.telemetry import Telemetry, update
 from agent.tlog import Tlog
@@ -41,7 +41,6 @@ __all__ = [
     "READ",
     "READER_GRACE_S",
     "READER_LATE_S",
-    "READ_POLL_S",
     "REBOOT_BACKSTEP_MS",
     "Codec",
     "Inbound",
@@ -51,13 +50,6 @@ log = logging.getLogger("tpmp.mavlink")
 
 HEARTBEAT_TIMEOUT_S = 3.0
 """The link counts as lost when no heartbeat came for this long."""
-
-READ_POLL_S = 0.2
-"""The reader waits this long for bytes at a time: a reader running on time has looked at
-the transport within this (and a little scheduling) of now."""
-
-READER_LATE_S = 0.1
-"""A reader back from its poll this much past it is late (logged, ``stats["reader_late"]``)."""
 
 READER_GRACE_S = 0.5
 """At most this much of the time since the reader last looked is not counted as the
@@ -147,34 +139,34 @@ class Inbound:
     _framers: dict[Address | None, Framer]
     _waited: Counter[int]
     _last_provision: float
-    _stop: threading.Event
     send: Callable[[Any], None]
     _signing_now: Callable[[], int]
 
     # -- bytes in ------------------------------------------------------------------
 
-    def _read(self) -> None:
-        while not self._stop.is_set():
-            now = self.clock()
-            late = now - self.looked_at - READ_POLL_S  # past its poll: scheduling and handling
-            if late > READER_LATE_S:
-                self._late(late)
-            self.looked_at, self.handling = now, False
-            try:
-                chunks = self.transport.recv(READ_POLL_S)
-            except OSError as e:
-                log.warning("MAVLink read error on %s: %s", self.url, e)
-                time.sleep(READ_POLL_S)
-                continue
-            self.handling = bool(chunks)
-            for data, addr in chunks:
-                try:
-                    self._on_chunk(data, addr)
-                except Exception as e:  # remote bytes must never end the reader
-                    self.stats["malformed"] += 1
-                    log.warning("MAVLink frame from %s refused: %r", addr or self.url, e)
+    def fileno(self) -> int | None:
+        """The transport's descriptor for the pump to poll (None while it has none)."""
+        return self.transport.fileno()
 
-    def _late(self, late: float) -> None:
+    def look(self) -> None:
+        """The pump's look at the transport, bytes waiting: take and decode them."""
+        self.looked_at = self.clock()
+        self.handling = True
+        try:
+            chunks = self.transport.recv(0.0)
+        except OSError as e:
+            self.handling = False
+            log.warning("MAVLink read error on %s: %s", self.url, e)
+            return
+        for data, addr in chunks:
+            try:
+                self._on_chunk(data, addr)
+            except Exception as e:  # remote bytes must never end the reader
+                self.stats["malformed"] += 1
+                log.warning("MAVLink frame from %s refused: %r", addr or self.url, e)
+        self.handling = False
+
+    def late(self, late: float) -> None:
         """The process ran the reader ``late`` s after its poll was due: it is overloaded."""
         self.stats["reader_late"] += 1
         n = self.stats["reader_late"]

@@ -55,8 +55,9 @@ _AGENT_ATTR = "tpmp_uav"
 """The attribute of a :class:`threading.Thread` naming the agent it works for."""
 
 
-def bind_agent(uav: int, thread: threading.Thread | None = None) -> None:
-    """Mark ``thread`` (default: the calling one) as working for UAV ``uav``."""
+def bind_agent(uav: int | None, thread: threading.Thread | None = None) -> None:
+    """Mark ``thread`` (default: the calling one) as working for UAV ``uav`` (None: no agent,
+    the pump between two agents' calls)."""
     setattr(thread or threading.current_thread(), _AGENT_ATTR, uav)
 
 

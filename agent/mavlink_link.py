@@ -9,7 +9,9 @@ transport (:mod:`agent.transports`), so it sees every frame: each is checked
 ``sysid`` component 1 is believed; with ``udpin`` the link locks to the
 address of the autopilot's first heartbeat and ignores other senders.
 
-A housekeeping thread sends a 1 Hz HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER
+The link has no thread of its own: a :class:`~agent.pump.Pump` (the
+link's own, or one a host shares between its agents) reads it and runs its
+housekeeping, which sends a 1 Hz HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER
 from component 191 and keeps the telemetry requested
 (:class:`~agent.streams.StreamKeeper`), again after a link gap or a reboot
 (time since boot going backwards). Commands wait for the COMMAND_ACK that
@@ -44,6 +46,7 @@ from agent.inbound import (
     Inbound,
 )
 from agent.params import ParamGuard
+from agent.pump import Pump
 from agent.streams import DataStream, StreamKeeper
 from agent.telemetry import Telemetry
 from agent.tlog import Tlog
@@ -71,6 +74,9 @@ _POS_VEL = (
 )
 _SIGNING_EPOCH_S = 1_420_070_400
 
+KEEP_S = 0.1
+"""The link's housekeeping runs this often: the heartbeat's and the stream requests' clock."""
+
 
 class MavlinkLink(Inbound, Microservices):
     """One MAVLink connection to one autopilot (system ``sysid``, component 1)."""
@@ -86,6 +92,7 @@ class MavlinkLink(Inbound, Microservices):
         position_hz: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
+        pump: Pump | None = None,
     ) -> None:
         if signing_key is not None and len(signing_key) != 32:
             raise LinkError("a MAVLink signing key is 32 bytes")
@@ -141,13 +148,13 @@ class MavlinkLink(Inbound, Microservices):
         self._waited: Counter[int] = Counter()
         """Message ids a :meth:`messages` block waits for (decoded while it runs)."""
         self._last_provision = -1e9
-        self._stop = threading.Event()
-        self._threads = [
-            threading.Thread(target=self._read, name=f"mavlink-{sysid}", daemon=True),
-            threading.Thread(target=self._keep, name=f"mavlink-hb-{sysid}", daemon=True),
-        ]
-        for th in self._threads:
-            th.start()
+        self._closed = threading.Event()
+        self._next_heartbeat = self.clock()
+        self._own_pump = pump is None
+        self.pump = pump if pump is not None else Pump(name=f"mavlink-{sysid}")
+        """What reads this link and runs its housekeeping (and the flight's setpoints)."""
+        self.pump.add_link(self)
+        self._housekeeping = self.pump.every(KEEP_S, self._keep, f"housekeeping of {sysid}")
 
     # -- bytes out -----------------------------------------------------------------
 
@@ -177,43 +184,41 @@ class MavlinkLink(Inbound, Microservices):
     # -- housekeeping --------------------------------------------------------------
 
     def _keep(self) -> None:
-        next_hb = self.clock()
-        while not self._stop.is_set():
-            now = self.clock()
-            if now >= next_hb:
-                next_hb = now + 1.0
+        """The pump's call every :data:`KEEP_S`: the heartbeat when due, the streams' requests."""
+        now = self.clock()
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + 1.0
+            self.send(
+                self.mav.heartbeat_encode(
+                    mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mav.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mav.MAV_STATE_ACTIVE,
+                )
+            )
+        with self._cond:
+            keeper = self.streams
+            due = keeper.requests(now, messages_only=self.released) if keeper else []
+        for r in due:
+            if isinstance(r, DataStream):
+                self.send(self.mav.request_data_stream_encode(self.sysid, 1, r.stream, r.hz, 1))
+            else:
                 self.send(
-                    self.mav.heartbeat_encode(
-                        mav.MAV_TYPE_ONBOARD_CONTROLLER,
-                        mav.MAV_AUTOPILOT_INVALID,
+                    self.mav.command_long_encode(
+                        self.sysid,
+                        1,
+                        mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                        0,
+                        r.msg_id,
+                        1e6 / r.hz,
                         0,
                         0,
-                        mav.MAV_STATE_ACTIVE,
+                        0,
+                        0,
+                        0,
                     )
                 )
-            with self._cond:
-                keeper = self.streams
-                due = keeper.requests(now, messages_only=self.released) if keeper else []
-            for r in due:
-                if isinstance(r, DataStream):
-                    self.send(self.mav.request_data_stream_encode(self.sysid, 1, r.stream, r.hz, 1))
-                else:
-                    self.send(
-                        self.mav.command_long_encode(
-                            self.sysid,
-                            1,
-                            mav.MAV_CMD_SET_MESSAGE_INTERVAL,
-                            0,
-                            r.msg_id,
-                            1e6 / r.hz,
-                            0,
-                            0,
-                            0,
-                            0,
-                            0,
-                        )
-                    )
-            self._stop.wait(0.1)
 
     @property
     def telemetry(self) -> Telemetry:
@@ -268,18 +273,23 @@ class MavlinkLink(Inbound, Microservices):
         )
 
     def close(self) -> None:
-        """Stop the threads, close the transport and the tlog."""
-        self._stop.set()
-        for th in self._threads:
-            th.join(timeout=1.0)
+        """Leave the pump (closing it if it is the link's own), close the transport and tlog."""
+        self._closed.set()
+        self.pump.cancel(self._housekeeping)
+        self.pump.remove_link(self)
+        if self._own_pump:
+            self.pump.close()
         with contextlib.suppress(Exception):
             self.transport.close()
         if self.tlog is not None:
             self.tlog.close()
 
 
-def open_link(cfg: SwarmConfig, uav_id: int, *, signing_key: bytes | None = None) -> MavlinkLink:
-    """The link of one airframe as configured (URL and baud, [mavlink] keys, the tlog)."""
+def open_link(
+    cfg: SwarmConfig, uav_id: int, *, signing_key: bytes | None = None, pump: Pump | None = None
+) -> MavlinkLink:
+    """The link of one airframe as configured (URL and baud, [mavlink] keys, the tlog), read
+    by ``pump`` (a host's, shared) or by a pump of its own."""
     uav = cfg.uav(uav_id)
     return MavlinkLink(
         parse_url(uav.mavlink, baud=uav.baud),
@@ -288,4 +298,5 @@ def open_link(cfg: SwarmConfig, uav_id: int, *, signing_key: bytes | None = None
         provision_signing=cfg.link.provision_signing,
         tlog=cfg.link.tlog,
         position_hz=cfg.link.position_hz,
+        pump=pump,
     )

@@ -49,6 +49,7 @@ from agent.protocol import (
     Stop,
     SwarmProtocol,
 )
+from agent.pump import Pump
 from agent.safety import SafetyMonitor
 from agent.state_push import StatePush
 from agent.zenoh_bus import ZenohBus
@@ -106,8 +107,11 @@ class Node:
         *,
         join: bool = False,
         clock: Callable[[], float] = time.time,
+        pump: Pump | None = None,
     ) -> None:
         self.cfg = cfg
+        self.pump = pump
+        """The MAVLink pump a host shares between its agents (None: the link's own)."""
         self.me = me
         self.join = join
         self.clock = clock
@@ -116,7 +120,7 @@ class Node:
         self._bounds = Bounds.from_config(cfg)
         self._planner = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"plan-{me}")
         """The one worker that runs the protocol's planning jobs, off the loop."""
-        self._inbox: queue.Queue[tuple[Any, ...]] | None = None
+        self._inbox: queue.SimpleQueue[tuple[Any, ...]] | None = None
 
     def stop(self) -> None:
         """Ask the loop to finish."""
@@ -130,14 +134,14 @@ class Node:
         except ConfigError as e:
             log.error("%s", e)
             return 2
-        inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
+        inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         try:
             bus = ZenohBus(cfg, self.me, inbox)
         except LinkError as e:
             log.error("%s", e)
             return 1
         try:
-            link = open_link(cfg, self.me, signing_key=key)
+            link = open_link(cfg, self.me, signing_key=key, pump=self.pump)
         except LinkError as e:
             log.error("%s", e)
             bus.close()

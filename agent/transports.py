@@ -16,6 +16,7 @@ import contextlib
 import logging
 import select
 import socket
+import threading
 import time
 from typing import Protocol
 
@@ -102,6 +103,10 @@ class Transport(Protocol):
         """Whether bytes wait unread (safe from any thread)."""
         ...
 
+    def fileno(self) -> int | None:
+        """The descriptor a poll waits on (None while there is none: TCP reconnecting)."""
+        ...
+
     def close(self) -> None:
         """Release the socket or port."""
         ...
@@ -113,6 +118,7 @@ class UdpInTransport:
     def __init__(self, url: UdpIn) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((url.host, url.port))
+        self.sock.setblocking(False)
         self.peer: Address | None = None
 
     def lock(self, addr: Address) -> None:
@@ -120,21 +126,26 @@ class UdpInTransport:
         self.peer = addr
 
     def recv(self, timeout_s: float) -> list[tuple[bytes, Address | None]]:
-        """Every datagram that arrives within ``timeout_s``."""
-        ready = _readable(self.sock, timeout_s)
+        """The datagrams waiting, or the first to arrive within ``timeout_s`` (at most
+        :data:`MAX_DATAGRAMS`)."""
         out: list[tuple[bytes, Address | None]] = []
-        while ready and len(out) < MAX_DATAGRAMS:
+        if timeout_s > 0 and not _readable(self.sock, timeout_s):
+            return out
+        while len(out) < MAX_DATAGRAMS:
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 break
             out.append((data, (addr[0], addr[1])))
-            ready = _readable(self.sock, 0.0)
         return out
 
     def pending(self) -> bool:
         """Whether datagrams wait unread (anyone's: the reader drops a stranger's)."""
         return _readable(self.sock, 0.0)
+
+    def fileno(self) -> int | None:
+        """The socket's descriptor."""
+        return self.sock.fileno()
 
     def send(self, data: bytes) -> None:
         """Send to the locked address only."""
@@ -153,22 +164,27 @@ class UdpOutTransport:
     def __init__(self, url: UdpOut) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.connect((url.host, url.port))
+        self.sock.setblocking(False)
 
     def recv(self, timeout_s: float) -> list[tuple[bytes, Address | None]]:
-        """Datagrams from the autopilot."""
-        ready = _readable(self.sock, timeout_s)
+        """Datagrams from the autopilot, waiting or within ``timeout_s``."""
         out: list[tuple[bytes, Address | None]] = []
-        while ready and len(out) < MAX_DATAGRAMS:
+        if timeout_s > 0 and not _readable(self.sock, timeout_s):
+            return out
+        while len(out) < MAX_DATAGRAMS:
             try:
                 out.append((self.sock.recv(65535), None))
-            except OSError:  # ICMP port unreachable while the autopilot is not up yet
+            except OSError:  # none left; or ICMP port unreachable while the autopilot is not up
                 break
-            ready = _readable(self.sock, 0.0)
         return out
 
     def pending(self) -> bool:
         """Whether datagrams from the autopilot wait unread."""
         return _readable(self.sock, 0.0)
+
+    def fileno(self) -> int | None:
+        """The socket's descriptor."""
+        return self.sock.fileno()
 
     def send(self, data: bytes) -> None:
         """Send to the autopilot."""
@@ -181,23 +197,41 @@ class UdpOutTransport:
 
 
 class TcpTransport:
-    """A TCP client that reconnects once a second while the autopilot is away."""
+    """A TCP client that reconnects once a second while the autopilot is away.
+
+    The connection is made on a short-lived thread of its own, so that a reader
+    shared by many links (:class:`~agent.pump.Pump`) never waits on a connect.
+    """
 
     def __init__(self, url: Tcp) -> None:
         self.url = url
         self.sock: socket.socket | None = None
         self._next_try = 0.0
+        self._connecting: threading.Thread | None = None
+        self._closed = False
 
     def _connect(self) -> socket.socket | None:
-        if self.sock is None and time.monotonic() >= self._next_try:
+        idle = self._connecting is None or not self._connecting.is_alive()
+        if self.sock is None and idle and not self._closed and time.monotonic() >= self._next_try:
             self._next_try = time.monotonic() + 1.0
-            try:
-                self.sock = socket.create_connection((self.url.host, self.url.port), timeout=1.0)
-                self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                log.info("connected to %s", self.url)
-            except OSError:
-                self.sock = None
+            self._connecting = threading.Thread(
+                target=self._dial, name=f"connect-{self.url.port}", daemon=True
+            )
+            self._connecting.start()
         return self.sock
+
+    def _dial(self) -> None:
+        try:
+            sock = socket.create_connection((self.url.host, self.url.port), timeout=1.0)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        except OSError:
+            return
+        if self._closed:
+            sock.close()
+            return
+        sock.settimeout(1.0)  # (a send that cannot go in a second drops the connection)
+        self.sock = sock
+        log.info("connected to %s", self.url)
 
     def _drop(self) -> None:
         if self.sock is not None:
@@ -206,13 +240,12 @@ class TcpTransport:
             self.sock = None
 
     def recv(self, timeout_s: float) -> list[tuple[bytes, Address | None]]:
-        """What arrived within ``timeout_s`` (reconnecting first if needed)."""
+        """What arrived within ``timeout_s`` (dialling first if needed, off this thread)."""
         sock = self._connect()
         if sock is None:
             time.sleep(timeout_s)
             return []
-        ready = _readable(sock, timeout_s)
-        if not ready:
+        if not _readable(sock, timeout_s):
             return []
         try:
             data = sock.recv(65535)
@@ -232,6 +265,15 @@ class TcpTransport:
         except (OSError, ValueError):  # closed meanwhile by the reader
             return False
 
+    def fileno(self) -> int | None:
+        """The connection's descriptor; None while unconnected (the pump then looks
+        every :data:`~agent.pump.LOOK_S`, which dials again when due)."""
+        sock = self.sock
+        if sock is None:
+            self._connect()
+            return None
+        return sock.fileno()
+
     def send(self, data: bytes) -> None:
         """Write to the autopilot if connected."""
         if self.sock is not None:
@@ -241,7 +283,8 @@ class TcpTransport:
                 self._drop()
 
     def close(self) -> None:
-        """Close the connection."""
+        """Close the connection (and any that is being made)."""
+        self._closed = True
         self._drop()
 
 
@@ -267,6 +310,11 @@ class SerialTransport:
             return _readable(self.port.fileno(), 0.0)
         except (OSError, ValueError):
             return False
+
+    def fileno(self) -> int | None:
+        """The port's descriptor."""
+        fd: int = self.port.fileno()
+        return fd
 
     def send(self, data: bytes) -> None:
         """Write to the port (a full buffer drops the write rather than blocking the caller)."""

@@ -1,7 +1,7 @@
 """The Zenoh adapter: messages to key expressions and back, nothing more.
 
 Zenoh calls back on its own threads; every inbound item goes into one
-:class:`queue.Queue` that the agent's loop drains, so the protocol runs on one
+:class:`queue.SimpleQueue` that the agent's loop drains, so the protocol runs on one
 thread. Inbound items are tuples:
 
 * ``("msg", message, sender)`` — a decoded, validated message from a peer, with
@@ -118,7 +118,7 @@ class ZenohBus:
     """One Zenoh session for one agent (``me``) or an observer (``me=None``)."""
 
     def __init__(
-        self, cfg: SwarmConfig, me: int | None, inbox: queue.Queue[tuple[Any, ...]]
+        self, cfg: SwarmConfig, me: int | None, inbox: queue.SimpleQueue[tuple[Any, ...]]
     ) -> None:
         self.keys = Keys(cfg.name)
         self.me = me

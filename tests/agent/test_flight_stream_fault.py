@@ -47,8 +47,8 @@ def test_a_failing_setpoint_holds_where_it_is_and_the_loop_publishes_an_event(
         flight.connect()
         here = wait_until(flight.local, 5.0, what="a fix")
         assert flight.stream_fault() is None
-        flight.hold_at, flight.streaming = (math.nan, 0.0), True
-        flight._streamer.start()  # (launch starts it after take-off)
+        flight.hold_at = (math.nan, 0.0)
+        flight.start_stream()  # (launch starts it after take-off)
         fault = wait_until(flight.stream_fault, 5.0, what="the stream's failure")
         why, n = fault
         assert "non-finite setpoint" in why and n >= 1

@@ -128,14 +128,14 @@ def test_startup_before_the_fix_then_a_take_over_by_the_operator(
     assert beats, "still a polite companion"
 
 
-def test_the_setpoint_thread_survives_a_bad_leg(flying_soon: tuple[Fleet, Flight]) -> None:
+def test_the_setpoint_stream_survives_a_bad_leg(flying_soon: tuple[Fleet, Flight]) -> None:
     fleet, flight = flying_soon
     here = flight.local()
     assert here is not None
     flight.fly(Leg(here, (math.nan, 0.0), Profile(flight.clock(), 10.0, 2.0, 1.0)))
     t0 = time.time()
     time.sleep(1.0)
-    assert flight._streamer.is_alive()
+    assert flight.stream_alive
     assert flight.leg is None and flight.hold_at is not None, "it holds where it was"
     assert ours(fleet, t0 + 0.3).count("SET_POSITION_TARGET_GLOBAL_INT") >= 10
     assert flight.taken_over() is None

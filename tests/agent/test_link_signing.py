@@ -143,7 +143,7 @@ def test_garbage_from_the_autopilots_address_never_ends_the_reader(
     before = link.telemetry.position_t
     wait_until(lambda: link.telemetry.position_t > before + 0.5, 5, "telemetry goes on")
     assert link.stats["malformed"] > 0
-    assert link._threads[0].is_alive()
+    assert link.pump.alive and link.pump.failures.total() == 0
     assert link.alive()
 
 

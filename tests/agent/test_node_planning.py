@@ -32,7 +32,7 @@ class Bus:
     """What the loop needs of the Zenoh bus; it records what is put."""
 
     def __init__(self) -> None:
-        self.inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
+        self.inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self.states: list[float] = []
         self.lock = threading.Lock()
 
@@ -168,7 +168,7 @@ def test_the_loop_ticks_watches_and_publishes_while_a_job_plans(
 def test_a_job_that_raises_comes_back_as_its_exception() -> None:
     cfg = swarm_config(Topology(range(2), [(0, 1)]), {0: (0.0, 0.0), 1: (40.0, 0.0)})
     n = Node(cfg, 0)
-    inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
+    inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
     n._inbox = inbox
 
     def boom() -> object:

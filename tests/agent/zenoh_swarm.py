@@ -50,7 +50,7 @@ class _Agent(threading.Thread):
         self.cfg = cfg
         self.me = me
         self.swarm = swarm
-        self.inbox: queue.Queue[tuple[Any, ...]] = queue.Queue()
+        self.inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self.bus = ZenohBus(cfg, me, self.inbox)
         now = time.time()
         self.proto = SwarmProtocol(cfg, me, now=born(cfg, now))
