@@ -16,6 +16,7 @@ import contextlib
 import math
 import os
 import random
+import select
 import signal
 import socket
 import subprocess
@@ -25,7 +26,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
 
 from agent.config import Origin
 from agent.geo import to_local
@@ -152,7 +153,12 @@ def _bindable(ports: range, kind: int) -> bool:
 
 
 class GroundTruth(threading.Thread):
-    """Reads every vehicle's observer stream; keeps ``(t, uav, x, y)`` samples."""
+    """Reads every vehicle's observer stream; keeps ``(t, uav, x, y)`` samples.
+
+    One thread polls all the observer sockets at once and sleeps until one has
+    datagrams (at K = 50 the old way, a non-blocking read of every connection
+    200 times a second, cost the demo a quarter of a core with nothing to read).
+    """
 
     def __init__(
         self,
@@ -163,34 +169,56 @@ class GroundTruth(threading.Thread):
         super().__init__(daemon=True, name="ground-truth")
         self.info = info
         self.origin = Origin(*info.origin)
-        self.conns = [
-            mavutil.mavlink_connection(f"udpin:127.0.0.1:{observer_base + i}", dialect="common")
-            for i in range(len(info.uavs))
-        ]
+        self.socks: list[socket.socket] = []
+        for i in range(len(info.uavs)):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind(("127.0.0.1", observer_base + i))
+            sock.setblocking(False)
+            self.socks.append(sock)
+        self._decoders = [mavlink2.MAVLink(None) for _ in self.socks]
         self.samples: list[tuple[float, int, float, float]] = []
         self.on_sample = on_sample
         self._halt = threading.Event()
 
     def run(self) -> None:
+        poller = select.poll()
+        by_fd = {}
+        for i, sock in enumerate(self.socks):
+            poller.register(sock.fileno(), select.POLLIN)
+            by_fd[sock.fileno()] = i
         while not self._halt.is_set():
-            got = False
-            for i, c in enumerate(self.conns):
-                while (m := c.recv_match(type="GLOBAL_POSITION_INT", blocking=False)) is not None:
-                    x, y = to_local(self.origin, m.lat / 1e7, m.lon / 1e7)
-                    t, uav = time.time(), self.info.uavs[i]
-                    self.samples.append((t, uav, x, y))
-                    if self.on_sample is not None:
-                        self.on_sample(t, uav, x, y)
-                    got = True
-            if not got:
-                time.sleep(0.005)
+            for fd, _ in poller.poll(100):
+                i = by_fd[fd]
+                self._read(i)
+
+    def _read(self, i: int) -> None:
+        sock, decoder, uav = self.socks[i], self._decoders[i], self.info.uavs[i]
+        while True:
+            try:
+                data = sock.recv(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # closed by stop()
+                return
+            try:
+                msgs = decoder.parse_buffer(data) or []
+            except mavlink2.MAVError:
+                continue  # (the mock's own stream: a bad frame would be its bug, not ours)
+            for m in msgs:
+                if m.get_msgId() != mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+                    continue
+                x, y = to_local(self.origin, m.lat / 1e7, m.lon / 1e7)
+                t = time.time()
+                self.samples.append((t, uav, x, y))
+                if self.on_sample is not None:
+                    self.on_sample(t, uav, x, y)
 
     def stop(self) -> None:
         """Stop reading and close the sockets."""
         self._halt.set()
         self.join(timeout=2)
-        for c in self.conns:
-            c.close()
+        for sock in self.socks:
+            sock.close()
 
     def edge_lengths(
         self, edges_at: Callable[[float], list[tuple[int, int]]] | None = None
