@@ -96,6 +96,7 @@ class Flight:
         self._stream_fault: tuple[str, int] | None = None
         """The first setpoint failure not yet reported, and how many since (the stream's)."""
         self._streamer: Job | None = None
+        self._local: tuple[float, float, Point] | None = None
         link.add_listener(self._on_message)
 
     # -- the setpoint stream -----------------------------------------------------------
@@ -211,7 +212,14 @@ class Flight:
         t = self.link.telemetry
         if math.isnan(t.lat):
             return None
-        return to_local(self.cfg.origin, t.lat, t.lon)
+        return self._to_local(t.lat, t.lon)
+
+    def _to_local(self, lat: float, lon: float) -> Point:
+        """:func:`to_local` of the latest report, once per report (the loop asks every tick)."""
+        cached = self._local
+        if cached is None or cached[0] != lat or cached[1] != lon:
+            cached = self._local = (lat, lon, to_local(self.cfg.origin, lat, lon))
+        return cached[2]
 
     def fix(self) -> tuple[Point, Point, float] | None:
         """Own position (local metres), velocity (m/s, ENU) and when the autopilot reported
@@ -226,7 +234,7 @@ class Flight:
             return None
         age = max(0.0, self.link.clock() - t.position_t)
         v = (t.ve, t.vn) if math.isfinite(t.ve + t.vn) else (0.0, 0.0)
-        return to_local(self.cfg.origin, t.lat, t.lon), v, self.clock() - age
+        return self._to_local(t.lat, t.lon), v, self.clock() - age
 
     # -- start-up ----------------------------------------------------------------------
 
