@@ -1,4 +1,4 @@
-"""Several agents in one process, for simulation: one thread per :class:`~agent.node.Node`.
+"""Several agents in one process, for simulation: a loop thread per :class:`~agent.node.Node`.
 
 ``tpmp agent --config F --id 0 --id 1 …`` (or ``--ids 0-9``) runs here. Each
 UAV keeps everything a lone agent has — its own protocol, flight layer,
@@ -23,8 +23,13 @@ What is process-global, and what was done about it:
 * signal handlers: only the CLI's main thread installs them, once, for all;
 * logging: one root logger; :mod:`agent.logs` stamps each record with the
   agent of the thread that wrote it (threads an agent starts inherit it);
-* uncaught exceptions in an agent's helper threads (the setpoint stream, the
-  MAVLink reader): :func:`threading.excepthook` logs them, named by agent;
+* MAVLink I/O: one :class:`~agent.pump.Pump` thread reads every agent's link
+  and streams every agent's setpoints (three threads per agent before); what
+  it runs for an agent logs as that agent's, and an exception in one agent's
+  read or setpoint is logged and counted, never the others' end; the GIL's
+  switch interval is shortened while hosting (:data:`SWITCH_INTERVAL_S`);
+* uncaught exceptions in an agent's helper threads (start-up, launch, the
+  planning worker): :func:`threading.excepthook` logs them, named by agent;
 * pymavlink: the agent builds its own ``MAVLink`` codec per link from the
   fixed ``dialects.v20`` module, never :mod:`pymavlink.mavutil`, so the
   ``MAVLINK20``/``MAVLINK_DIALECT`` environment reads and ``set_dialect``
@@ -39,6 +44,7 @@ What is process-global, and what was done about it:
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -67,6 +73,16 @@ HOSTED_ENDS = ("agent_crashed", "agent_exited")
 
 MAX_HOSTED = 256
 """At most this many agents in one process (a bound on a CLI argument)."""
+
+SWITCH_INTERVAL_S = 0.001
+"""The GIL's switch interval while hosting (Python's default is 5 ms).
+
+Every syscall the pump makes (a poll, a read per link, a setpoint per flight)
+gives up the GIL and waits to take it back; while other agents compute (a
+decision's check, at K = 50), each wait lasts up to a switch interval per
+busy thread, so one pass over 13 links took 0.6 s at the default. A shorter
+interval makes the computing threads hand over sooner.
+"""
 
 REPORT_WAIT_S = 15.0
 """How long the failure report waits for a ground station to (re)connect before it publishes.
@@ -177,6 +193,8 @@ class Host:
     def run(self) -> int:
         """Start one thread per agent, wait for all; the worst exit status."""
         inherit_agent_threads()
+        previous_switch = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         previous_hook = threading.excepthook
         threading.excepthook = _log_thread_crash
         threads = []
@@ -192,6 +210,9 @@ class Host:
                     t.join(timeout=0.5)  # short waits: the main thread keeps taking signals
         finally:
             threading.excepthook = previous_hook
+            sys.setswitchinterval(previous_switch)
+            if not any(t.is_alive() for t in threads):
+                self.pump.close()  # (every link has left it)
         worst = max((o.status for o in self.outcomes.values()), default=0)
         failed = sorted(u for u, o in self.outcomes.items() if o.status != 0)
         if failed:

@@ -326,7 +326,7 @@ class Inbound:
         return False
 
     def add_listener(self, fn: Callable[[Any, float], None]) -> None:
-        """Call ``fn(msg, now)`` on the reader thread for every message from the autopilot."""
+        """Call ``fn(msg, now)`` on the pump's thread for every message from the autopilot."""
         self._listeners.append(fn)
 
     @contextlib.contextmanager

@@ -309,8 +309,8 @@ class Node:
         return out
 
     def _stream_fault(self, proto: SwarmProtocol, flight: Flight, now: float) -> list[Action]:
-        """The setpoint thread fell back to holding since the last look: an event (the
-        thread itself can only log; the ground station must hear of it)."""
+        """The setpoint stream fell back to holding since the last look: an event (the
+        pump itself can only log; the ground station must hear of it)."""
         fault = flight.stream_fault()
         if fault is None:
             return []
@@ -384,7 +384,7 @@ class Node:
         )
 
     def _on_report(self, msg: Any, flight: Flight, link: MavlinkLink) -> None:
-        """On the MAVLink reader thread: a position report goes to the neighbours at once."""
+        """On the MAVLink pump's thread: a position report goes to the neighbours at once."""
         if msg.get_type() != "GLOBAL_POSITION_INT" or self._push.armed is None:
             return
         fix = flight.fix()

@@ -7,7 +7,7 @@ meanwhile. A neighbour's safety monitor bounds an edge by how far the other
 end may have gone since its report (:meth:`agent.safety.SafetyMonitor.deviation`:
 it may accelerate for the report's whole age), so on a blend the ages it
 judges decide whether a sound edge alarms. :class:`StatePush` puts, on the
-MAVLink reader thread, one state per new position report while the loop
+MAVLink pump's thread, one state per new position report while the loop
 says the UAV flies (a committed leg, the swarm's running plan, a hold's
 halt: :meth:`agent.node.Node._fresh_states`): the loop's latest state with that
 report's position, velocity, altitude and time. It goes on the full-rate key
@@ -82,7 +82,7 @@ class StatePush:
         )
         try:
             self._publish(state)
-        except Exception:  # a failed put must not end the reader thread; the loop's states go on
+        except Exception:  # a failed put must not stop the pump; the loop's states go on
             log.exception("pushing a fresh state failed")
             return
         with self._lock:
