@@ -40,9 +40,11 @@ stopping") for the proof and the limits.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -294,6 +296,55 @@ def _restrict(m: Course | Blend, keep: list[int]) -> Course | Blend:
 
 
 Motion = Course | Blend
+
+_T = TypeVar("_T")
+
+
+def motion_key(motion: Motion) -> tuple[object, ...]:
+    """A hashable value equal for equal motions: every number that defines it (not
+    ``halt_s``, which is derived from the rest).
+
+    Examples
+    --------
+    >>> a = course({0: (0.0, 0.0)}, {0: (100.0, 0.0)}, t_dep=0.0, v_max=10.0, a_max=2.0)
+    >>> b = course({0: (0.0, 0.0)}, {0: (100.0, 0.0)}, t_dep=0.0, v_max=10.0, a_max=2.0)
+    >>> motion_key(a) == motion_key(b), motion_key(a) == motion_key(course(
+    ...     {0: (0.0, 0.0)}, {0: (100.0, 1.0)}, t_dep=0.0, v_max=10.0, a_max=2.0))
+    (True, False)
+    """
+    if isinstance(motion, Course):
+        return ("course", tuple(sorted(motion.start.items())),
+                tuple(sorted(motion.dest.items())), motion.profile)  # fmt: skip
+    return ("blend", motion_key(motion.old), motion_key(motion.new), motion.t0, motion.duration_s)
+
+
+class _Memo:
+    """The last ``size`` results of a costly pure function of a motion, by key; thread-safe.
+
+    Two callers missing the same key at once both compute it (the same value).
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._done: OrderedDict[tuple[object, ...], Any] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple[object, ...], compute: Callable[[], _T]) -> _T:
+        with self._lock:
+            if key in self._done:
+                self._done.move_to_end(key)
+                value: _T = self._done[key]
+                return value
+        value = compute()
+        with self._lock:
+            self._done[key] = value
+            while len(self._done) > self.size:
+                self._done.popitem(last=False)
+        return value
+
+
+_HALTS = _Memo(16)
+_EXTREMES = _Memo(64)
 """What the swarm flies: one course, or a blend (possibly of blends) into a course."""
 
 
@@ -467,6 +518,13 @@ straight course braking at ``a_max`` into its destination already needs 2.28 ``v
 
 
 def halt_time(motion: Motion, *, a_limit: float | None = None) -> float:
+    """:func:`_halt_time`, remembered for the last few motions (:class:`_Memo`): every agent
+    of a swarm computes it for the same decided blend, and several agents may share one
+    process (a simulation host); at K = 50 it takes some 40 ms."""
+    return _HALTS.get(("halt", motion_key(motion), a_limit), lambda: _halt_time(motion, a_limit))
+
+
+def _halt_time(motion: Motion, a_limit: float | None) -> float:
     """The stop time of a hold on ``motion`` that keeps the acceleration limit from any instant.
 
     A halt from ``t_b`` flies ``q(tau)`` with acceleration
@@ -680,10 +738,14 @@ def extremes(
     """
     if not motion.ids:
         return (0.0, 0.0)
-    _, _, V, A = sample(motion, _window_times(motion, t_from, t_to, samples))
-    return float(np.max(np.hypot(V[..., 0], V[..., 1]))), float(
-        np.max(np.hypot(A[..., 0], A[..., 1]))
-    )
+
+    def peaks() -> tuple[float, float]:
+        _, _, V, A = sample(motion, _window_times(motion, t_from, t_to, samples))
+        return float(np.max(np.hypot(V[..., 0], V[..., 1]))), float(
+            np.max(np.hypot(A[..., 0], A[..., 1]))
+        )
+
+    return _EXTREMES.get(("extremes", motion_key(motion), t_from, t_to, samples), peaks)
 
 
 def blend_into(

@@ -257,3 +257,39 @@ def test_flying_start_profiles_keep_their_limits(
     )
     assert p.progress(3.0 + 1e-9)[1] * length == pytest.approx(v0, abs=a * 1e-8 + 1e-9)
     assert p.progress(p.t_end - 1e-9)[1] * length == pytest.approx(0.0, abs=a * 1e-8 + 1e-9)
+
+
+def test_a_decided_blends_halt_time_is_computed_once_for_every_agent_that_builds_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Every agent builds the decided blend from the decision, and a host runs many agents in
+    one process: the 40 ms halt time (K = 50) is computed once per motion, not per agent."""
+    import planner.blend as pb
+
+    calls: list[float] = []
+    real = pb._halt_time
+
+    def counted(motion: pb.Motion, a_limit: float | None) -> float:
+        calls.append(1.0)
+        return real(motion, a_limit)
+
+    monkeypatch.setattr(pb, "_halt_time", counted)
+    monkeypatch.setattr(pb, "_HALTS", pb._Memo(16))  # (nothing remembered from other tests)
+
+    def build(dx: float) -> pb.Blend:
+        old = pb.course({0: (0.0, 0.0), 1: (60.0, 0.0)}, {0: (200.0, 0.0), 1: (260.0, 0.0)},
+                        t_dep=0.0, v_max=10.0, a_max=2.0)  # fmt: skip
+        b = pb.blend_into(old, {0: (150.0, 30.0 + dx), 1: (210.0, 30.0 + dx)}, 10.0,
+                          v_max=10.0, a_max=2.0)  # fmt: skip
+        assert isinstance(b, pb.Blend)
+        return b
+
+    first, again, other = build(0.0), build(0.0), build(5.0)
+    assert first is not again and first == again
+    n = len(calls)
+    t = pb.halt_time(first)  # (the search in blend_into may have asked it already)
+    m = len(calls)
+    assert m <= n + 1
+    assert pb.halt_time(again) == t and len(calls) == m, "an equal blend is not computed again"
+    assert pb.halt_time(other) == real(other, None) and len(calls) > m
+    assert t == real(first, None), "the remembered value is the function's"
