@@ -58,6 +58,7 @@ from agent.errors import LinkError
 from agent.keys import Keys
 from agent.logs import agent_of_thread, bind_agent, inherit_agent_threads
 from agent.messages import Event, encode
+from agent.planning import Planner
 from agent.pump import Pump
 from agent.zenoh_bus import key_of, zenoh_config
 
@@ -171,6 +172,8 @@ class Host:
         self.report = report
         self.pump = Pump(name="mavlink-pump")
         """The one thread that reads every hosted link and streams every setpoint."""
+        self.planner = Planner("the host's planner")
+        """The one worker process that plans for every hosted agent (one coordinates)."""
         self._factory = node_factory or self._real_node
         self._nodes: dict[int, Runnable] = {}
         self._lock = threading.Lock()
@@ -180,7 +183,7 @@ class Host:
     def _real_node(self, cfg: SwarmConfig, uav: int, join: bool) -> Runnable:
         from agent.node import Node
 
-        return Node(cfg, uav, join=join, pump=self.pump)
+        return Node(cfg, uav, join=join, pump=self.pump, planner=self.planner)
 
     def stop(self) -> None:
         """Ask every agent to finish (safe from a signal handler)."""
@@ -213,6 +216,7 @@ class Host:
             sys.setswitchinterval(previous_switch)
             if not any(t.is_alive() for t in threads):
                 self.pump.close()  # (every link has left it)
+                self.planner.close()
         worst = max((o.status for o in self.outcomes.values()), default=0)
         failed = sorted(u for u, o in self.outcomes.items() if o.status != 0)
         if failed:

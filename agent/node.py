@@ -10,8 +10,9 @@ handled under a guard that logs the error, publishes an event and drops the
 input, so the agent keeps flying.
 
 The protocol's expensive planning (:class:`~agent.protocol.Compute`: the
-coordinator's motion into a new plan) runs on one worker thread, so that the
-loop goes on ticking, watching the edges and publishing the state meanwhile;
+coordinator's motion into a new plan) runs in a worker process
+(:class:`~agent.planning.Planner`), so that the loop goes on ticking, watching
+the edges and publishing the state meanwhile, without waiting for the GIL;
 its result comes back through the inbox and into the protocol with the clock
 read when the loop takes it.
 """
@@ -24,14 +25,15 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Any, Literal
+from concurrent.futures import Future
+from typing import Any, Literal, Protocol
 
 from agent.config import SwarmConfig, signing_key
 from agent.errors import ConfigError, LinkError, LocalProtocolError, RemoteProtocolError
 from agent.flight import Flight
 from agent.mavlink_link import MavlinkLink, open_link
 from agent.messages import Bounds, Event, SubmitReply
+from agent.planning import Planner
 from agent.protocol import (
     Action,
     Compute,
@@ -55,7 +57,7 @@ from agent.state_push import StatePush
 from agent.zenoh_bus import ZenohBus
 from planner.errors import InfeasibleError
 
-__all__ = ["Node"]
+__all__ = ["Jobs", "Node"]
 
 log = logging.getLogger("tpmp.agent")
 
@@ -97,6 +99,13 @@ def watched_plans(proto: SwarmProtocol, neighbors: Iterable[int], now: float) ->
     return out
 
 
+class Jobs(Protocol):
+    """What runs planning jobs: a :class:`~agent.planning.Planner` (a worker process), or,
+    in tests that plan closures, a thread pool."""
+
+    def submit(self, fn: Callable[[], Any], /) -> Future[Any]: ...
+
+
 class Node:
     """Runs one agent until :meth:`stop` (or the protocol's :class:`~agent.protocol.Stop`)."""
 
@@ -108,6 +117,7 @@ class Node:
         join: bool = False,
         clock: Callable[[], float] = time.time,
         pump: Pump | None = None,
+        planner: Jobs | None = None,
     ) -> None:
         self.cfg = cfg
         self.pump = pump
@@ -118,8 +128,10 @@ class Node:
         self.uav = cfg.uav(me)
         self._stop = threading.Event()
         self._bounds = Bounds.from_config(cfg)
-        self._planner = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"plan-{me}")
-        """The one worker that runs the protocol's planning jobs, off the loop."""
+        self._own_planner = planner is None
+        self._planner: Jobs = planner if planner is not None else Planner(f"planner of UAV {me}")
+        """What runs the protocol's planning jobs, off the loop: a host's shared
+        :class:`~agent.planning.Planner`, or the agent's own."""
         self._inbox: queue.SimpleQueue[tuple[Any, ...]] | None = None
 
     def stop(self) -> None:
@@ -147,10 +159,13 @@ class Node:
             bus.close()
             return 1
         flight = Flight(self.cfg, self.me, link, clock=self.clock, join=self.join)
+        if isinstance(self._planner, Planner):
+            self._planner.warm()  # (the worker starts while the autopilot connects)
         try:
             return self._loop(bus, link, flight)
         finally:
-            self._planner.shutdown(wait=False, cancel_futures=True)
+            if self._own_planner and isinstance(self._planner, Planner):
+                self._planner.close()
             flight.close()
             link.close()
             bus.close()

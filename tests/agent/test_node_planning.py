@@ -13,6 +13,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import pytest
@@ -138,7 +139,7 @@ def test_the_loop_ticks_watches_and_publishes_while_a_job_plans(
     monkeypatch.setattr(node_module, "SwarmProtocol", Proto)
     monkeypatch.setattr(node_module, "SafetyMonitor", Monitor)
     cfg = swarm_config(Topology(range(2), [(0, 1)]), {0: (0.0, 0.0), 1: (40.0, 0.0)})
-    n, bus = Node(cfg, 0), Bus()
+    n, bus = Node(cfg, 0, planner=ThreadPoolExecutor(1)), Bus()  # (the job is a closure)
     loop = threading.Thread(target=n._loop, args=(bus, Link(), Flight()), daemon=True)
     loop.start()
     try:
@@ -167,7 +168,7 @@ def test_the_loop_ticks_watches_and_publishes_while_a_job_plans(
 
 def test_a_job_that_raises_comes_back_as_its_exception() -> None:
     cfg = swarm_config(Topology(range(2), [(0, 1)]), {0: (0.0, 0.0), 1: (40.0, 0.0)})
-    n = Node(cfg, 0)
+    n = Node(cfg, 0, planner=ThreadPoolExecutor(1))
     inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
     n._inbox = inbox
 
@@ -195,7 +196,7 @@ def test_a_cancelled_job_is_an_event_not_a_crash() -> None:
     from agent.protocol import Publish
 
     cfg = swarm_config(Topology(range(2), [(0, 1)]), {0: (0.0, 0.0), 1: (40.0, 0.0)})
-    n = Node(cfg, 0)
+    n = Node(cfg, 0, planner=ThreadPoolExecutor(1))
     done: Future[object] = Future()
     done.cancel()
     out = n._handle(SwarmProtocol(cfg, 0, now=0.0), ("computed", 5, done), 1.0)
