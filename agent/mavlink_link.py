@@ -243,6 +243,19 @@ class MavlinkLink(Inbound, Microservices):
             silent -= min(max(0.0, now - self.looked_at), READER_GRACE_S)
         return max(0.0, silent)
 
+    def reader_status(self) -> str:
+        """How the reader stands, for the log line of a lost link: when it last looked,
+        whether bytes wait for it, when the last position and heartbeat came."""
+        now = self.clock()
+        t = self.telemetry
+        return (
+            f"last looking {now - self.looked_at:.2f} s ago, "
+            f"{'handling bytes' if self.handling else 'not handling'}, "
+            f"{'bytes waiting' if self.transport.pending() else 'nothing waiting'}; "
+            f"last position {now - t.position_t:.2f} s ago, "
+            f"last heartbeat {now - t.heartbeat_t:.2f} s ago"
+        )
+
     def alive(self) -> bool:
         """True while heartbeats keep coming."""
         return self.clock() - self.telemetry.heartbeat_t < HEARTBEAT_TIMEOUT_S

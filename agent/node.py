@@ -182,7 +182,7 @@ class Node:
             period_s=1.0 / cfg.timing.setpoint_hz,
             v_max=cfg.v_max,
         )
-        self._push = StatePush(bus.publish)  # a state per position report while flying
+        self._push = StatePush(bus.publish_soon)  # a state per position report while flying
         self._inbox = bus.inbox  # planning results come back through it
         link.add_listener(lambda msg, _t: self._on_report(msg, flight, link))
         threading.Thread(target=flight.connect, name="connect", daemon=True).start()
@@ -310,9 +310,12 @@ class Node:
             (x, y), (ve, vn), self._fix_t = fix
             proto.telemetry(x, y, now, ve, vn, battery=tel.battery, armed=tel.armed)
         out += proto.clock(now, *flight.clock_ok())
+        was_ok = proto.view.link_ok
         out += proto.autopilot_link(
             now, link.position_silence(), link.alive(), heard=tel.heartbeat_t > 0
         )
+        if was_ok and not proto.view.link_ok:
+            log.warning("UAV %d: link lost with the reader %s", self.me, link.reader_status())
         if flight.fence.startswith("refused") and not self._fence_told:
             self._fence_told = True  # a refused geofence is reported, never fatal
             out += proto.event(now, "fence", f"UAV {self.me}: geofence {flight.fence}", "warning")

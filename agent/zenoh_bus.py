@@ -430,6 +430,12 @@ class ZenohBus:
             return
         self._later(key, payload, type(msg).__name__, keep=isinstance(msg, Alarm))
 
+    def publish_soon(self, msg: Message) -> None:
+        """:meth:`publish` on the outbox's thread, for a caller that must never wait on Zenoh:
+        the MAVLink pump, which a host shares between its agents (a put that waited there
+        held up every hosted agent's reports and setpoints)."""
+        self.outbox.put(type(msg).__name__, lambda: self.publish(msg))
+
     def send(self, uav: int, msg: Message) -> None:
         """Put on one UAV's inbox, from us."""
         if self.me is None:

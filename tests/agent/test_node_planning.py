@@ -48,6 +48,9 @@ class Bus:
     def send(self, uav: int, msg: Any) -> None:
         pass
 
+    def publish_soon(self, msg: Any) -> None:
+        self.publish(msg)
+
     def serve_submissions(self, on: bool) -> None:
         pass
 
