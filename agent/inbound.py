@@ -149,9 +149,14 @@ class Inbound:
         return self.transport.fileno()
 
     def look(self) -> None:
-        """The pump's look at the transport, bytes waiting: take and decode them."""
-        self.looked_at = self.clock()
+        """The pump's look at the transport, bytes waiting: take and decode them.
+
+        :attr:`looked_at` moves to the moment of the read only once what it took is
+        decoded: until then those bytes (up to a stall's worth: the process was late)
+        are unknown, not silence, from the look before.
+        """
         self.handling = True
+        taken = self.clock()
         try:
             chunks = self.transport.recv(0.0)
         except OSError as e:
@@ -164,6 +169,7 @@ class Inbound:
             except Exception as e:  # remote bytes must never end the reader
                 self.stats["malformed"] += 1
                 log.warning("MAVLink frame from %s refused: %r", addr or self.url, e)
+        self.looked_at = taken
         self.handling = False
 
     def late(self, late: float) -> None:
