@@ -1,7 +1,7 @@
 """The flight layer: connect, launch, then stream the common schedule; hand over when taken.
 
-After start-up the link's pump (:class:`~agent.pump.Pump`, off the agent's
-loop) calls :meth:`Flight.stream` at ``setpoint_hz``: it sends
+After start-up a pump (:class:`~agent.pump.Pump`, off the agent's loop: the
+link's own, or a host's setpoint pump) calls :meth:`Flight.stream` at ``setpoint_hz``: it sends
 SET_POSITION_TARGET_GLOBAL_INT with the position the current leg puts this
 UAV at *now* and the leg's velocity as feed-forward.
 Every UAV of a plan evaluates the same ``s(t)``, so the swarm keeps the
@@ -43,7 +43,7 @@ from agent.geo import to_geo, to_local
 from agent.mavlink_link import MavlinkLink
 from agent.preflight import connect_status
 from agent.protocol import Leg
-from agent.pump import Job
+from agent.pump import Job, Pump
 from agent.takeover import TakeoverWatch
 from planner import Point
 from planner.ulmc import Profile
@@ -70,10 +70,13 @@ class Flight:
         *,
         clock: Callable[[], float] = time.time,
         join: bool = False,
+        pump: Pump | None = None,
     ) -> None:
         self.cfg = cfg
         self.me = me
         self.join = join
+        self.pump = pump if pump is not None else link.pump
+        """What streams the setpoints: a host's setpoint pump, or the link's own."""
         """Joining a running swarm: after take-off it waits where it is, not at its configured
         spot (the swarm may be far from there; the protocol flies it to the rendezvous)."""
         self.link = link
@@ -105,7 +108,7 @@ class Flight:
         """One setpoint, on the pump's thread (never the loop's: planning never starves it)."""
         if self._halt.is_set():  # (closed while the launch started the stream)
             if self._streamer is not None:
-                self.link.pump.cancel(self._streamer)
+                self.pump.cancel(self._streamer)
             return
         try:
             if self.link.alive():
@@ -122,12 +125,12 @@ class Flight:
         self.streaming = True
         if self._streamer is None and not self._halt.is_set():
             period, name = 1.0 / self.cfg.timing.setpoint_hz, f"setpoints of UAV {self.me}"
-            self._streamer = self.link.pump.every(period, self._pulse, name)
+            self._streamer = self.pump.every(period, self._pulse, name)
 
     @property
     def stream_alive(self) -> bool:
         """Whether the setpoint stream runs (started, not closed, its pump alive)."""
-        return self._streamer is not None and not self._halt.is_set() and self.link.pump.alive
+        return self._streamer is not None and not self._halt.is_set() and self.pump.alive
 
     def stream_fault(self) -> tuple[str, int] | None:
         """The first setpoint failure since the last call and how many there were, or None:
@@ -403,7 +406,7 @@ class Flight:
         """Stop the setpoint stream and put changed parameters back."""
         self._halt.set()
         if self._streamer is not None:
-            self.link.pump.cancel(self._streamer)
+            self.pump.cancel(self._streamer)
         if self.watch is not None:
             self.watch.stop()
         self._remove_fence()

@@ -23,8 +23,8 @@ What is process-global, and what was done about it:
 * signal handlers: only the CLI's main thread installs them, once, for all;
 * logging: one root logger; :mod:`agent.logs` stamps each record with the
   agent of the thread that wrote it (threads an agent starts inherit it);
-* MAVLink I/O: one :class:`~agent.pump.Pump` thread reads every agent's link
-  and streams every agent's setpoints (three threads per agent before); what
+* MAVLink I/O: one :class:`~agent.pump.Pump` thread reads every agent's link,
+  another streams every agent's setpoints (three threads per agent before); what
   it runs for an agent logs as that agent's, and an exception in one agent's
   read or setpoint is logged and counted, never the others' end; the GIL's
   switch interval is shortened while hosting (:data:`SWITCH_INTERVAL_S`);
@@ -171,7 +171,10 @@ class Host:
         self.join = join
         self.report = report
         self.pump = Pump(name="mavlink-pump")
-        """The one thread that reads every hosted link and streams every setpoint."""
+        """The one thread that reads every hosted link (and runs their housekeeping)."""
+        self.setpoints = Pump(name="setpoints")
+        """The one thread that streams every hosted flight's setpoints: reading never delays
+        them (a late pass of a shared reader put 7 vehicles 0.3 s behind their plan)."""
         self.planner = Planner("the host's planner")
         """The one worker process that plans for every hosted agent (one coordinates)."""
         self._factory = node_factory or self._real_node
@@ -183,7 +186,9 @@ class Host:
     def _real_node(self, cfg: SwarmConfig, uav: int, join: bool) -> Runnable:
         from agent.node import Node
 
-        return Node(cfg, uav, join=join, pump=self.pump, planner=self.planner)
+        return Node(
+            cfg, uav, join=join, pump=self.pump, setpoints=self.setpoints, planner=self.planner
+        )
 
     def stop(self) -> None:
         """Ask every agent to finish (safe from a signal handler)."""
@@ -216,6 +221,7 @@ class Host:
             sys.setswitchinterval(previous_switch)
             if not any(t.is_alive() for t in threads):
                 self.pump.close()  # (every link has left it)
+                self.setpoints.close()
                 self.planner.close()
         worst = max((o.status for o in self.outcomes.values()), default=0)
         failed = sorted(u for u, o in self.outcomes.items() if o.status != 0)

@@ -117,11 +117,14 @@ class Node:
         join: bool = False,
         clock: Callable[[], float] = time.time,
         pump: Pump | None = None,
+        setpoints: Pump | None = None,
         planner: Jobs | None = None,
     ) -> None:
         self.cfg = cfg
         self.pump = pump
         """The MAVLink pump a host shares between its agents (None: the link's own)."""
+        self.setpoints = setpoints
+        """The pump that streams a host's setpoints (None: the link's pump)."""
         self.me = me
         self.join = join
         self.clock = clock
@@ -158,7 +161,9 @@ class Node:
             log.error("%s", e)
             bus.close()
             return 1
-        flight = Flight(self.cfg, self.me, link, clock=self.clock, join=self.join)
+        flight = Flight(
+            self.cfg, self.me, link, clock=self.clock, join=self.join, pump=self.setpoints
+        )
         if isinstance(self._planner, Planner):
             self._planner.warm()  # (the worker starts while the autopilot connects)
         try:
