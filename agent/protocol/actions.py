@@ -280,7 +280,7 @@ class Compute:
     The protocol's expensive planning (the coordinator's motion into a new
     plan: blend, braking, obstacle checks, route) is a pure callable over
     immutable inputs. An adapter runs it where it does not stall its loop
-    (the node: on one worker thread) and feeds the result back as
+    (the node: in a worker process, :mod:`agent.planning`) and feeds the result back as
     ``proto.computed(token, job(), now)`` with ``now`` read when it is done;
     a harness runs it inline. Whatever ``job`` raises is fed back as the
     result (the exception itself), never lost.
