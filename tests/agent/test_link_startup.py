@@ -287,3 +287,40 @@ def test_a_late_reader_is_not_the_autopilots_silence_up_to_the_grace(
     t_off = time.monotonic()
     wait_until(lambda: link.position_silence() > 0.5, 2, "the silence seen")
     assert time.monotonic() - t_off < 0.5 + 0.3
+
+
+def test_a_late_pumps_backlog_is_not_silence_while_it_is_decoded(
+    links: list[MavlinkLink | Peer], port: int
+) -> None:
+    """The pump held up 0.8 s (a late pass, as in a hosting process at K = 50): the reports
+    wait in the socket. While its next look decodes that backlog, the time it waited is
+    unknown, not silence; a look that has only begun does not reset the grace."""
+    link, _peer = pair(links, port)
+    flight = Flight(config(), 0, link)
+    flight.connect()
+    assert flight.failed is None
+    wait_until(lambda: link.telemetry.position_t > 0, 5, "a position report")
+    seen: list[float] = []
+    stall = threading.Event()
+
+    def held() -> None:  # a job on the same pump: its pass runs 0.8 s late
+        if stall.is_set():
+            stall.clear()
+            time.sleep(0.8)
+
+    def during(msg: object, _t: float) -> None:  # every report of the backlog, as decoded
+        seen.append(link.position_silence())
+
+    job = link.pump.every(0.05, held, "a slow job")
+    link.add_listener(during)
+    try:
+        time.sleep(0.3)
+        seen.clear()
+        stall.set()
+        wait_until(lambda: not stall.is_set(), 2, "the stall begun")
+        wait_until(lambda: link.stats["reader_late"] >= 1, 3, "the late pass")
+        time.sleep(0.3)
+        assert len(seen) >= 5, "the backlog was decoded"
+        assert max(seen) < 0.5, f"a backlog looked like {max(seen):.2f} s of silence"
+    finally:
+        link.pump.cancel(job)
