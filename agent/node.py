@@ -165,7 +165,7 @@ class Node:
             self.cfg, self.me, link, clock=self.clock, join=self.join, pump=self.setpoints
         )
         if isinstance(self._planner, Planner):
-            self._planner.warm()  # (the worker starts while the autopilot connects)
+            self._planner.warm()  # (the worker starts while the autopilot connects; never raises)
         try:
             return self._loop(bus, link, flight)
         finally:

@@ -60,22 +60,35 @@ class Planner:
                 self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
             return self._pool
 
-    def warm(self) -> Future[bool]:
-        """Start the worker now (it imports :data:`PRELOAD`), so the first plan waits for none."""
-        return self.submit(_ready)
+    def warm(self) -> None:
+        """Start the worker now (it imports :data:`PRELOAD`), so the first plan waits for none;
+        a failure is logged (the first plan tries again)."""
+        try:
+            self.submit(_ready)
+        except Exception as e:  # (closed, or no process to be had): planning will say so
+            log.warning("%s: the planning worker did not start: %s", self.name, e)
 
     def submit(self, job: Callable[[], Any]) -> Future[Any]:
-        """Run ``job()`` in the worker; its result or exception comes back in the future."""
-        pool = self._executor()
+        """Run ``job()`` in the worker; its result or exception comes back in the future.
+
+        Never raises: a closed planner, or a worker that cannot be had, is the future's
+        exception (the protocol takes it as a planning failure).
+        """
         try:
-            return pool.submit(job)
-        except BrokenProcessPool:
-            with self._lock:
-                if self._pool is pool:  # (another caller may have replaced it already)
-                    self._pool = None
-                    self.restarts += 1
-            log.warning("%s: the planning worker died; starting another", self.name)
-            return self._executor().submit(job)
+            pool = self._executor()
+            try:
+                return pool.submit(job)
+            except BrokenProcessPool:
+                with self._lock:
+                    if self._pool is pool:  # (another caller may have replaced it already)
+                        self._pool = None
+                        self.restarts += 1
+                log.warning("%s: the planning worker died; starting another", self.name)
+                return self._executor().submit(job)
+        except Exception as e:
+            failed: Future[Any] = Future()
+            failed.set_exception(e)
+            return failed
 
     def close(self) -> None:
         """Stop the worker (a job still running is abandoned)."""

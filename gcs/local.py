@@ -176,6 +176,8 @@ class GroundTruth(threading.Thread):
             sock.setblocking(False)
             self.socks.append(sock)
         self._decoders = [mavlink2.MAVLink(None) for _ in self.socks]
+        self.senders: dict[int, tuple[str, int]] = {}
+        """Each vehicle's address (by its index in ``info.uavs``), once its stream came."""
         self.samples: list[tuple[float, int, float, float]] = []
         self.on_sample = on_sample
         self._halt = threading.Event()
@@ -195,11 +197,12 @@ class GroundTruth(threading.Thread):
         sock, decoder, uav = self.socks[i], self._decoders[i], self.info.uavs[i]
         while True:
             try:
-                data = sock.recv(65535)
+                data, addr = sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # closed by stop()
                 return
+            self.senders[i] = (addr[0], addr[1])
             try:
                 msgs = decoder.parse_buffer(data) or []
             except mavlink2.MAVError:

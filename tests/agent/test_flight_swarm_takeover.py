@@ -38,9 +38,9 @@ LOITER = 5
 
 def vehicle_port(sw: Swarm, uav: int) -> int:
     """The UDP port vehicle ``uav`` sends from (learned from its ground-truth stream)."""
-    conn = sw.truth.conns[sw.info.uavs.index(uav)]
-    sw.wait(lambda: bool(conn.clients), 10, "vehicle address")
-    return int(next(iter(conn.clients))[1])
+    index = sw.info.uavs.index(uav)
+    sw.wait(lambda: index in sw.truth.senders, 10, "vehicle address")
+    return sw.truth.senders[index][1]
 
 
 def test_operator_loiter_takes_one_vehicle_and_the_swarm_recovers(tmp_path: Path) -> None:

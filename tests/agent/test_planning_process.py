@@ -57,7 +57,7 @@ def test_a_plan_made_in_the_worker_is_the_plan_made_in_the_agent() -> None:
     assert len(jobs) >= 2 and jobs[-1].blend
     planner = Planner("test")
     try:
-        assert planner.warm().result(timeout=60) is True
+        planner.warm()
         assert planner.submit(_pid).result(timeout=10) != os.getpid(), "another process"
         for job in jobs:
             assert planner.submit(job).result(timeout=60) == job()
@@ -83,4 +83,5 @@ def test_a_worker_that_dies_is_replaced_and_its_job_fails() -> None:
     finally:
         planner.close()
     with pytest.raises(RuntimeError, match="closed"):
-        planner.submit(_pid)
+        planner.submit(_pid).result(timeout=1)  # (a closed planner's job fails; it never raises)
+    planner.warm()  # (logged, not raised)
