@@ -2,13 +2,15 @@
 
 An agent used to run three threads of its own beside its loop: the MAVLink
 reader, the link's housekeeping (heartbeat, stream requests) and the
-setpoint stream. Each woke 10–50 times a second, and in a process hosting
-many agents (:mod:`agent.host`) those wake-ups, each one a wait for the
-GIL, cost more than the work they did. A :class:`Pump` does all three for
-every link and flight it is given, on one thread: it polls every link's
+setpoint stream. Each woke 10–50 times a second, and in processes hosting
+many agents (:mod:`agent.host`) those threads contended for one GIL: 262
+threads and 19,000 wake-ups a second at K = 50 in four processes, and
+setpoints slipping under 18 Hz. A :class:`Pump` does all three for every
+link and flight it is given, on one thread: it polls every link's
 descriptor at once, runs the periodic jobs on a common grid (every agent's
 setpoint of a period in one pass), and sleeps in between. A lone agent has
-a pump of its own; a host gives all its agents one.
+a pump of its own; a host gives its agents one for reading and another for
+the setpoints, so that reading never delays them.
 
 What it runs must be quick and must not wait for the autopilot: decoding,
 the listeners (the take-over watch, the state push), a setpoint, a
@@ -56,7 +58,8 @@ class Readable(Protocol):
         ...
 
     looked_at: float
-    """When the pump last looked at the link's descriptor (set by the pump)."""
+    """When the link had last seen all there was (set by the pump when nothing waits, and by
+    the link once a look's bytes are decoded)."""
     handling: bool
     """Whether bytes wait for the link, taken or about to be (set by the pump and the link)."""
 
