@@ -6,8 +6,9 @@ measured on 2 loaded cores, ``docs/results.md``) publishes nothing
 meanwhile. A neighbour's safety monitor bounds an edge by how far the other
 end may have gone since its report (:meth:`agent.safety.SafetyMonitor.deviation`:
 it may accelerate for the report's whole age), so on a blend the ages it
-judges decide whether a sound edge alarms. :class:`StatePush` puts, on the
-MAVLink pump's thread, one state per new position report while the loop
+judges decide whether a sound edge alarms. :class:`StatePush` makes, on the
+MAVLink pump's thread, one state per new position report (put by the agent's
+outbox thread: a put that waits must not hold up the pump) while the loop
 says the UAV flies (a committed leg, the swarm's running plan, a hold's
 halt: :meth:`agent.node.Node._fresh_states`): the loop's latest state with that
 report's position, velocity, altitude and time. It goes on the full-rate key
